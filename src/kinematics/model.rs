@@ -1,0 +1,432 @@
+//! Robot models as data: MDH tables and joint limits read from `config/robots/*.toml`.
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Errors from robot models and kinematics.
+#[derive(Debug, thiserror::Error)]
+pub enum KinematicsError {
+    /// A robot name with no built-in model.
+    #[error("unknown robot '{name}': built-in models are {known}; or pass a model file path")]
+    UnknownRobot {
+        /// The name asked for.
+        name: String,
+        /// Comma-separated built-in names.
+        known: String,
+    },
+    /// A model file that cannot be read or parsed.
+    #[error("robot model {path}: {reason}")]
+    BadModel {
+        /// File or model name.
+        path: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A joint vector of the wrong length.
+    #[error("robot '{robot}' has {expected} joints, got {actual} joint values")]
+    JointCount {
+        /// Model name.
+        robot: String,
+        /// Joints in the model.
+        expected: usize,
+        /// Values supplied.
+        actual: usize,
+    },
+    /// A non-finite joint value.
+    #[error("joint {joint} is not a finite number ({value})")]
+    NonFinite {
+        /// 1-based joint number.
+        joint: usize,
+        /// The value.
+        value: f64,
+    },
+}
+
+/// One MDH row: `RotX(alpha) TransX(a) RotY(beta) RotZ(theta + q) TransZ(d)`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MdhRow {
+    /// Link length along the previous x axis, metres.
+    pub a: f64,
+    /// Twist about the previous x axis, radians.
+    pub alpha: f64,
+    /// Offset along the joint axis z, metres.
+    pub d: f64,
+    /// Joint zero offset added to the joint angle, radians.
+    pub theta: f64,
+    /// Hayati's rotation about y (parallel-axis rows only), radians.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub beta: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
+}
+
+/// A parameter of an MDH row.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ParamKind {
+    /// Twist.
+    Alpha,
+    /// Length.
+    A,
+    /// Hayati tilt.
+    Beta,
+    /// Zero offset.
+    Theta,
+    /// Axial offset.
+    D,
+}
+
+impl ParamKind {
+    /// Short name as used in parameter names (`joint3.alpha`).
+    pub fn name(self) -> &'static str {
+        match self {
+            ParamKind::Alpha => "alpha",
+            ParamKind::A => "a",
+            ParamKind::Beta => "beta",
+            ParamKind::Theta => "theta",
+            ParamKind::D => "d",
+        }
+    }
+    /// Whether the parameter is an angle (radians) rather than a length (metres).
+    pub fn is_angle(self) -> bool {
+        matches!(self, ParamKind::Alpha | ParamKind::Beta | ParamKind::Theta)
+    }
+}
+
+impl MdhRow {
+    /// The value of one parameter.
+    pub fn get(&self, k: ParamKind) -> f64 {
+        match k {
+            ParamKind::Alpha => self.alpha,
+            ParamKind::A => self.a,
+            ParamKind::Beta => self.beta,
+            ParamKind::Theta => self.theta,
+            ParamKind::D => self.d,
+        }
+    }
+    /// Mutable access to one parameter.
+    pub fn get_mut(&mut self, k: ParamKind) -> &mut f64 {
+        match k {
+            ParamKind::Alpha => &mut self.alpha,
+            ParamKind::A => &mut self.a,
+            ParamKind::Beta => &mut self.beta,
+            ParamKind::Theta => &mut self.theta,
+            ParamKind::D => &mut self.d,
+        }
+    }
+}
+
+/// An MDH table: one row per joint, then the flange row (no joint).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Mdh {
+    /// Joint rows then the flange row.
+    pub rows: Vec<MdhRow>,
+    /// Per row: whether Hayati's `beta` is a parameter of that row.
+    pub has_beta: Vec<bool>,
+}
+
+impl Mdh {
+    /// Number of joints (rows minus the flange).
+    pub fn joints(&self) -> usize {
+        self.rows.len().saturating_sub(1)
+    }
+
+    /// Name of a row: `joint1`..`jointN`, then `flange`.
+    pub fn row_name(&self, row: usize) -> String {
+        if row + 1 == self.rows.len() {
+            "flange".to_string()
+        } else {
+            format!("joint{}", row + 1)
+        }
+    }
+
+    /// Every kinematic parameter `(row, kind)` in the canonical order
+    /// (per row: alpha, a, beta where enabled, theta, d).
+    pub fn parameters(&self) -> Vec<(usize, ParamKind)> {
+        let mut out = Vec::new();
+        for row in 0..self.rows.len() {
+            out.push((row, ParamKind::Alpha));
+            out.push((row, ParamKind::A));
+            if self.has_beta[row] {
+                out.push((row, ParamKind::Beta));
+            }
+            out.push((row, ParamKind::Theta));
+            out.push((row, ParamKind::D));
+        }
+        out
+    }
+
+    /// Parameter name such as `joint3.alpha` or `flange.d`.
+    pub fn param_name(&self, row: usize, kind: ParamKind) -> String {
+        format!("{}.{}", self.row_name(row), kind.name())
+    }
+}
+
+/// Position, velocity and acceleration limits of one joint.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct JointLimit {
+    /// Lower position limit, radians.
+    pub lower: f64,
+    /// Upper position limit, radians.
+    pub upper: f64,
+    /// Speed limit, rad/s.
+    pub max_velocity: f64,
+    /// Acceleration limit, rad/s².
+    pub max_acceleration: f64,
+}
+
+/// A robot model: nominal MDH table, joint limits and a home configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotModel {
+    /// Short name (`panda`, `ur5e`).
+    pub name: String,
+    /// Human description.
+    pub description: String,
+    /// Nominal kinematics.
+    pub nominal: Mdh,
+    /// One per joint.
+    pub limits: Vec<JointLimit>,
+    /// A comfortable configuration: first IK seed, simulator home.
+    pub home: Vec<f64>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct JointFile {
+    a: f64,
+    alpha: f64,
+    d: f64,
+    theta: f64,
+    #[serde(default)]
+    beta: Option<bool>,
+    lower: f64,
+    upper: f64,
+    max_velocity: f64,
+    max_acceleration: f64,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FlangeFile {
+    a: f64,
+    alpha: f64,
+    d: f64,
+    theta: f64,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct HomeFile {
+    joints: Vec<f64>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ModelFile {
+    name: String,
+    #[serde(default)]
+    description: String,
+    joints: Vec<JointFile>,
+    flange: FlangeFile,
+    home: Option<HomeFile>,
+}
+
+const BUILTIN: [(&str, &str); 3] = [
+    ("panda", include_str!("../../config/robots/panda.toml")),
+    ("ur5e", include_str!("../../config/robots/ur5e.toml")),
+    ("ur10e", include_str!("../../config/robots/ur10e.toml")),
+];
+
+/// Names of the models compiled into the binary.
+pub fn builtin_models() -> Vec<&'static str> {
+    BUILTIN.iter().map(|(n, _)| *n).collect()
+}
+
+/// Twist below which two consecutive axes count as parallel (radians from 0 or π).
+const PARALLEL_TOLERANCE: f64 = 1e-6;
+
+impl RobotModel {
+    /// A built-in model by name, or a model file if `name_or_path` names a file.
+    pub fn load(name_or_path: &str) -> Result<Self, KinematicsError> {
+        if let Some((_, text)) = BUILTIN.iter().find(|(n, _)| *n == name_or_path) {
+            return Self::from_toml(text, name_or_path);
+        }
+        let path = Path::new(name_or_path);
+        if path.extension().is_some_and(|e| e == "toml") || path.exists() {
+            let text = std::fs::read_to_string(path).map_err(|e| KinematicsError::BadModel {
+                path: name_or_path.into(),
+                reason: format!("cannot read: {e}"),
+            })?;
+            return Self::from_toml(&text, name_or_path);
+        }
+        Err(KinematicsError::UnknownRobot {
+            name: name_or_path.into(),
+            known: builtin_models().join(", "),
+        })
+    }
+
+    /// Parses a model file's text; `origin` names it in errors.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, KinematicsError> {
+        let bad = |reason: String| KinematicsError::BadModel {
+            path: origin.into(),
+            reason,
+        };
+        let f: ModelFile = toml::from_str(text).map_err(|e| bad(e.to_string().trim().replace('\n', " ")))?;
+        if f.joints.is_empty() {
+            return Err(bad("no [[joints]] rows".into()));
+        }
+        let mut rows = Vec::new();
+        let mut has_beta = Vec::new();
+        let mut limits = Vec::new();
+        for (i, j) in f.joints.iter().enumerate() {
+            for (what, v) in [("a", j.a), ("alpha", j.alpha), ("d", j.d), ("theta", j.theta)] {
+                if !v.is_finite() {
+                    return Err(bad(format!("joint {} {what} is not finite", i + 1)));
+                }
+            }
+            if !(j.lower < j.upper) || !j.lower.is_finite() || !j.upper.is_finite() {
+                return Err(bad(format!(
+                    "joint {}: lower limit {} must be below upper limit {}",
+                    i + 1,
+                    j.lower,
+                    j.upper
+                )));
+            }
+            if !(j.max_velocity > 0.0) || !(j.max_acceleration > 0.0) {
+                return Err(bad(format!(
+                    "joint {}: max_velocity and max_acceleration must be positive",
+                    i + 1
+                )));
+            }
+            rows.push(MdhRow {
+                a: j.a,
+                alpha: j.alpha,
+                d: j.d,
+                theta: j.theta,
+                beta: 0.0,
+            });
+            let parallel = i > 0 && j.alpha.sin().abs() < PARALLEL_TOLERANCE;
+            has_beta.push(j.beta.unwrap_or(parallel));
+            limits.push(JointLimit {
+                lower: j.lower,
+                upper: j.upper,
+                max_velocity: j.max_velocity,
+                max_acceleration: j.max_acceleration,
+            });
+        }
+        let fl = &f.flange;
+        if ![fl.a, fl.alpha, fl.d, fl.theta].iter().all(|v| v.is_finite()) {
+            return Err(bad("flange values must be finite".into()));
+        }
+        rows.push(MdhRow {
+            a: fl.a,
+            alpha: fl.alpha,
+            d: fl.d,
+            theta: fl.theta,
+            beta: 0.0,
+        });
+        has_beta.push(false);
+        let n = limits.len();
+        let home = match f.home {
+            Some(h) => {
+                if h.joints.len() != n {
+                    return Err(bad(format!(
+                        "[home] has {} joints, the model has {n}",
+                        h.joints.len()
+                    )));
+                }
+                h.joints
+            }
+            None => limits.iter().map(|l| 0.5 * (l.lower + l.upper)).collect(),
+        };
+        Ok(Self {
+            name: f.name,
+            description: f.description,
+            nominal: Mdh { rows, has_beta },
+            limits,
+            home,
+        })
+    }
+
+    /// Number of joints.
+    pub fn joints(&self) -> usize {
+        self.limits.len()
+    }
+
+    /// Checks the length and finiteness of a joint vector.
+    pub fn check_joints(&self, q: &[f64]) -> Result<(), KinematicsError> {
+        if q.len() != self.joints() {
+            return Err(KinematicsError::JointCount {
+                robot: self.name.clone(),
+                expected: self.joints(),
+                actual: q.len(),
+            });
+        }
+        if let Some((i, v)) = q.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(KinematicsError::NonFinite {
+                joint: i + 1,
+                value: *v,
+            });
+        }
+        Ok(())
+    }
+
+    /// Whether `q` is within the limits shrunk by `margin` (radians).
+    pub fn within_limits(&self, q: &[f64], margin: f64) -> bool {
+        q.len() == self.joints()
+            && q
+                .iter()
+                .zip(&self.limits)
+                .all(|(v, l)| *v >= l.lower + margin && *v <= l.upper - margin)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtins_load() {
+        for name in builtin_models() {
+            let m = RobotModel::load(name).unwrap();
+            assert_eq!(m.nominal.rows.len(), m.joints() + 1);
+            assert_eq!(m.home.len(), m.joints());
+            assert!(m.within_limits(&m.home, 0.0), "{name} home within limits");
+        }
+        let ur = RobotModel::load("ur5e").unwrap();
+        // Parallel axes 2-3 and 3-4 get Hayati's beta, nothing else.
+        assert_eq!(ur.nominal.has_beta, vec![false, false, true, true, false, false, false]);
+        let panda = RobotModel::load("panda").unwrap();
+        assert!(panda.nominal.has_beta.iter().all(|b| !b));
+        assert_eq!(panda.nominal.parameters().len(), 8 * 4);
+    }
+
+    #[test]
+    fn bad_models_name_the_problem() {
+        let e = RobotModel::load("kuka-kr6").unwrap_err().to_string();
+        assert!(e.contains("unknown robot 'kuka-kr6'") && e.contains("panda"), "{e}");
+        let e = RobotModel::from_toml("name = 'x'\n[[joints]]\na = 1.0\n", "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("robot model x.toml:"), "{e}");
+        let text = include_str!("../../config/robots/panda.toml").replace("upper = 2.8973", "upper = -3.0");
+        let e = RobotModel::from_toml(&text, "p.toml").unwrap_err().to_string();
+        assert!(e.contains("lower limit"), "{e}");
+        let e = RobotModel::load("/nonexistent/robot.toml").unwrap_err().to_string();
+        assert!(e.contains("cannot read"), "{e}");
+    }
+
+    #[test]
+    fn joint_checks() {
+        let m = RobotModel::load("panda").unwrap();
+        assert!(matches!(
+            m.check_joints(&[0.0; 6]),
+            Err(KinematicsError::JointCount { expected: 7, actual: 6, .. })
+        ));
+        let mut q = m.home.clone();
+        q[2] = f64::NAN;
+        assert!(matches!(m.check_joints(&q), Err(KinematicsError::NonFinite { joint: 3, .. })));
+    }
+}

@@ -1,0 +1,16 @@
+//! armcal: joint calibration of a robot arm's kinematics, its wrist camera's hand-eye
+//! transform and the camera's intrinsics from chessboard images.
+//!
+//! Map of the crate (dependencies point down the list, never up):
+//! - [`geometry`]: conventions (read them first), SE(3), Umeyama, closed-form hand-eye.
+//! - [`kinematics`]: robot models, forward kinematics with exact Jacobians, IK.
+//! - [`camera_model`]: OpenCV's pinhole + 5-coefficient distortion model.
+//! - [`sim`]: a ground-truth world, image renderer, depth and laser-tracker simulators.
+//! - [`dataset`]: the `armcal-dataset/1` exchange format and `truth.json` (IO).
+//! - `cli` lives in the binary.
+
+pub mod camera_model;
+
+pub mod geometry;
+pub mod kinematics;
+

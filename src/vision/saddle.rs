@@ -1,0 +1,149 @@
+//! Corner candidates: ChESS-style X-junction response and non-maximum suppression.
+//!
+//! Algorithm: for every pixel at least [`RING_RADIUS`] + 1 pixels from the border, sample 16
+//! points on a ring of radius 5 px and compute the ChESS response (Bennett & Lasenby 2014)
+//! `R = SR - DR - 16 * MR`, where `SR` rewards the two-fold alternation of an X-junction,
+//! `DR` penalises edges (ring points opposite each other differ) and `MR` penalises a centre
+//! that differs from the ring mean (blobs, L-corners). Candidates are strict local maxima of
+//! `R` in a 5x5 neighbourhood with `R > 0`, capped to the strongest `max_candidates`.
+//!
+//! Invariants: the response is zero on the border band; candidate positions are in the pixel
+//! frame of the image they were computed on (pixel centres at integer coordinates), refined
+//! to sub-pixel by a quadratic fit of the response around the maximum (|offset| <= 0.5 px).
+
+use rayon::prelude::*;
+
+/// Radius of the sampling ring in pixels.
+pub const RING_RADIUS: usize = 5;
+
+/// Ring offsets (dx, dy), 16 points at 22.5 deg steps, radius about 5 px.
+const RING: [(i32, i32); 16] = [
+    (5, 0),
+    (5, 2),
+    (4, 4),
+    (2, 5),
+    (0, 5),
+    (-2, 5),
+    (-4, 4),
+    (-5, 2),
+    (-5, 0),
+    (-5, -2),
+    (-4, -4),
+    (-2, -5),
+    (0, -5),
+    (2, -5),
+    (4, -4),
+    (5, -2),
+];
+
+/// A corner candidate in working-image pixels.
+#[derive(Clone, Copy, Debug)]
+pub struct Candidate {
+    /// x in pixels (pixel centres at integers).
+    pub x: f32,
+    /// y in pixels.
+    pub y: f32,
+    /// ChESS response (grey levels x 16; larger is a stronger X-junction).
+    pub response: f32,
+}
+
+/// ChESS response of a row-major f32 image of size `w` x `h`.
+pub fn chess_response(img: &[f32], w: usize, h: usize) -> Vec<f32> {
+    let mut out = vec![0.0f32; w * h];
+    let m = RING_RADIUS + 1;
+    if w <= 2 * m || h <= 2 * m {
+        return out;
+    }
+    let offs: Vec<isize> = RING
+        .iter()
+        .map(|&(dx, dy)| dy as isize * w as isize + dx as isize)
+        .collect();
+    out.par_chunks_mut(w)
+        .enumerate()
+        .skip(m)
+        .take(h - 2 * m)
+        .for_each(|(y, row)| {
+            let base = y * w;
+            let mut s = [0.0f32; 16];
+            for (x, o) in row.iter_mut().enumerate().take(w - m).skip(m) {
+                let c = (base + x) as isize;
+                for (k, off) in offs.iter().enumerate() {
+                    s[k] = img[(c + off) as usize];
+                }
+                let mut sr = 0.0;
+                for n in 0..4 {
+                    sr += ((s[n] + s[n + 8]) - (s[n + 4] + s[n + 12])).abs();
+                }
+                let mut dr = 0.0;
+                let mut ring_sum = 0.0;
+                for n in 0..8 {
+                    dr += (s[n] - s[n + 8]).abs();
+                    ring_sum += s[n] + s[n + 8];
+                }
+                let ci = c as usize;
+                let local = (img[ci] * 4.0 + img[ci - 1] + img[ci + 1] + img[ci - w] + img[ci + w]) / 8.0;
+                let mr = (ring_sum / 16.0 - local).abs();
+                *o = sr - dr - 16.0 * mr;
+            }
+        });
+    out
+}
+
+/// Strict 5x5 local maxima of `resp` above `min_response`, strongest first, at most `max_n`.
+pub fn candidates(resp: &[f32], w: usize, h: usize, min_response: f32, max_n: usize) -> Vec<Candidate> {
+    let m = RING_RADIUS + 1;
+    if w <= 2 * m + 4 || h <= 2 * m + 4 {
+        return Vec::new();
+    }
+    let rows: Vec<Vec<Candidate>> = (m + 2..h - m - 2)
+        .into_par_iter()
+        .map(|y| {
+            let mut v = Vec::new();
+            for x in m + 2..w - m - 2 {
+                let r = resp[y * w + x];
+                if r <= min_response {
+                    continue;
+                }
+                let mut is_max = true;
+                'outer: for dy in -2i32..=2 {
+                    for dx in -2i32..=2 {
+                        if dx == 0 && dy == 0 {
+                            continue;
+                        }
+                        let q = resp[(y as i32 + dy) as usize * w + (x as i32 + dx) as usize];
+                        // Ties: keep the first in raster order.
+                        if q > r || (q == r && (dy < 0 || (dy == 0 && dx < 0))) {
+                            is_max = false;
+                            break 'outer;
+                        }
+                    }
+                }
+                if !is_max {
+                    continue;
+                }
+                let at = |dx: i32, dy: i32| resp[(y as i32 + dy) as usize * w + (x as i32 + dx) as usize];
+                let ox = quad_peak(at(-1, 0), r, at(1, 0));
+                let oy = quad_peak(at(0, -1), r, at(0, 1));
+                v.push(Candidate {
+                    x: x as f32 + ox,
+                    y: y as f32 + oy,
+                    response: r,
+                });
+            }
+            v
+        })
+        .collect();
+    let mut all: Vec<Candidate> = rows.into_iter().flatten().collect();
+    all.sort_by(|a, b| b.response.total_cmp(&a.response));
+    all.truncate(max_n);
+    all
+}
+
+/// Offset of the vertex of the parabola through (-1, a), (0, b), (1, c), clamped to [-0.5, 0.5].
+fn quad_peak(a: f32, b: f32, c: f32) -> f32 {
+    let d = a - 2.0 * b + c;
+    if d.abs() < 1e-12 {
+        return 0.0;
+    }
+    (0.5 * (a - c) / d).clamp(-0.5, 0.5)
+}

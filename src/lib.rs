@@ -9,8 +9,13 @@
 //! - [`dataset`]: the `armcal-dataset/1` exchange format and `truth.json` (IO).
 //! - `cli` lives in the binary.
 
+// `!(x > 0.0)` is the idiom that also rejects NaN; clippy's suggested rewrite would not.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod camera_model;
 
 pub mod geometry;
 pub mod kinematics;
 
+pub mod dataset;
+pub mod sim;

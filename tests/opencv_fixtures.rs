@@ -44,8 +44,14 @@ fn projection_matches_opencv_project_points() {
         let n = cam.undistort_point(f(&px[0]), f(&px[1])).unwrap();
         worst_norm = worst_norm.max((n.x - f(&tn[0])).abs().max((n.y - f(&tn[1])).abs()));
     }
-    assert!(worst_px < 1e-6, "projection differs from OpenCV by {worst_px} px");
-    assert!(worst_norm < 1e-9, "undistortion differs from truth by {worst_norm}");
+    assert!(
+        worst_px < 1e-6,
+        "projection differs from OpenCV by {worst_px} px"
+    );
+    assert!(
+        worst_norm < 1e-9,
+        "undistortion differs from truth by {worst_norm}"
+    );
 }
 
 fn pose(v: &Value) -> Pose {
@@ -75,7 +81,9 @@ fn hand_eye_matches_opencv_calibrate_hand_eye() {
         let want = pose(&d["opencv"][key]["T_ee_cam"]);
         let got = solve_hand_eye(&ee, &cam, method, &HandEyeOptions::default()).unwrap();
         let dt_mm = (got.translation.vector - want.translation.vector).norm() * 1e3;
-        let dr_deg = (got.rotation * want.rotation.inverse()).angle().to_degrees();
+        let dr_deg = (got.rotation * want.rotation.inverse())
+            .angle()
+            .to_degrees();
         eprintln!("{key}: {dt_mm:.2e} mm, {dr_deg:.2e} deg");
         assert!(dt_mm < 0.1, "{key}: translation differs by {dt_mm} mm");
         assert!(dr_deg < max_deg, "{key}: rotation differs by {dr_deg} deg");

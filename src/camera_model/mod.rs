@@ -76,17 +76,39 @@ pub struct Projection {
 impl Intrinsics {
     /// A distortion-free camera.
     pub fn pinhole(fx: f64, fy: f64, cx: f64, cy: f64) -> Self {
-        Self { fx, fy, cx, cy, k1: 0.0, k2: 0.0, p1: 0.0, p2: 0.0, k3: 0.0 }
+        Self {
+            fx,
+            fy,
+            cx,
+            cy,
+            k1: 0.0,
+            k2: 0.0,
+            p1: 0.0,
+            p2: 0.0,
+            k3: 0.0,
+        }
     }
 
     /// Parameters in [`INTRINSIC_NAMES`] order.
     pub fn to_array(&self) -> [f64; 9] {
-        [self.fx, self.fy, self.cx, self.cy, self.k1, self.k2, self.p1, self.p2, self.k3]
+        [
+            self.fx, self.fy, self.cx, self.cy, self.k1, self.k2, self.p1, self.p2, self.k3,
+        ]
     }
 
     /// Inverse of [`Intrinsics::to_array`].
     pub fn from_array(a: &[f64; 9]) -> Self {
-        Self { fx: a[0], fy: a[1], cx: a[2], cy: a[3], k1: a[4], k2: a[5], p1: a[6], p2: a[7], k3: a[8] }
+        Self {
+            fx: a[0],
+            fy: a[1],
+            cx: a[2],
+            cy: a[3],
+            k1: a[4],
+            k2: a[5],
+            p1: a[6],
+            p2: a[7],
+            k3: a[8],
+        }
     }
 
     /// Checks the values are finite with positive focal lengths.
@@ -199,7 +221,11 @@ impl Intrinsics {
         if p.x.is_finite() && residual_px < 1e-9 {
             Ok(p)
         } else {
-            Err(CameraModelError::NoConvergence { u, v, residual: residual_px })
+            Err(CameraModelError::NoConvergence {
+                u,
+                v,
+                residual: residual_px,
+            })
         }
     }
 
@@ -226,7 +252,17 @@ mod tests {
     use super::*;
 
     fn cam() -> Intrinsics {
-        Intrinsics { fx: 1385.2, fy: 1383.9, cx: 961.7, cy: 539.4, k1: 0.11, k2: -0.24, p1: 0.0012, p2: -0.0007, k3: 0.09 }
+        Intrinsics {
+            fx: 1385.2,
+            fy: 1383.9,
+            cx: 961.7,
+            cy: 539.4,
+            k1: 0.11,
+            k2: -0.24,
+            p1: 0.0012,
+            p2: -0.0007,
+            k3: 0.09,
+        }
     }
 
     #[test]
@@ -250,7 +286,11 @@ mod tests {
             a[k] -= 2.0 * h;
             let cm = Intrinsics::from_array(&a);
             let fd = (cp.project(&p).unwrap() - cm.project(&p).unwrap()) / (2.0 * h);
-            assert!((fd - j.d_intrinsics.column(k)).norm() < 1e-4, "{}", INTRINSIC_NAMES[k]);
+            assert!(
+                (fd - j.d_intrinsics.column(k)).norm() < 1e-4,
+                "{}",
+                INTRINSIC_NAMES[k]
+            );
         }
     }
 

@@ -70,7 +70,9 @@ impl Default for HandEyeOptions {
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum HandEyeError {
     /// Input lists of different length or too short.
-    #[error("hand-eye needs at least 3 pose pairs with matching lists, got {ee} flange poses and {cam} board poses")]
+    #[error(
+        "hand-eye needs at least 3 pose pairs with matching lists, got {ee} flange poses and {cam} board poses"
+    )]
     TooFewPoses {
         /// Flange poses supplied.
         ee: usize,
@@ -149,15 +151,20 @@ fn check(ms: &[Motion], opts: &HandEyeOptions) -> Result<(), HandEyeError> {
     let mut scatter = Matrix3::zeros();
     let mut count = 0.0;
     for m in ms {
-        if m.a.rotation.angle() >= opts.min_rotation * 0.5 {
-            if let Some(axis) = m.a.rotation.axis() {
-                scatter += axis.into_inner() * axis.into_inner().transpose();
-                count += 1.0;
-            }
+        if m.a.rotation.angle() < opts.min_rotation * 0.5 {
+            continue;
+        }
+        if let Some(axis) = m.a.rotation.axis() {
+            scatter += axis.into_inner() * axis.into_inner().transpose();
+            count += 1.0;
         }
     }
     scatter /= count;
-    let mut ev: Vec<f64> = SymmetricEigen::new(scatter).eigenvalues.iter().copied().collect();
+    let mut ev: Vec<f64> = SymmetricEigen::new(scatter)
+        .eigenvalues
+        .iter()
+        .copied()
+        .collect();
     ev.sort_by(|a, b| b.total_cmp(a));
     let spread = ev[1].max(0.0).sqrt().min(1.0).asin();
     if spread < opts.min_axis_spread {
@@ -213,7 +220,10 @@ fn translation(ms: &[Motion], r: &Rotation3<f64>) -> Result<Vector3<f64>, HandEy
 }
 
 fn pose(r: Rotation3<f64>, t: Vector3<f64>) -> Pose {
-    Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_rotation_matrix(&r))
+    Isometry3::from_parts(
+        Translation3::from(t),
+        UnitQuaternion::from_rotation_matrix(&r),
+    )
 }
 
 fn tsai(ms: &[Motion]) -> Result<Pose, HandEyeError> {
@@ -223,7 +233,8 @@ fn tsai(ms: &[Motion]) -> Result<Pose, HandEyeError> {
     for (idx, m) in ms.iter().enumerate() {
         let pa = 2.0 * canonical_quat(&m.a.rotation).imag();
         let pb = 2.0 * canonical_quat(&m.b.rotation).imag();
-        a.view_mut((3 * idx, 0), (3, 3)).copy_from(&skew(&(pa + pb)));
+        a.view_mut((3 * idx, 0), (3, 3))
+            .copy_from(&skew(&(pa + pb)));
         b.rows_mut(3 * idx, 3).copy_from(&(pb - pa));
     }
     let p = lstsq(a, b)?;
@@ -257,7 +268,12 @@ fn park(ms: &[Motion]) -> Result<Pose, HandEyeError> {
         }
         inv_sqrt += eig.eigenvectors.column(i) * eig.eigenvectors.column(i).transpose() / l.sqrt();
     }
-    let r = Rotation3::from_matrix_eps(&(inv_sqrt * m.transpose()), 1e-12, 100, Rotation3::identity());
+    let r = Rotation3::from_matrix_eps(
+        &(inv_sqrt * m.transpose()),
+        1e-12,
+        100,
+        Rotation3::identity(),
+    );
     let t = translation(ms, &r)?;
     Ok(pose(r, t))
 }
@@ -314,7 +330,11 @@ fn daniilidis(ms: &[Motion]) -> Result<Pose, HandEyeError> {
     let s1 = (-qb + disc.sqrt()) / (2.0 * qa);
     let s2 = (-qb - disc.sqrt()) / (2.0 * qa);
     let val = |s: f64| s * s * u1.dot(&u1) + 2.0 * s * u1.dot(&u2) + u2.dot(&u2);
-    let (s, v) = if val(s1) > val(s2) { (s1, val(s1)) } else { (s2, val(s2)) };
+    let (s, v) = if val(s1) > val(s2) {
+        (s1, val(s1))
+    } else {
+        (s2, val(s2))
+    };
     let l2 = (1.0 / v).sqrt();
     let l1 = s * l2;
     let dq = v7 * l1 + v8 * l2;
@@ -322,10 +342,7 @@ fn daniilidis(ms: &[Motion]) -> Result<Pose, HandEyeError> {
     let qd = Quaternion::new(dq[4], dq[5], dq[6], dq[7]);
     let tq = (qd * q.conjugate()) * 2.0;
     let rot = UnitQuaternion::from_quaternion(q);
-    Ok(Isometry3::from_parts(
-        Translation3::from(tq.imag()),
-        rot,
-    ))
+    Ok(Isometry3::from_parts(Translation3::from(tq.imag()), rot))
 }
 
 #[cfg(test)]
@@ -366,7 +383,11 @@ mod tests {
     #[test]
     fn all_methods_recover_exact_transform() {
         let (x, ee, cam) = synthetic(8);
-        for m in [HandEyeMethod::Tsai, HandEyeMethod::Park, HandEyeMethod::Daniilidis] {
+        for m in [
+            HandEyeMethod::Tsai,
+            HandEyeMethod::Park,
+            HandEyeMethod::Daniilidis,
+        ] {
             let got = solve_hand_eye(&ee, &cam, m, &HandEyeOptions::default()).unwrap();
             let err = (got.to_homogeneous() - x.to_homogeneous()).abs().max();
             assert!(err < 1e-9, "{m:?}: {err}");
@@ -399,7 +420,12 @@ mod tests {
             })
             .collect();
         assert!(matches!(
-            solve_hand_eye(&ee, &cam, HandEyeMethod::Daniilidis, &HandEyeOptions::default()),
+            solve_hand_eye(
+                &ee,
+                &cam,
+                HandEyeMethod::Daniilidis,
+                &HandEyeOptions::default()
+            ),
             Err(HandEyeError::NearParallelAxes { .. })
         ));
     }

@@ -28,7 +28,7 @@ pub use handeye::{
     HandEyeError, HandEyeMethod, HandEyeOptions, check_motion_diversity, solve_hand_eye,
 };
 pub use se3::{
-    GeometryError, Pose, perturb, pose_from_rows, pose_to_rows, rotation_angle, rot_zyx, skew,
+    GeometryError, Pose, perturb, pose_from_rows, pose_to_rows, rot_zyx, rotation_angle, skew,
     zyx_angles,
 };
 pub use umeyama::{Similarity, kabsch, umeyama};

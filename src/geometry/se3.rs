@@ -156,7 +156,10 @@ mod tests {
         assert!((p.to_homogeneous() - q.to_homogeneous()).abs().max() < 1e-12);
         let mut bad = pose_to_rows(&p);
         bad[0][0] *= 1.1;
-        assert!(matches!(pose_from_rows(&bad), Err(GeometryError::NotRigid { .. })));
+        assert!(matches!(
+            pose_from_rows(&bad),
+            Err(GeometryError::NotRigid { .. })
+        ));
         let mut bad = pose_to_rows(&p);
         bad[3][0] = 1.0;
         assert!(pose_from_rows(&bad).is_err());

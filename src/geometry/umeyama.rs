@@ -117,7 +117,12 @@ mod tests {
             .collect();
         let s = umeyama(&src, &dst, true).unwrap();
         assert!((s.scale - 2.5).abs() < 1e-12);
-        assert!((s.pose.to_homogeneous() - truth.to_homogeneous()).abs().max() < 1e-12);
+        assert!(
+            (s.pose.to_homogeneous() - truth.to_homogeneous())
+                .abs()
+                .max()
+                < 1e-12
+        );
         let dst_rigid: Vec<_> = src.iter().map(|p| truth * p).collect();
         let k = kabsch(&src, &dst_rigid).unwrap();
         assert!((k.to_homogeneous() - truth.to_homogeneous()).abs().max() < 1e-12);

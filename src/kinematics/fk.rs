@@ -19,16 +19,19 @@ const OPS: [ParamKind; 5] = [
 
 fn elementary(kind: ParamKind, value: f64) -> Pose {
     match kind {
-        ParamKind::Alpha => {
-            Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_axis_angle(&Vector3::x_axis(), value))
-        }
+        ParamKind::Alpha => Isometry3::from_parts(
+            Translation3::identity(),
+            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), value),
+        ),
         ParamKind::A => Isometry3::translation(value, 0.0, 0.0),
-        ParamKind::Beta => {
-            Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_axis_angle(&Vector3::y_axis(), value))
-        }
-        ParamKind::Theta => {
-            Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_axis_angle(&Vector3::z_axis(), value))
-        }
+        ParamKind::Beta => Isometry3::from_parts(
+            Translation3::identity(),
+            UnitQuaternion::from_axis_angle(&Vector3::y_axis(), value),
+        ),
+        ParamKind::Theta => Isometry3::from_parts(
+            Translation3::identity(),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), value),
+        ),
         ParamKind::D => Isometry3::translation(0.0, 0.0, value),
     }
 }
@@ -149,14 +152,21 @@ mod tests {
     }
 
     fn random_q(m: &RobotModel, rng: &mut impl Rng) -> Vec<f64> {
-        m.limits.iter().map(|l| rng.random_range(l.lower..l.upper)).collect()
+        m.limits
+            .iter()
+            .map(|l| rng.random_range(l.lower..l.upper))
+            .collect()
     }
 
     #[test]
     fn panda_flange_height_at_zero() {
         let m = RobotModel::load("panda").unwrap();
         let t = fk(&m.nominal, &[0.0; 7]).unwrap();
-        assert!((t.translation.z - 0.926).abs() < 1e-12, "{}", t.translation.z);
+        assert!(
+            (t.translation.z - 0.926).abs() < 1e-12,
+            "{}",
+            t.translation.z
+        );
         assert!((t.translation.x - 0.088).abs() < 1e-12);
         assert!(t.translation.y.abs() < 1e-12);
     }
@@ -167,7 +177,11 @@ mod tests {
         let m = RobotModel::load("ur5e").unwrap();
         let t = fk(&m.nominal, &[0.0; 6]).unwrap();
         let want = Vector3::new(-0.425 - 0.3922, -(0.1333 + 0.0996), 0.1625 - 0.0997);
-        assert!((t.translation.vector - want).norm() < 1e-12, "{:?}", t.translation);
+        assert!(
+            (t.translation.vector - want).norm() < 1e-12,
+            "{:?}",
+            t.translation
+        );
     }
 
     #[test]
@@ -195,7 +209,11 @@ mod tests {
                     let tm = fk(&minus, &q).unwrap();
                     let fd = finite_twist(&tm, &tp, &jac.t_base_ee, 2.0 * h);
                     let err = (fd - jac.params[k]).norm();
-                    assert!(err < 1e-8, "{name} {} err {err}", mdh.param_name(*row, *kind));
+                    assert!(
+                        err < 1e-8,
+                        "{name} {} err {err}",
+                        mdh.param_name(*row, *kind)
+                    );
                 }
                 for j in 0..q.len() {
                     let mut qp = q.clone();
@@ -210,7 +228,12 @@ mod tests {
                     );
                     assert!((fd - jac.joints[j]).norm() < 1e-8, "{name} joint {j}");
                 }
-                assert!((jac.t_base_ee.to_homogeneous() - fk(&mdh, &q).unwrap().to_homogeneous()).abs().max() < 1e-14);
+                assert!(
+                    (jac.t_base_ee.to_homogeneous() - fk(&mdh, &q).unwrap().to_homogeneous())
+                        .abs()
+                        .max()
+                        < 1e-14
+                );
             }
         }
     }

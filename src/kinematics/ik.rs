@@ -85,7 +85,10 @@ pub fn solve_ik(
     // Each seed is tried with limit avoidance first, then without: near a limit the
     // avoidance step can fight the clamp and stall.
     let gains = [opts.null_space_gain, 0.0];
-    for (seed, gain) in seeds.iter().flat_map(|s| gains.iter().map(move |g| (s, *g))) {
+    for (seed, gain) in seeds
+        .iter()
+        .flat_map(|s| gains.iter().map(move |g| (s, *g)))
+    {
         model.check_joints(seed)?;
         let mut q: Vec<f64> = seed
             .iter()
@@ -141,7 +144,8 @@ pub fn solve_ik(
                 dq *= opts.max_step / step;
             }
             for (k, l) in model.limits.iter().enumerate() {
-                q[k] = (q[k] + dq[k]).clamp(l.lower + opts.limit_margin, l.upper - opts.limit_margin);
+                q[k] =
+                    (q[k] + dq[k]).clamp(l.lower + opts.limit_margin, l.upper - opts.limit_margin);
             }
         }
     }
@@ -174,7 +178,10 @@ mod tests {
                     .collect();
                 let target = fk(&m.nominal, &q_true).unwrap();
                 // Seeds: a perturbation of the truth's neighbourhood and the home pose.
-                let near: Vec<f64> = q_true.iter().map(|v| v + rng.random_range(-0.3..0.3)).collect();
+                let near: Vec<f64> = q_true
+                    .iter()
+                    .map(|v| v + rng.random_range(-0.3..0.3))
+                    .collect();
                 let seeds = vec![near, m.home.clone()];
                 if let Ok(q) = solve_ik(&m, &m.nominal, &target, &seeds, &opts) {
                     let got = fk(&m.nominal, &q).unwrap();
@@ -184,7 +191,10 @@ mod tests {
                     solved += 1;
                 }
             }
-            assert!(solved >= trials * 9 / 10, "{name}: solved {solved}/{trials}");
+            assert!(
+                solved >= trials * 9 / 10,
+                "{name}: solved {solved}/{trials}"
+            );
         }
     }
 
@@ -192,7 +202,14 @@ mod tests {
     fn reports_unreachable() {
         let m = RobotModel::load("panda").unwrap();
         let far = Pose::translation(3.0, 0.0, 0.5);
-        let e = solve_ik(&m, &m.nominal, &far, &[m.home.clone()], &IkOptions::default()).unwrap_err();
+        let e = solve_ik(
+            &m,
+            &m.nominal,
+            &far,
+            std::slice::from_ref(&m.home),
+            &IkOptions::default(),
+        )
+        .unwrap_err();
         assert!(matches!(e, IkError::Unreachable { position_mm, .. } if position_mm > 1000.0));
     }
 }

@@ -23,6 +23,4 @@ mod model;
 
 pub use fk::{ChainJacobian, Twist, fk, fk_all, fk_with_jacobians};
 pub use ik::{IkError, IkOptions, solve_ik};
-pub use model::{
-    JointLimit, KinematicsError, Mdh, MdhRow, ParamKind, RobotModel, builtin_models,
-};
+pub use model::{JointLimit, KinematicsError, Mdh, MdhRow, ParamKind, RobotModel, builtin_models};

@@ -273,7 +273,8 @@ impl RobotModel {
             path: origin.into(),
             reason,
         };
-        let f: ModelFile = toml::from_str(text).map_err(|e| bad(e.to_string().trim().replace('\n', " ")))?;
+        let f: ModelFile =
+            toml::from_str(text).map_err(|e| bad(e.to_string().trim().replace('\n', " ")))?;
         if f.joints.is_empty() {
             return Err(bad("no [[joints]] rows".into()));
         }
@@ -281,7 +282,12 @@ impl RobotModel {
         let mut has_beta = Vec::new();
         let mut limits = Vec::new();
         for (i, j) in f.joints.iter().enumerate() {
-            for (what, v) in [("a", j.a), ("alpha", j.alpha), ("d", j.d), ("theta", j.theta)] {
+            for (what, v) in [
+                ("a", j.a),
+                ("alpha", j.alpha),
+                ("d", j.d),
+                ("theta", j.theta),
+            ] {
                 if !v.is_finite() {
                     return Err(bad(format!("joint {} {what} is not finite", i + 1)));
                 }
@@ -317,7 +323,10 @@ impl RobotModel {
             });
         }
         let fl = &f.flange;
-        if ![fl.a, fl.alpha, fl.d, fl.theta].iter().all(|v| v.is_finite()) {
+        if ![fl.a, fl.alpha, fl.d, fl.theta]
+            .iter()
+            .all(|v| v.is_finite())
+        {
             return Err(bad("flange values must be finite".into()));
         }
         rows.push(MdhRow {
@@ -376,8 +385,7 @@ impl RobotModel {
     /// Whether `q` is within the limits shrunk by `margin` (radians).
     pub fn within_limits(&self, q: &[f64], margin: f64) -> bool {
         q.len() == self.joints()
-            && q
-                .iter()
+            && q.iter()
                 .zip(&self.limits)
                 .all(|(v, l)| *v >= l.lower + margin && *v <= l.upper - margin)
     }
@@ -397,7 +405,10 @@ mod tests {
         }
         let ur = RobotModel::load("ur5e").unwrap();
         // Parallel axes 2-3 and 3-4 get Hayati's beta, nothing else.
-        assert_eq!(ur.nominal.has_beta, vec![false, false, true, true, false, false, false]);
+        assert_eq!(
+            ur.nominal.has_beta,
+            vec![false, false, true, true, false, false, false]
+        );
         let panda = RobotModel::load("panda").unwrap();
         assert!(panda.nominal.has_beta.iter().all(|b| !b));
         assert_eq!(panda.nominal.parameters().len(), 8 * 4);
@@ -406,15 +417,23 @@ mod tests {
     #[test]
     fn bad_models_name_the_problem() {
         let e = RobotModel::load("kuka-kr6").unwrap_err().to_string();
-        assert!(e.contains("unknown robot 'kuka-kr6'") && e.contains("panda"), "{e}");
+        assert!(
+            e.contains("unknown robot 'kuka-kr6'") && e.contains("panda"),
+            "{e}"
+        );
         let e = RobotModel::from_toml("name = 'x'\n[[joints]]\na = 1.0\n", "x.toml")
             .unwrap_err()
             .to_string();
         assert!(e.starts_with("robot model x.toml:"), "{e}");
-        let text = include_str!("../../config/robots/panda.toml").replace("upper = 2.8973", "upper = -3.0");
-        let e = RobotModel::from_toml(&text, "p.toml").unwrap_err().to_string();
+        let text = include_str!("../../config/robots/panda.toml")
+            .replace("upper = 2.8973", "upper = -3.0");
+        let e = RobotModel::from_toml(&text, "p.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("lower limit"), "{e}");
-        let e = RobotModel::load("/nonexistent/robot.toml").unwrap_err().to_string();
+        let e = RobotModel::load("/nonexistent/robot.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("cannot read"), "{e}");
     }
 
@@ -423,10 +442,17 @@ mod tests {
         let m = RobotModel::load("panda").unwrap();
         assert!(matches!(
             m.check_joints(&[0.0; 6]),
-            Err(KinematicsError::JointCount { expected: 7, actual: 6, .. })
+            Err(KinematicsError::JointCount {
+                expected: 7,
+                actual: 6,
+                ..
+            })
         ));
         let mut q = m.home.clone();
         q[2] = f64::NAN;
-        assert!(matches!(m.check_joints(&q), Err(KinematicsError::NonFinite { joint: 3, .. })));
+        assert!(matches!(
+            m.check_joints(&q),
+            Err(KinematicsError::NonFinite { joint: 3, .. })
+        ));
     }
 }

@@ -62,6 +62,9 @@ pub struct DetectOptions {
     pub subpix_min_half_window: usize,
     /// Largest refinement half window (pixels).
     pub subpix_max_half_window: usize,
+    /// Passes of a [1 2 1] blur applied before refinement (2 passes ~ Gaussian sigma 1 px);
+    /// reduces aliasing/noise bias of the gradients. Range 0..=8.
+    pub subpix_presmooth_passes: usize,
     /// Refinement iterations.
     pub subpix_max_iterations: usize,
     /// Refinement stops when a step is smaller than this (pixels).
@@ -79,9 +82,10 @@ impl Default for DetectOptions {
             min_relative_response: 0.1,
             time_budget_ms: 500.0,
             refine: true,
-            subpix_window_fraction: 0.25,
+            subpix_window_fraction: 0.35,
             subpix_min_half_window: 2,
-            subpix_max_half_window: 6,
+            subpix_max_half_window: 11,
+            subpix_presmooth_passes: 2,
             subpix_max_iterations: 30,
             subpix_epsilon_px: 1e-3,
         }
@@ -138,6 +142,9 @@ fn check_options(o: &DetectOptions) -> Result<(), VisionError> {
             format!("{}/{}", o.subpix_min_half_window, o.subpix_max_half_window),
             "need 1 <= min <= max <= 64",
         );
+    }
+    if o.subpix_presmooth_passes > 8 {
+        return bad("subpix_presmooth_passes", o.subpix_presmooth_passes.to_string(), "must be in 0..=8");
     }
     if !(o.subpix_epsilon_px.is_finite() && o.subpix_epsilon_px >= 0.0) {
         return bad("subpix_epsilon_px", o.subpix_epsilon_px.to_string(), "must be finite and >= 0");
@@ -256,6 +263,9 @@ pub fn detect_chessboard_dynamic(
 /// board size, invalid options). Corners are in input pixels, OpenCV order (module docs).
 pub fn detect_chessboard(img: &GrayImage, size: BoardSize, opts: &DetectOptions) -> Result<Detection, VisionError> {
     let t0 = Instant::now();
+    let tdbg = std::env::var("VT").is_ok();
+    let mut tl = Instant::now();
+    let mut lap = |n: &str| { if tdbg { eprintln!("{n}: {:.2}ms", tl.elapsed().as_secs_f64()*1e3); } tl = Instant::now(); };
     let (w, h) = (img.width() as usize, img.height() as usize);
     check_dims(w as u64, h as u64, opts.max_pixels)?;
     check_size(size)?;
@@ -272,6 +282,7 @@ pub fn detect_chessboard(img: &GrayImage, size: BoardSize, opts: &DetectOptions)
     if full.len() != w * h {
         return Ok(not_found(t0));
     }
+    lap("f32");
     let s = w.max(h).div_ceil(opts.detect_max_dim).max(1);
     let (work, ww, wh) = if s == 1 {
         (blur121(&full, w, h), w, h)
@@ -282,8 +293,11 @@ pub fn detect_chessboard(img: &GrayImage, size: BoardSize, opts: &DetectOptions)
     if ww < 24 || wh < 24 {
         return Ok(not_found(t0));
     }
+    lap("prep");
     let resp = chess_response(&work, ww, wh);
+    lap("resp");
     let cands = candidates(&resp, ww, wh, opts.min_response, opts.max_candidates);
+    lap("cands");
     let params = GridParams {
         min_contrast: opts.min_cell_contrast,
         rel_response: opts.min_relative_response,
@@ -292,6 +306,7 @@ pub fn detect_chessboard(img: &GrayImage, size: BoardSize, opts: &DetectOptions)
     let Some(grid) = find_grid(&cands, &work, ww, wh, (size.cols, size.rows), &params) else {
         return Ok(not_found(t0));
     };
+    lap("grid");
     let to_full = |c: &Candidate| [(c.x as f64 + 0.5) * s as f64 - 0.5, (c.y as f64 + 0.5) * s as f64 - 0.5];
     let ordered = order_grid(&grid, size, |i| to_full(&cands[i]), &full, w, h);
     let Some(ordered) = ordered else {
@@ -300,10 +315,16 @@ pub fn detect_chessboard(img: &GrayImage, size: BoardSize, opts: &DetectOptions)
     let mut corners: Vec<[f64; 2]> = ordered.idx.iter().map(|&i| to_full(&cands[i])).collect();
     let quality = if opts.refine {
         let halves = adaptive_halves(&corners, size, opts);
+        let mut sm = full.clone();
+        for _ in 0..opts.subpix_presmooth_passes {
+            sm = blur121(&sm, w, h);
+        }
+        let full = sm;
         refine_many(&full, w, h, &mut corners, &halves, opts.subpix_max_iterations, opts.subpix_epsilon_px)
     } else {
         vec![f64::INFINITY; corners.len()]
     };
+    lap("refine");
     Ok(Detection {
         found: true,
         corners,

@@ -110,10 +110,10 @@ impl Buckets {
         }
     }
 
-    fn nearest(&self, c: &[Candidate], x: f32, y: f32, r: f32, skip: &[bool]) -> Option<usize> {
+    fn nearest(&self, c: &[Candidate], x: f32, y: f32, r: f32, skip: &[bool], min_resp: f32) -> Option<usize> {
         let mut best: Option<(usize, f32)> = None;
         self.within(c, x, y, r, |i, d2| {
-            if !skip[i] && best.is_none_or(|(_, b)| d2 < b) {
+            if !skip[i] && c[i].response >= min_resp && best.is_none_or(|(_, b)| d2 < b) {
                 best = Some((i, d2));
             }
         });
@@ -207,7 +207,8 @@ impl Ctx<'_> {
         loop {
             nb.clear();
             self.b.within(self.c, sp[0], sp[1], r, |i, d2| {
-                if i != s && d2 > 4.0 {
+                let ratio = self.c[i].response / self.c[s].response.max(1e-6);
+                if i != s && d2 > 4.0 && (0.2..=5.0).contains(&ratio) {
                     nb.push((i, d2));
                 }
             });
@@ -218,7 +219,7 @@ impl Ctx<'_> {
         }
         nb.sort_by(|a, b| a.1.total_cmp(&b.1));
         nb.truncate(6);
-        if std::env::var("VDBG2").is_ok() { eprintln!("seed {s} {:?} r={} nb={:?}", sp, self.c[s].response, nb.iter().map(|&(i,_)| (self.c[i].x as i32, self.c[i].y as i32)).collect::<Vec<_>>()); }
+        if dbg_pt(sp) { eprintln!("seed {s} {:?} r={} nb={:?}", sp, self.c[s].response, nb.iter().map(|&(i,_)| (self.c[i].x as i32, self.c[i].y as i32)).collect::<Vec<_>>()); }
         let _ = used;
         let none = vec![false; self.c.len()];
         for i in 0..nb.len() {
@@ -247,7 +248,7 @@ impl Ctx<'_> {
                     let slot = [0usize, 1, 2, 3, 6, 8][k];
                     let px = sp[0] + cu * u[0] + cv * v[0];
                     let py = sp[1] + cu * u[1] + cv * v[1];
-                    match self.b.nearest(self.c, px, py, rad, &none) {
+                    match self.b.nearest(self.c, px, py, rad, &none, 0.2 * self.c[s].response) {
                         Some(n) if !idx.contains(&n) => idx[slot] = n,
                         _ => {
                             ok = false;
@@ -263,7 +264,7 @@ impl Ctx<'_> {
                     cols: 3,
                     idx: idx.to_vec(),
                 };
-                if std::env::var("VDBG2").is_ok() { eprintln!("  3x3 ok at {:?} u={u:?} v={v:?} cells={:?}", sp, (0..4).map(|k| self.cell(&g, k/2, k%2)).collect::<Vec<_>>()); }
+                if dbg_pt(sp) { eprintln!("  3x3 ok at {:?} u={u:?} v={v:?} cells={:?}", sp, (0..4).map(|k| self.cell(&g, k/2, k%2)).collect::<Vec<_>>()); }
                 if self.check_cells(&g).is_some() {
                     return Some(g);
                 }
@@ -286,8 +287,8 @@ impl Ctx<'_> {
                 [2.0 * a[0] - b[0], 2.0 * a[1] - b[1]]
             };
             let sp = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
-            let n = self.b.nearest(self.c, pred[0], pred[1], 0.35 * sp, in_grid)?;
-            if self.c[n].response < self.p.rel_response * med_r || new_row.contains(&n) {
+            let n = self.b.nearest(self.c, pred[0], pred[1], 0.35 * sp, in_grid, self.p.rel_response * med_r)?;
+            if new_row.contains(&n) {
                 return None;
             }
             new_row.push(n);
@@ -354,6 +355,12 @@ impl Ctx<'_> {
         }
         Some(g)
     }
+}
+
+fn dbg_pt(p: [f32; 2]) -> bool {
+    let Ok(v) = std::env::var("VPT") else { return false };
+    let xy: Vec<f32> = v.split(',').filter_map(|t| t.parse().ok()).collect();
+    xy.len() == 2 && (p[0] - xy[0]).abs() < 3.0 && (p[1] - xy[1]).abs() < 3.0
 }
 
 /// Fourth point of a projectively equally spaced sequence a, b, c (by the cross ratio).

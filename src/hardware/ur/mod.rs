@@ -95,15 +95,19 @@ pub fn safety_mode_name(m: i32) -> &'static str {
     }
 }
 
-/// Map an RTDE robot mode to the generic [`RobotMode`].
-pub fn to_robot_mode(m: i32) -> RobotMode {
+/// Map an RTDE robot mode (and runtime state) to the generic [`RobotMode`].
+///
+/// UR's `RUNNING` means "powered, brakes released"; it becomes [`RobotMode::Running`]
+/// only while a program plays, else [`RobotMode::Idle`]. UR's `IDLE` (powered, brakes
+/// engaged) becomes [`RobotMode::PowerOn`].
+pub fn to_robot_mode(m: i32, runtime: u32) -> RobotMode {
     match m {
         robot_mode::NO_CONTROLLER | robot_mode::DISCONNECTED => RobotMode::Disconnected,
         robot_mode::BOOTING | robot_mode::CONFIRM_SAFETY => RobotMode::Booting,
         robot_mode::POWER_OFF => RobotMode::PowerOff,
-        robot_mode::POWER_ON => RobotMode::PowerOn,
-        robot_mode::IDLE => RobotMode::Idle,
-        robot_mode::RUNNING => RobotMode::Running,
+        robot_mode::POWER_ON | robot_mode::IDLE => RobotMode::PowerOn,
+        robot_mode::RUNNING if runtime == runtime_state::PLAYING => RobotMode::Running,
+        robot_mode::RUNNING => RobotMode::Idle,
         robot_mode::BACKDRIVE => RobotMode::Backdrive,
         other => RobotMode::Other(format!("{} ({other})", robot_mode_name(other))),
     }

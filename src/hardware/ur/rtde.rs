@@ -642,8 +642,11 @@ pub mod codec {
                     variables: vec!["actual_q".to_string(), "robot_mode".to_string()]
                 }
             );
+            // Re-encoded without the trailing comma: one byte shorter, size field adjusted.
             let again = encode_client(&p).unwrap();
-            assert_eq!(&again[..], &b[..b.len() - 1]);
+            assert_eq!(again.len(), b.len() - 1);
+            assert_eq!(u16::from_be_bytes([again[0], again[1]]) as usize, again.len());
+            assert_eq!(&again[2..], &b[2..b.len() - 1]);
         }
 
         #[test]
@@ -680,7 +683,7 @@ pub mod codec {
                 level: level::WARNING,
             })
             .unwrap();
-            assert_eq!(b, vec![0, 10, b'M', 2, b'h', b'i', 3, b'c', b't', b'l', 2]);
+            assert_eq!(b, vec![0, 11, b'M', 2, b'h', b'i', 3, b'c', b't', b'l', 2]);
             assert!(matches!(decode_server(b'M', &[5, b'a']), Err(CodecError::Truncated { .. })));
             assert!(matches!(decode_server(b'M', &[0, 0]), Err(CodecError::Truncated { .. })));
             // Over-long text is cut to 255 bytes, not wrapped.

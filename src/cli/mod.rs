@@ -1,0 +1,67 @@
+//! Command-line interface: one file per subcommand. Errors end here as one line plus
+//! a hint, with a non-zero exit code.
+
+mod sim;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+/// Joint calibration of robot kinematics, hand-eye and camera intrinsics.
+#[derive(Parser)]
+#[command(name = "armcal", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Simulation tools (ground-truth datasets).
+    #[command(subcommand)]
+    Sim(sim::SimCommand),
+}
+
+/// An error with a hint for the user.
+#[derive(Debug)]
+pub struct Hinted {
+    /// The error.
+    pub error: anyhow::Error,
+    /// What to do about it.
+    pub hint: &'static str,
+}
+
+impl std::fmt::Display for Hinted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.error)
+    }
+}
+
+impl std::error::Error for Hinted {}
+
+/// Attaches a hint to an error.
+pub fn hint(error: impl Into<anyhow::Error>, hint: &'static str) -> anyhow::Error {
+    anyhow::Error::new(Hinted {
+        error: error.into(),
+        hint,
+    })
+}
+
+/// Runs the CLI.
+pub fn run() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Sim(c) => sim::run(c),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            let line = format!("{e:#}").replace('\n', " ");
+            eprintln!("error: {line}");
+            match e.downcast_ref::<Hinted>() {
+                Some(h) => eprintln!("hint: {}", h.hint),
+                None => eprintln!("hint: run with --help for usage"),
+            }
+            ExitCode::FAILURE
+        }
+    }
+}

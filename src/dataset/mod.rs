@@ -1,0 +1,499 @@
+//! The `armcal-dataset/1` exchange format (DESIGN section 5) and the simulator's
+//! `truth.json`: reading, validating and writing dataset directories.
+//!
+//! A dataset directory holds `dataset.json` plus the images it names (relative paths
+//! inside the directory). Extensions beyond DESIGN's example, all optional:
+//! per capture `"corners"` (pre-detected or simulated corners in OpenCV order, pixels)
+//! which solvers use instead of detecting; `"flange_pose"` instead of `"joints"`.
+//! Writers produce a directory atomically: everything goes to a hidden sibling
+//! directory that is renamed into place only when complete.
+
+use crate::camera_model::Intrinsics;
+use crate::kinematics::MdhRow;
+use serde::{Deserialize, Serialize};
+use std::collections::HashSet;
+use std::path::{Component, Path, PathBuf};
+
+/// Format tag of `dataset.json`.
+pub const DATASET_FORMAT: &str = "armcal-dataset/1";
+
+/// Chessboard geometry: inner corners and square size.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct BoardSpec {
+    /// Inner corners along a row.
+    pub cols: usize,
+    /// Inner corners along a column.
+    pub rows: usize,
+    /// Square size, millimetres.
+    pub square_mm: f64,
+}
+
+impl BoardSpec {
+    /// Board-frame coordinates (metres) of every inner corner in OpenCV order: row by
+    /// row, `cols` corners per row, x along the row.
+    pub fn object_points(&self) -> Vec<nalgebra::Point3<f64>> {
+        let s = self.square_mm * 1e-3;
+        (0..self.rows)
+            .flat_map(|r| {
+                (0..self.cols).map(move |c| nalgebra::Point3::new(c as f64 * s, r as f64 * s, 0.0))
+            })
+            .collect()
+    }
+    /// Number of inner corners.
+    pub fn corner_count(&self) -> usize {
+        self.cols * self.rows
+    }
+}
+
+/// Image size, pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ImageSize {
+    /// Width.
+    pub width: u32,
+    /// Height.
+    pub height: u32,
+}
+
+/// Training or held-out test capture.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Split {
+    /// Used by solvers.
+    Train,
+    /// Held out for evaluation.
+    Test,
+}
+
+/// One capture: an arm pose and the image taken there.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Capture {
+    /// Unique id.
+    pub id: String,
+    /// Board placement index (0-based).
+    pub placement: usize,
+    /// Train or test.
+    pub split: Split,
+    /// Joint angles, radians, in the model's order.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub joints: Option<Vec<f64>>,
+    /// Controller-reported `t_base_ee`, row-major 4x4, metres (instead of joints).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub flange_pose: Option<[[f64; 4]; 4]>,
+    /// Image path relative to the dataset directory.
+    pub image: String,
+    /// 16-bit depth PNG (mm) aligned to the image, relative path, or null.
+    #[serde(default)]
+    pub depth: Option<String>,
+    /// Pre-detected corners in OpenCV order (pixels), if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub corners: Option<Vec<[f64; 2]>>,
+}
+
+/// `dataset.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Dataset {
+    /// Always [`DATASET_FORMAT`].
+    pub format: String,
+    /// Robot model name (or model file path).
+    pub robot: String,
+    /// Board geometry.
+    pub board: BoardSpec,
+    /// Image size.
+    pub camera: ImageSize,
+    /// Captures in order.
+    pub captures: Vec<Capture>,
+}
+
+/// `truth.json` (simulation only; no solver reads it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Truth {
+    /// Robot model name.
+    pub robot: String,
+    /// Absolute true MDH rows (joints, then flange).
+    pub mdh: Vec<MdhRow>,
+    /// True `t_ee_cam`, row-major.
+    pub hand_eye: [[f64; 4]; 4],
+    /// True intrinsics.
+    pub intrinsics: Intrinsics,
+    /// True `t_base_board` per placement.
+    pub boards: Vec<[[f64; 4]; 4]>,
+    /// Board geometry.
+    pub board: BoardSpec,
+    /// Laser tracker ground truth, where simulated.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tracker: Option<TrackerTruth>,
+}
+
+/// Where the simulated laser tracker and its marker were.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrackerTruth {
+    /// `t_tracker_base`, row-major.
+    pub t_tracker_base: [[f64; 4]; 4],
+    /// Marker position in the flange frame, metres.
+    pub marker_in_ee: [f64; 3],
+}
+
+/// Problems with a dataset directory.
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    /// File-system error.
+    #[error("{path}: {source}")]
+    Io {
+        /// Path involved.
+        path: String,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// JSON that does not parse or does not match the schema.
+    #[error("{path}: not a valid armcal dataset: {reason}")]
+    Parse {
+        /// File.
+        path: String,
+        /// Parser message.
+        reason: String,
+    },
+    /// Content that parses but is wrong.
+    #[error("{path}: {reason}")]
+    Invalid {
+        /// File.
+        path: String,
+        /// What is wrong and what to do.
+        reason: String,
+    },
+    /// Output directory already holds something.
+    #[error(
+        "output directory {path} already exists and is not empty: choose another --out or remove it"
+    )]
+    OutputExists {
+        /// The directory.
+        path: String,
+    },
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
+    move |source| DatasetError::Io {
+        path: path.display().to_string(),
+        source,
+    }
+}
+
+/// A relative path that stays inside the dataset directory.
+fn safe_relative(p: &str) -> bool {
+    let path = Path::new(p);
+    !p.is_empty()
+        && path
+            .components()
+            .all(|c| matches!(c, Component::Normal(_) | Component::CurDir))
+}
+
+impl Dataset {
+    /// Reads and validates `DIR/dataset.json` (or the file itself if given).
+    pub fn load(path: &Path) -> Result<(Self, PathBuf), DatasetError> {
+        let (dir, file) = if path.is_dir() {
+            (path.to_path_buf(), path.join("dataset.json"))
+        } else {
+            (
+                path.parent().map(Path::to_path_buf).unwrap_or_default(),
+                path.to_path_buf(),
+            )
+        };
+        let text = std::fs::read_to_string(&file).map_err(io_err(&file))?;
+        let ds: Dataset = serde_json::from_str(&text).map_err(|e| DatasetError::Parse {
+            path: file.display().to_string(),
+            reason: e.to_string(),
+        })?;
+        ds.validate().map_err(|reason| DatasetError::Invalid {
+            path: file.display().to_string(),
+            reason,
+        })?;
+        Ok((ds, dir))
+    }
+
+    /// Checks everything that can be checked without the robot model or the images.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.format != DATASET_FORMAT {
+            return Err(format!(
+                "format is '{}', expected '{DATASET_FORMAT}'",
+                self.format
+            ));
+        }
+        if self.board.cols < 2 || self.board.rows < 2 || !(self.board.square_mm > 0.0) {
+            return Err(format!(
+                "board must have at least 2x2 inner corners and a positive square size, got {}x{} with {} mm",
+                self.board.cols, self.board.rows, self.board.square_mm
+            ));
+        }
+        if self.camera.width == 0 || self.camera.height == 0 {
+            return Err("camera width and height must be positive".into());
+        }
+        if self.captures.is_empty() {
+            return Err("no captures".into());
+        }
+        let mut ids = HashSet::new();
+        for c in &self.captures {
+            if !ids.insert(c.id.as_str()) {
+                return Err(format!(
+                    "duplicated capture id '{}': ids must be unique",
+                    c.id
+                ));
+            }
+            match (&c.joints, &c.flange_pose) {
+                (None, None) => {
+                    return Err(format!(
+                        "capture '{}' has neither joints nor flange_pose",
+                        c.id
+                    ));
+                }
+                (Some(q), _) if q.iter().any(|v| !v.is_finite()) => {
+                    return Err(format!("capture '{}' has a non-finite joint value", c.id));
+                }
+                (_, Some(m)) if m.iter().flatten().any(|v| !v.is_finite()) => {
+                    return Err(format!(
+                        "capture '{}' has a non-finite flange_pose value",
+                        c.id
+                    ));
+                }
+                _ => {}
+            }
+            if !safe_relative(&c.image) {
+                return Err(format!(
+                    "capture '{}': image path '{}' must be relative and inside the dataset directory",
+                    c.id, c.image
+                ));
+            }
+            if let Some(d) = &c.depth
+                && !safe_relative(d)
+            {
+                return Err(format!(
+                    "capture '{}': depth path '{d}' must be relative and inside the dataset directory",
+                    c.id
+                ));
+            }
+            if let Some(corners) = &c.corners {
+                if corners.len() != self.board.corner_count() {
+                    return Err(format!(
+                        "capture '{}' has {} corners, the {}x{} board has {}",
+                        c.id,
+                        corners.len(),
+                        self.board.cols,
+                        self.board.rows,
+                        self.board.corner_count()
+                    ));
+                }
+                if corners.iter().flatten().any(|v| !v.is_finite()) {
+                    return Err(format!("capture '{}' has a non-finite corner", c.id));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Number of placements (largest index + 1).
+    pub fn placements(&self) -> usize {
+        self.captures
+            .iter()
+            .map(|c| c.placement + 1)
+            .max()
+            .unwrap_or(0)
+    }
+}
+
+impl Truth {
+    /// Reads `truth.json` from a dataset directory, if present.
+    pub fn load(dir: &Path) -> Result<Option<Self>, DatasetError> {
+        let file = dir.join("truth.json");
+        if !file.exists() {
+            return Ok(None);
+        }
+        let text = std::fs::read_to_string(&file).map_err(io_err(&file))?;
+        serde_json::from_str(&text)
+            .map(Some)
+            .map_err(|e| DatasetError::Parse {
+                path: file.display().to_string(),
+                reason: e.to_string(),
+            })
+    }
+}
+
+/// A dataset directory being written: files go to a hidden staging directory beside
+/// the target, which [`StagedDir::commit`] renames into place. Dropping it without
+/// committing removes the staging directory, so no half-written dataset remains.
+pub struct StagedDir {
+    staging: PathBuf,
+    target: PathBuf,
+    committed: bool,
+}
+
+impl StagedDir {
+    /// Prepares `target` (which must not exist or be an empty directory).
+    pub fn new(target: &Path) -> Result<Self, DatasetError> {
+        if target.exists() {
+            let empty = std::fs::read_dir(target)
+                .map_err(io_err(target))?
+                .next()
+                .is_none();
+            if !empty {
+                return Err(DatasetError::OutputExists {
+                    path: target.display().to_string(),
+                });
+            }
+        }
+        let parent = match target.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        let name = target
+            .file_name()
+            .map(|n| n.to_string_lossy().to_string())
+            .unwrap_or_else(|| "dataset".into());
+        let staging = parent.join(format!(".{name}.partial-{}", std::process::id()));
+        if staging.exists() {
+            std::fs::remove_dir_all(&staging).map_err(io_err(&staging))?;
+        }
+        std::fs::create_dir_all(&staging).map_err(io_err(&staging))?;
+        Ok(Self {
+            staging,
+            target: target.to_path_buf(),
+            committed: false,
+        })
+    }
+
+    /// Path inside the staging directory.
+    pub fn path(&self, rel: &str) -> PathBuf {
+        self.staging.join(rel)
+    }
+
+    /// Writes a file (creating parent directories).
+    pub fn write(&self, rel: &str, bytes: &[u8]) -> Result<(), DatasetError> {
+        let p = self.path(rel);
+        if let Some(dir) = p.parent() {
+            std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+        }
+        std::fs::write(&p, bytes).map_err(io_err(&p))
+    }
+
+    /// Writes a value as pretty JSON.
+    pub fn write_json<T: Serialize>(&self, rel: &str, value: &T) -> Result<(), DatasetError> {
+        let text = serde_json::to_string_pretty(value).map_err(|e| DatasetError::Invalid {
+            path: rel.into(),
+            reason: e.to_string(),
+        })?;
+        self.write(rel, text.as_bytes())
+    }
+
+    /// Moves the finished directory into place.
+    pub fn commit(mut self) -> Result<PathBuf, DatasetError> {
+        if self.target.exists() {
+            std::fs::remove_dir(&self.target).map_err(io_err(&self.target))?;
+        }
+        std::fs::rename(&self.staging, &self.target).map_err(io_err(&self.target))?;
+        self.committed = true;
+        Ok(self.target.clone())
+    }
+}
+
+impl Drop for StagedDir {
+    fn drop(&mut self) {
+        if !self.committed {
+            let _ = std::fs::remove_dir_all(&self.staging);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample() -> Dataset {
+        Dataset {
+            format: DATASET_FORMAT.into(),
+            robot: "panda".into(),
+            board: BoardSpec {
+                cols: 7,
+                rows: 5,
+                square_mm: 30.0,
+            },
+            camera: ImageSize {
+                width: 1920,
+                height: 1080,
+            },
+            captures: vec![Capture {
+                id: "p0-000".into(),
+                placement: 0,
+                split: Split::Train,
+                joints: Some(vec![0.0; 7]),
+                flange_pose: None,
+                image: "images/p0-000.png".into(),
+                depth: None,
+                corners: None,
+            }],
+        }
+    }
+
+    #[test]
+    fn matches_design_example_shape() {
+        let v = serde_json::to_value(sample()).unwrap();
+        assert_eq!(v["format"], "armcal-dataset/1");
+        assert_eq!(v["board"]["cols"], 7);
+        assert_eq!(v["captures"][0]["split"], "train");
+        assert!(v["captures"][0]["depth"].is_null());
+        assert!(v["captures"][0].get("corners").is_none());
+    }
+
+    #[test]
+    fn validation_names_problems() {
+        let mut d = sample();
+        d.captures.push(d.captures[0].clone());
+        assert!(d.validate().unwrap_err().contains("duplicated capture id"));
+        let mut d = sample();
+        d.captures[0].joints = Some(vec![f64::NAN; 7]);
+        assert!(d.validate().unwrap_err().contains("non-finite"));
+        let mut d = sample();
+        d.captures[0].image = "../../etc/passwd".into();
+        assert!(
+            d.validate()
+                .unwrap_err()
+                .contains("inside the dataset directory")
+        );
+        let mut d = sample();
+        d.captures[0].joints = None;
+        assert!(d.validate().unwrap_err().contains("neither joints"));
+        let mut d = sample();
+        d.format = "other/2".into();
+        assert!(d.validate().is_err());
+    }
+
+    #[test]
+    fn object_points_in_opencv_order() {
+        let b = BoardSpec {
+            cols: 3,
+            rows: 2,
+            square_mm: 10.0,
+        };
+        let p = b.object_points();
+        assert_eq!(p.len(), 6);
+        assert!((p[1].x - 0.01).abs() < 1e-15 && p[1].y == 0.0);
+        assert!((p[3].y - 0.01).abs() < 1e-15 && p[3].x == 0.0);
+    }
+
+    #[test]
+    fn staged_dir_is_atomic() {
+        let tmp = tempfile::tempdir().unwrap();
+        let target = tmp.path().join("out");
+        {
+            let s = StagedDir::new(&target).unwrap();
+            s.write("a/b.txt", b"x").unwrap();
+            // dropped without commit
+        }
+        assert!(!target.exists());
+        assert_eq!(std::fs::read_dir(tmp.path()).unwrap().count(), 0);
+        let s = StagedDir::new(&target).unwrap();
+        s.write("a/b.txt", b"x").unwrap();
+        s.commit().unwrap();
+        assert_eq!(std::fs::read(target.join("a/b.txt")).unwrap(), b"x");
+        assert!(matches!(
+            StagedDir::new(&target),
+            Err(DatasetError::OutputExists { .. })
+        ));
+    }
+}

@@ -1,0 +1,168 @@
+//! `armcal sim dataset` end to end through the binary.
+
+use std::path::Path;
+use std::process::Command;
+
+fn armcal(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_armcal"))
+        .args(args)
+        .output()
+        .expect("run armcal")
+}
+
+fn small(out: &Path, seed: &str) -> std::process::Output {
+    armcal(&[
+        "sim",
+        "dataset",
+        "--out",
+        out.to_str().unwrap(),
+        "--seed",
+        seed,
+        "--placements",
+        "2",
+        "--poses",
+        "2",
+        "--test-poses",
+        "1",
+        "--noise-px",
+        "0",
+        "--depth",
+        "--tracker-poses",
+        "5",
+        "--json",
+    ])
+}
+
+#[test]
+fn same_seed_same_bytes_and_truth_reproduces_corners() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    assert!(small(&a, "3").status.success());
+    assert!(small(&b, "3").status.success());
+    for rel in [
+        "dataset.json",
+        "truth.json",
+        "tracker.csv",
+        "images/p0-000.png",
+        "images/p1-002.png",
+        "depth/p1-001.png",
+    ] {
+        assert_eq!(
+            std::fs::read(a.join(rel)).unwrap(),
+            std::fs::read(b.join(rel)).unwrap(),
+            "{rel} differs"
+        );
+    }
+    // The truth, pushed through the kinematic chain and the camera model, lands on the
+    // simulated (noise-free) corners.
+    let (ds, _) = armcal::dataset::Dataset::load(&a).unwrap();
+    let truth = armcal::dataset::Truth::load(&a).unwrap().unwrap();
+    let model = armcal::kinematics::RobotModel::load(&truth.robot).unwrap();
+    let mut mdh = model.nominal.clone();
+    mdh.rows = truth.mdh.clone();
+    let he = armcal::geometry::pose_from_rows(&truth.hand_eye).unwrap();
+    for c in &ds.captures {
+        let q = c.joints.as_ref().unwrap();
+        let t_base_cam = armcal::kinematics::fk(&mdh, q).unwrap() * he;
+        let board = armcal::geometry::pose_from_rows(&truth.boards[c.placement]).unwrap();
+        let t_cam_board = t_base_cam.inverse() * board;
+        for (p, want) in ds
+            .board
+            .object_points()
+            .iter()
+            .zip(c.corners.as_ref().unwrap())
+        {
+            let px = truth.intrinsics.project(&(t_cam_board * p).coords).unwrap();
+            assert!((px.x - want[0]).abs() < 1e-6 && (px.y - want[1]).abs() < 1e-6);
+            assert!(px.x > 0.0 && px.x < 1919.0 && px.y > 0.0 && px.y < 1079.0);
+        }
+    }
+    let tracker = std::fs::read_to_string(a.join("tracker.csv")).unwrap();
+    assert_eq!(tracker.lines().count(), 6);
+    assert!(tracker.starts_with("q1,q2,q3,q4,q5,q6,q7,x_mm,y_mm,z_mm"));
+}
+
+#[test]
+fn bad_input_gets_one_line_errors_and_leaves_nothing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("x");
+    let o = armcal(&[
+        "sim",
+        "dataset",
+        "--out",
+        out.to_str().unwrap(),
+        "--robot",
+        "kuka",
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.starts_with("error: unknown robot 'kuka'"), "{err}");
+    assert!(err.contains("hint:"));
+    assert!(!out.exists());
+    assert_eq!(
+        std::fs::read_dir(tmp.path()).unwrap().count(),
+        0,
+        "no staging directory left"
+    );
+
+    let o = armcal(&[
+        "sim",
+        "dataset",
+        "--out",
+        out.to_str().unwrap(),
+        "--poses",
+        "-3",
+    ]);
+    assert!(!o.status.success());
+
+    let o = armcal(&[
+        "sim",
+        "dataset",
+        "--out",
+        out.to_str().unwrap(),
+        "--placements",
+        "0",
+    ]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--placements must be at least 1"));
+
+    std::fs::create_dir(&out).unwrap();
+    std::fs::write(out.join("keep.txt"), "precious").unwrap();
+    let o = armcal(&["sim", "dataset", "--out", out.to_str().unwrap()]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("already exists and is not empty"));
+    assert_eq!(
+        std::fs::read_to_string(out.join("keep.txt")).unwrap(),
+        "precious"
+    );
+
+    let bad_model = tmp.path().join("bad.toml");
+    std::fs::write(&bad_model, "name = 'broken'\n[[joints]]\na = 'x'\n").unwrap();
+    let o = armcal(&[
+        "sim",
+        "dataset",
+        "--out",
+        tmp.path().join("y").to_str().unwrap(),
+        "--robot",
+        bad_model.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("robot model") && err.lines().count() == 2,
+        "{err}"
+    );
+}
+
+#[test]
+fn unwritable_output_is_reported() {
+    let o = armcal(&[
+        "sim",
+        "dataset",
+        "--out",
+        "/proc/armcal-cannot-write/here",
+        "--poses",
+        "1",
+        "--test-poses",
+        "0",
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).starts_with("error: "));
+}

@@ -7,15 +7,17 @@
 //! - [`camera_model`]: OpenCV's pinhole + 5-coefficient distortion model.
 //! - [`sim`]: a ground-truth world, image renderer, depth and laser-tracker simulators.
 //! - [`dataset`]: the `armcal-dataset/1` exchange format and `truth.json` (IO).
+//! - [`calib`]: observations, parameter layout, solvers, identifiability, evaluation.
+//! - [`hardware`]: `Robot` and `Camera` traits, the UR driver and its fake, replay.
 //! - `cli` lives in the binary.
 
 // `!(x > 0.0)` is the idiom that also rejects NaN; clippy's suggested rewrite would not.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod calib;
 pub mod camera_model;
-
-pub mod geometry;
-pub mod kinematics;
-
 pub mod dataset;
+pub mod geometry;
+pub mod hardware;
+pub mod kinematics;
 pub mod sim;

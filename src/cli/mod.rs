@@ -1,7 +1,11 @@
 //! Command-line interface: one file per subcommand. Errors end here as one line plus
 //! a hint, with a non-zero exit code.
 
+mod common;
+mod detect;
+mod evaluate;
 mod sim;
+mod solve;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -19,6 +23,10 @@ enum Command {
     /// Simulation tools (ground-truth datasets).
     #[command(subcommand)]
     Sim(sim::SimCommand),
+    /// Calibrate from a dataset and write calibration.json.
+    Solve(solve::SolveArgs),
+    /// Evaluate a calibration on a dataset's test split (and against truth.json).
+    Evaluate(evaluate::EvaluateArgs),
 }
 
 /// An error with a hint for the user.
@@ -51,6 +59,8 @@ pub fn run() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Sim(c) => sim::run(c),
+        Command::Solve(a) => solve::run(a),
+        Command::Evaluate(a) => evaluate::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -110,7 +110,19 @@ struct Motion {
 }
 
 fn motions(t_base_ee: &[Pose], t_cam_board: &[Pose]) -> Result<Vec<Motion>, HandEyeError> {
-    if t_base_ee.len() != t_cam_board.len() || t_base_ee.len() < 3 {
+    motions_grouped(t_base_ee, t_cam_board, &vec![0; t_base_ee.len()])
+}
+
+/// Motion pairs `i < j` within each group (captures of one board placement).
+fn motions_grouped(
+    t_base_ee: &[Pose],
+    t_cam_board: &[Pose],
+    groups: &[usize],
+) -> Result<Vec<Motion>, HandEyeError> {
+    if t_base_ee.len() != t_cam_board.len()
+        || t_base_ee.len() < 3
+        || groups.len() != t_base_ee.len()
+    {
         return Err(HandEyeError::TooFewPoses {
             ee: t_base_ee.len(),
             cam: t_cam_board.len(),
@@ -120,6 +132,9 @@ fn motions(t_base_ee: &[Pose], t_cam_board: &[Pose]) -> Result<Vec<Motion>, Hand
     let mut out = Vec::with_capacity(n * (n - 1) / 2);
     for i in 0..n {
         for j in i + 1..n {
+            if groups[i] != groups[j] {
+                continue;
+            }
             out.push(Motion {
                 a: t_base_ee[j].inverse() * t_base_ee[i],
                 b: t_cam_board[j] * t_cam_board[i].inverse(),
@@ -183,7 +198,31 @@ pub fn solve_hand_eye(
     method: HandEyeMethod,
     opts: &HandEyeOptions,
 ) -> Result<Pose, HandEyeError> {
-    let ms = motions(t_base_ee, t_cam_board)?;
+    solve_hand_eye_grouped(
+        t_base_ee,
+        t_cam_board,
+        &vec![0; t_base_ee.len()],
+        method,
+        opts,
+    )
+}
+
+/// Like [`solve_hand_eye`] for captures of several boards: `groups[i]` names the board
+/// seen in capture i, and motion pairs are formed only within a group.
+pub fn solve_hand_eye_grouped(
+    t_base_ee: &[Pose],
+    t_cam_board: &[Pose],
+    groups: &[usize],
+    method: HandEyeMethod,
+    opts: &HandEyeOptions,
+) -> Result<Pose, HandEyeError> {
+    let ms = motions_grouped(t_base_ee, t_cam_board, groups)?;
+    if ms.is_empty() {
+        return Err(HandEyeError::TooFewPoses {
+            ee: t_base_ee.len(),
+            cam: t_cam_board.len(),
+        });
+    }
     check(&ms, opts)?;
     match method {
         HandEyeMethod::Tsai => tsai(&ms),

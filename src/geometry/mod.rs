@@ -26,6 +26,7 @@ mod umeyama;
 
 pub use handeye::{
     HandEyeError, HandEyeMethod, HandEyeOptions, check_motion_diversity, solve_hand_eye,
+    solve_hand_eye_grouped,
 };
 pub use se3::{
     GeometryError, Pose, perturb, pose_from_rows, pose_to_rows, rot_zyx, rotation_angle, skew,

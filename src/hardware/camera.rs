@@ -74,14 +74,19 @@ pub struct Frame {
 impl Frame {
     /// Seconds since the Unix epoch of [`Frame::timestamp`].
     pub fn unix_seconds(&self) -> f64 {
-        self.timestamp.duration_since(SystemTime::UNIX_EPOCH).unwrap_or(Duration::ZERO).as_secs_f64()
+        self.timestamp
+            .duration_since(SystemTime::UNIX_EPOCH)
+            .unwrap_or(Duration::ZERO)
+            .as_secs_f64()
     }
 }
 
 /// Errors of cameras. Messages say what is wrong and what to do.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CameraError {
-    #[error("camera disconnected or not found ({what}); check the cable / device path and reopen the camera")]
+    #[error(
+        "camera disconnected or not found ({what}); check the cable / device path and reopen the camera"
+    )]
     Disconnected { what: String },
     #[error("timed out after {after:?} waiting for a frame; check the camera is streaming")]
     Timeout { after: Duration },

@@ -3,15 +3,41 @@
 //! * [`robot`] — the [`Robot`](robot::Robot) trait, its types, errors and limit checks.
 //! * [`camera`] — the [`Camera`](camera::Camera) trait and frame types.
 //! * [`replay`] — a camera that replays a directory of images.
+//! * [`decode`] — YUYV and MJPG frame decoding into RGB8.
+//! * [`realsense`] — finding the RealSense D435 colour node in sysfs (no V4L2 capture yet).
 //! * [`ur`] — Universal Robots native client (RTDE, URScript, dashboard) and a fake controller.
+//!
+//! All calls block (std::net and threads, no async runtime); call them from
+//! `spawn_blocking` in async code.
+//!
+//! ```no_run
+//! use armcal::hardware::ur::{Fault, FakeUr, FakeUrConfig, UrConfig, UrRobot};
+//! use armcal::hardware::{MotionLimits, Robot};
+//!
+//! // A fake controller on random loopback ports; any forward kinematics will do.
+//! let identity = |_: &[f64]| {
+//!     [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+//! };
+//! let fake = FakeUr::start(FakeUrConfig::new([0.0; 6], Box::new(identity))).unwrap();
+//! let mut cfg = UrConfig::new("127.0.0.1", "ur5e");
+//! cfg.rtde_port = fake.rtde_port();
+//! cfg.script_port = fake.script_port();
+//! cfg.dashboard_port = fake.dashboard_port();
+//! let robot = UrRobot::connect(cfg).unwrap();
+//! let report = robot.move_joints(&[0.1, -1.0, 1.0, 0.0, 0.5, 0.0], &MotionLimits::default()).unwrap();
+//! println!("settled within {} rad", report.max_joint_error);
+//! fake.inject_mid_move(Fault::ProtectiveStop); // the next move fails with RobotError::ProtectiveStop
+//! ```
 
 pub mod camera;
+pub mod decode;
+pub mod realsense;
 pub mod replay;
 pub mod robot;
 pub mod ur;
 
 pub use camera::{Camera, CameraError, CameraInfo, DepthImage, Frame, PixelFormat};
 pub use robot::{
-    check_target, JointLimits, JointState, MotionLimits, MoveReport, Robot, RobotError, RobotMode, RobotStatus,
-    SafetyState,
+    JointLimits, JointState, MotionLimits, MoveReport, Robot, RobotError, RobotMode, RobotStatus,
+    SafetyState, check_target,
 };

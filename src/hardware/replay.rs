@@ -37,7 +37,9 @@ pub struct ReplayCamera {
 }
 
 fn io_err(path: &Path, e: impl std::fmt::Display) -> CameraError {
-    CameraError::Io { what: format!("{}: {e}", path.display()) }
+    CameraError::Io {
+        what: format!("{}: {e}", path.display()),
+    }
 }
 
 impl ReplayCamera {
@@ -50,10 +52,10 @@ impl ReplayCamera {
         let mut names: Vec<String> = Vec::new();
         for item in rd {
             let item = item.map_err(|e| io_err(dir, e))?;
-            if item.file_type().map(|t| t.is_file()).unwrap_or(false) {
-                if let Some(n) = item.file_name().to_str() {
-                    names.push(n.to_string());
-                }
+            if item.file_type().map(|t| t.is_file()).unwrap_or(false)
+                && let Some(n) = item.file_name().to_str()
+            {
+                names.push(n.to_string());
             }
         }
         names.sort();
@@ -66,25 +68,43 @@ impl ReplayCamera {
             }
             let stem = &name[..name.rfind('.').unwrap_or(name.len())];
             let depth_name = format!("{stem}.depth.png");
-            let depth = names.iter().find(|n| **n == depth_name).map(|n| dir.join(n));
-            entries.push(Entry { colour: dir.join(name), depth });
+            let depth = names
+                .iter()
+                .find(|n| **n == depth_name)
+                .map(|n| dir.join(n));
+            entries.push(Entry {
+                colour: dir.join(name),
+                depth,
+            });
         }
         if entries.is_empty() {
             return Err(CameraError::Disconnected {
-                what: format!("replay directory {} holds no .png/.jpg images", dir.display()),
+                what: format!(
+                    "replay directory {} holds no .png/.jpg images",
+                    dir.display()
+                ),
             });
         }
         let first = image::open(&entries[0].colour).map_err(|e| CameraError::BadFrame {
             reason: format!("cannot decode {}: {e}", entries[0].colour.display()),
         })?;
-        let format = if first.color().has_color() { PixelFormat::Rgb8 } else { PixelFormat::Gray8 };
+        let format = if first.color().has_color() {
+            PixelFormat::Rgb8
+        } else {
+            PixelFormat::Gray8
+        };
         let info = CameraInfo {
             width: first.width(),
             height: first.height(),
             format,
             has_depth: entries.iter().all(|e| e.depth.is_some()),
         };
-        Ok(ReplayCamera { entries, info, end, cursor: Mutex::new((0, 0)) })
+        Ok(ReplayCamera {
+            entries,
+            info,
+            end,
+            cursor: Mutex::new((0, 0)),
+        })
     }
 
     /// Number of colour frames in the directory.
@@ -127,14 +147,27 @@ impl ReplayCamera {
             None => None,
             Some(p) => {
                 let d = image::open(p)
-                    .map_err(|e| CameraError::BadFrame { reason: format!("cannot decode depth {}: {e}", p.display()) })?
+                    .map_err(|e| CameraError::BadFrame {
+                        reason: format!("cannot decode depth {}: {e}", p.display()),
+                    })?
                     .to_luma16();
                 if d.width() != self.info.width || d.height() != self.info.height {
                     return Err(CameraError::BadFrame {
-                        reason: format!("depth {} is {}x{}, colour is {}x{}", p.display(), d.width(), d.height(), self.info.width, self.info.height),
+                        reason: format!(
+                            "depth {} is {}x{}, colour is {}x{}",
+                            p.display(),
+                            d.width(),
+                            d.height(),
+                            self.info.width,
+                            self.info.height
+                        ),
                     });
                 }
-                Some(DepthImage { width: d.width(), height: d.height(), data_mm: d.into_raw() })
+                Some(DepthImage {
+                    width: d.width(),
+                    height: d.height(),
+                    data_mm: d.into_raw(),
+                })
             }
         };
         Ok(Frame {

@@ -156,9 +156,13 @@ pub struct RobotStatus {
 /// Errors of robot drivers. Messages say what is wrong and what to do.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RobotError {
-    #[error("robot connection lost or refused ({what}); check that the controller is on and reachable, then reconnect")]
+    #[error(
+        "robot connection lost or refused ({what}); check that the controller is on and reachable, then reconnect"
+    )]
     Disconnected { what: String },
-    #[error("robot is in a protective stop ({detail}); remove the cause, unlock the protective stop on the teach pendant, then retry")]
+    #[error(
+        "robot is in a protective stop ({detail}); remove the cause, unlock the protective stop on the teach pendant, then retry"
+    )]
     ProtectiveStop { detail: String },
     #[error("timed out after {after:?} waiting for {what}; the arm was told to stop")]
     Timeout { what: String, after: Duration },
@@ -167,12 +171,19 @@ pub enum RobotError {
     #[error(
         "joint {joint} target {value} rad is outside the allowed range [{lower}, {upper}] (joint limits minus margin); choose a target inside it"
     )]
-    LimitViolation { joint: usize, value: f64, lower: f64, upper: f64 },
+    LimitViolation {
+        joint: usize,
+        value: f64,
+        lower: f64,
+        upper: f64,
+    },
     #[error("invalid motion request: {what}")]
     InvalidRequest { what: String },
     #[error("motion aborted: {reason}")]
     Aborted { reason: String },
-    #[error("robot protocol error: {what}; the controller sent something this driver does not understand (check the controller software version)")]
+    #[error(
+        "robot protocol error: {what}; the controller sent something this driver does not understand (check the controller software version)"
+    )]
     Protocol { what: String },
 }
 
@@ -180,9 +191,16 @@ pub enum RobotError {
 ///
 /// Checks the joint count, that every value is finite, that every joint lies within
 /// `[lower + margin, upper - margin]`, and that both fractions are in (0, 1].
-pub fn check_target(target: &[f64], joints: &JointLimits, motion: &MotionLimits) -> Result<(), RobotError> {
+pub fn check_target(
+    target: &[f64],
+    joints: &JointLimits,
+    motion: &MotionLimits,
+) -> Result<(), RobotError> {
     let n = joints.lower.len();
-    if joints.upper.len() != n || joints.max_velocity.len() != n || joints.max_acceleration.len() != n {
+    if joints.upper.len() != n
+        || joints.max_velocity.len() != n
+        || joints.max_acceleration.len() != n
+    {
         return Err(RobotError::InvalidRequest {
             what: format!(
                 "joint limits are inconsistent: {} lower, {} upper, {} velocity, {} acceleration entries",
@@ -198,9 +216,14 @@ pub fn check_target(target: &[f64], joints: &JointLimits, motion: &MotionLimits)
             what: format!("target has {} joints but the robot has {n}", target.len()),
         });
     }
-    for (name, f) in [("speed_fraction", motion.speed_fraction), ("acceleration_fraction", motion.acceleration_fraction)] {
+    for (name, f) in [
+        ("speed_fraction", motion.speed_fraction),
+        ("acceleration_fraction", motion.acceleration_fraction),
+    ] {
         if !(f > 0.0 && f <= 1.0) {
-            return Err(RobotError::InvalidRequest { what: format!("{name} = {f} must be in (0, 1]") });
+            return Err(RobotError::InvalidRequest {
+                what: format!("{name} = {f} must be in (0, 1]"),
+            });
         }
     }
     for (name, v) in [
@@ -209,17 +232,26 @@ pub fn check_target(target: &[f64], joints: &JointLimits, motion: &MotionLimits)
         ("limit_margin", motion.limit_margin),
     ] {
         if !(v.is_finite() && v >= 0.0) {
-            return Err(RobotError::InvalidRequest { what: format!("{name} = {v} must be finite and >= 0") });
+            return Err(RobotError::InvalidRequest {
+                what: format!("{name} = {v} must be finite and >= 0"),
+            });
         }
     }
     for (joint, &value) in target.iter().enumerate() {
         let lower = joints.lower[joint] + motion.limit_margin;
         let upper = joints.upper[joint] - motion.limit_margin;
         if !value.is_finite() {
-            return Err(RobotError::InvalidRequest { what: format!("joint {joint} target is {value}, not a finite number") });
+            return Err(RobotError::InvalidRequest {
+                what: format!("joint {joint} target is {value}, not a finite number"),
+            });
         }
         if !(value >= lower && value <= upper) {
-            return Err(RobotError::LimitViolation { joint, value, lower, upper });
+            return Err(RobotError::LimitViolation {
+                joint,
+                value,
+                lower,
+                upper,
+            });
         }
     }
     Ok(())
@@ -269,18 +301,36 @@ pub fn rotvec_from_pose(t: &[[f64; 4]; 4]) -> [f64; 6] {
         let yy = ((r(1, 1) + 1.0) / 2.0).max(0.0).sqrt();
         let zz = ((r(2, 2) + 1.0) / 2.0).max(0.0).sqrt();
         let mut axis = if xx >= yy && xx >= zz {
-            [xx, (r(0, 1) + r(1, 0)) / (4.0 * xx), (r(0, 2) + r(2, 0)) / (4.0 * xx)]
+            [
+                xx,
+                (r(0, 1) + r(1, 0)) / (4.0 * xx),
+                (r(0, 2) + r(2, 0)) / (4.0 * xx),
+            ]
         } else if yy >= zz {
-            [(r(0, 1) + r(1, 0)) / (4.0 * yy), yy, (r(1, 2) + r(2, 1)) / (4.0 * yy)]
+            [
+                (r(0, 1) + r(1, 0)) / (4.0 * yy),
+                yy,
+                (r(1, 2) + r(2, 1)) / (4.0 * yy),
+            ]
         } else {
-            [(r(0, 2) + r(2, 0)) / (4.0 * zz), (r(1, 2) + r(2, 1)) / (4.0 * zz), zz]
+            [
+                (r(0, 2) + r(2, 0)) / (4.0 * zz),
+                (r(1, 2) + r(2, 1)) / (4.0 * zz),
+                zz,
+            ]
         };
         // Keep the sign consistent with the (small) antisymmetric part.
         if axis[0] * w[0] + axis[1] * w[1] + axis[2] * w[2] < 0.0 {
             axis = [-axis[0], -axis[1], -axis[2]];
         }
-        let n = (axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2]).sqrt().max(1e-300);
-        [axis[0] / n * theta, axis[1] / n * theta, axis[2] / n * theta]
+        let n = (axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2])
+            .sqrt()
+            .max(1e-300);
+        [
+            axis[0] / n * theta,
+            axis[1] / n * theta,
+            axis[2] / n * theta,
+        ]
     };
     [t[0][3], t[1][3], t[2][3], rv[0], rv[1], rv[2]]
 }
@@ -300,15 +350,26 @@ mod tests {
 
     #[test]
     fn accepts_target_inside_margin() {
-        let m = MotionLimits { limit_margin: 0.1, ..Default::default() };
+        let m = MotionLimits {
+            limit_margin: 0.1,
+            ..Default::default()
+        };
         assert_eq!(check_target(&[0.85, -1.9], &limits(), &m), Ok(()));
     }
 
     #[test]
     fn rejects_target_in_margin_band_with_fields() {
-        let m = MotionLimits { limit_margin: 0.1, ..Default::default() };
+        let m = MotionLimits {
+            limit_margin: 0.1,
+            ..Default::default()
+        };
         match check_target(&[0.0, 1.95], &limits(), &m) {
-            Err(RobotError::LimitViolation { joint, value, lower, upper }) => {
+            Err(RobotError::LimitViolation {
+                joint,
+                value,
+                lower,
+                upper,
+            }) => {
                 assert_eq!(joint, 1);
                 assert_eq!(value, 1.95);
                 assert!((lower + 1.9).abs() < 1e-12 && (upper - 1.9).abs() < 1e-12);
@@ -320,16 +381,47 @@ mod tests {
     #[test]
     fn rejects_wrong_count_nan_and_bad_fractions() {
         let m = MotionLimits::default();
-        assert!(matches!(check_target(&[0.0], &limits(), &m), Err(RobotError::InvalidRequest { .. })));
-        assert!(matches!(check_target(&[f64::NAN, 0.0], &limits(), &m), Err(RobotError::InvalidRequest { .. })));
-        assert!(matches!(check_target(&[f64::INFINITY, 0.0], &limits(), &m), Err(RobotError::InvalidRequest { .. })));
+        assert!(matches!(
+            check_target(&[0.0], &limits(), &m),
+            Err(RobotError::InvalidRequest { .. })
+        ));
+        assert!(matches!(
+            check_target(&[f64::NAN, 0.0], &limits(), &m),
+            Err(RobotError::InvalidRequest { .. })
+        ));
+        assert!(matches!(
+            check_target(&[f64::INFINITY, 0.0], &limits(), &m),
+            Err(RobotError::InvalidRequest { .. })
+        ));
         for f in [0.0, -0.5, 1.5, f64::NAN] {
-            let m1 = MotionLimits { speed_fraction: f, ..Default::default() };
-            assert!(matches!(check_target(&[0.0, 0.0], &limits(), &m1), Err(RobotError::InvalidRequest { .. })), "{f}");
-            let m2 = MotionLimits { acceleration_fraction: f, ..Default::default() };
-            assert!(matches!(check_target(&[0.0, 0.0], &limits(), &m2), Err(RobotError::InvalidRequest { .. })), "{f}");
+            let m1 = MotionLimits {
+                speed_fraction: f,
+                ..Default::default()
+            };
+            assert!(
+                matches!(
+                    check_target(&[0.0, 0.0], &limits(), &m1),
+                    Err(RobotError::InvalidRequest { .. })
+                ),
+                "{f}"
+            );
+            let m2 = MotionLimits {
+                acceleration_fraction: f,
+                ..Default::default()
+            };
+            assert!(
+                matches!(
+                    check_target(&[0.0, 0.0], &limits(), &m2),
+                    Err(RobotError::InvalidRequest { .. })
+                ),
+                "{f}"
+            );
         }
-        let m3 = MotionLimits { speed_fraction: 1.0, acceleration_fraction: 1.0, ..Default::default() };
+        let m3 = MotionLimits {
+            speed_fraction: 1.0,
+            acceleration_fraction: 1.0,
+            ..Default::default()
+        };
         assert_eq!(check_target(&[0.0, 0.0], &limits(), &m3), Ok(()));
     }
 
@@ -338,8 +430,15 @@ mod tests {
         let cases = [
             [0.1, -0.2, 0.3, 0.0, 0.0, 0.0],
             [0.1, -0.2, 0.3, 0.3, -0.4, 1.2],
-            [0.0, 0.0, 0.0, 0.0, 3.14159, 0.0],
-            [0.0, 0.0, 0.0, 1.0 / 3f64.sqrt() * 3.1, -1.0 / 3f64.sqrt() * 3.1, 1.0 / 3f64.sqrt() * 3.1],
+            [0.0, 0.0, 0.0, 0.0, std::f64::consts::PI - 1e-5, 0.0],
+            [
+                0.0,
+                0.0,
+                0.0,
+                1.0 / 3f64.sqrt() * 3.1,
+                -1.0 / 3f64.sqrt() * 3.1,
+                1.0 / 3f64.sqrt() * 3.1,
+            ],
             [0.0, 0.0, 0.0, 1e-10, 0.0, 0.0],
         ];
         for p in cases {

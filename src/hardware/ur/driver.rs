@@ -13,14 +13,25 @@ use super::dashboard::DashboardClient;
 use super::rtde::codec::Value;
 use super::rtde::{ControllerVersion, Incoming, RtdeClient};
 use super::script::{movej_program, send_program, stopj_program};
-use super::{robot_mode, robot_mode_name, runtime_state, safety_mode, safety_mode_name, to_robot_mode, to_safety_state};
+use super::{
+    robot_mode, robot_mode_name, runtime_state, safety_mode, safety_mode_name, to_robot_mode,
+    to_safety_state,
+};
 use crate::hardware::robot::{
-    check_target, pose_from_rotvec, JointLimits, JointState, MotionLimits, MoveReport, Robot, RobotError, RobotStatus,
+    JointLimits, JointState, MotionLimits, MoveReport, Robot, RobotError, RobotStatus,
+    check_target, pose_from_rotvec,
 };
 
 /// The RTDE output recipe this driver uses, in order.
-pub const OUTPUT_RECIPE: [&str; 7] =
-    ["timestamp", "actual_q", "actual_qd", "actual_TCP_pose", "robot_mode", "safety_mode", "runtime_state"];
+pub const OUTPUT_RECIPE: [&str; 7] = [
+    "timestamp",
+    "actual_q",
+    "actual_qd",
+    "actual_TCP_pose",
+    "robot_mode",
+    "safety_mode",
+    "runtime_state",
+];
 
 /// How to reach and drive a UR controller.
 #[derive(Debug, Clone)]
@@ -113,18 +124,32 @@ pub struct UrRobot {
 }
 
 fn v6(v: &Value) -> Option<[f64; 6]> {
-    if let Value::Vector6d(a) = v { Some(*a) } else { None }
+    if let Value::Vector6d(a) = v {
+        Some(*a)
+    } else {
+        None
+    }
 }
 
 fn parse_sample(values: &[Value]) -> Result<Sample, RobotError> {
-    let bad = || RobotError::Protocol { what: "RTDE data package does not match the output recipe".into() };
+    let bad = || RobotError::Protocol {
+        what: "RTDE data package does not match the output recipe".into(),
+    };
     if values.len() != OUTPUT_RECIPE.len() {
         return Err(bad());
     }
-    let Value::Double(timestamp) = values[0] else { return Err(bad()) };
-    let Value::Int32(robot_mode) = values[4] else { return Err(bad()) };
-    let Value::Int32(safety_mode) = values[5] else { return Err(bad()) };
-    let Value::Uint32(runtime_state) = values[6] else { return Err(bad()) };
+    let Value::Double(timestamp) = values[0] else {
+        return Err(bad());
+    };
+    let Value::Int32(robot_mode) = values[4] else {
+        return Err(bad());
+    };
+    let Value::Int32(safety_mode) = values[5] else {
+        return Err(bad());
+    };
+    let Value::Uint32(runtime_state) = values[6] else {
+        return Err(bad());
+    };
     Ok(Sample {
         timestamp,
         q: v6(&values[1]).ok_or_else(bad)?,
@@ -157,7 +182,11 @@ fn reader_loop(mut client: RtdeClient, inner: Arc<Inner>) {
                     break;
                 }
             },
-            Ok(Incoming::Text { message, source, level }) => {
+            Ok(Incoming::Text {
+                message,
+                source,
+                level,
+            }) => {
                 if level <= super::rtde::codec::level::ERROR {
                     inner.lock().last_error_text = Some(format!("{source}: {message}"));
                 }
@@ -166,7 +195,9 @@ fn reader_loop(mut client: RtdeClient, inner: Arc<Inner>) {
             Err(RobotError::Timeout { .. }) => inner.cond.notify_all(),
             Err(e) => {
                 let e = if inner.shutdown.load(Ordering::SeqCst) {
-                    RobotError::Disconnected { what: "driver shut down".into() }
+                    RobotError::Disconnected {
+                        what: "driver shut down".into(),
+                    }
                 } else {
                     e
                 };
@@ -183,11 +214,15 @@ impl UrRobot {
     /// Connect RTDE (negotiate v2, set up [`OUTPUT_RECIPE`], start) and wait for the first sample.
     pub fn connect(cfg: UrConfig) -> Result<Self, RobotError> {
         if cfg.joint_limits.joint_count() != 6 {
-            return Err(RobotError::InvalidRequest { what: "UR arms have 6 joints; joint_limits must have 6 entries".into() });
+            return Err(RobotError::InvalidRequest {
+                what: "UR arms have 6 joints; joint_limits must have 6 entries".into(),
+            });
         }
         let mut client = RtdeClient::connect((cfg.host.as_str(), cfg.rtde_port), cfg.io_timeout)?;
         let version = client.controller_version();
-        let freq = cfg.frequency.unwrap_or(if version.is_e_series() { 500.0 } else { 125.0 });
+        let freq = cfg
+            .frequency
+            .unwrap_or(if version.is_e_series() { 500.0 } else { 125.0 });
         client.setup_outputs(&OUTPUT_RECIPE, freq)?;
         client.start()?;
         client.set_read_timeout(cfg.stream_timeout)?;
@@ -202,7 +237,9 @@ impl UrRobot {
         let reader = std::thread::Builder::new()
             .name("ur-rtde-reader".into())
             .spawn(move || reader_loop(client, inner2))
-            .map_err(|e| RobotError::Disconnected { what: format!("cannot start the RTDE reader thread: {e}") })?;
+            .map_err(|e| RobotError::Disconnected {
+                what: format!("cannot start the RTDE reader thread: {e}"),
+            })?;
         let robot = UrRobot {
             cfg,
             version,
@@ -223,16 +260,19 @@ impl UrRobot {
 
     /// Wait for a sample newer than `after_seq`.
     fn wait_sample(&self, after_seq: u64, timeout: Duration) -> Result<(Sample, u64), RobotError> {
-        let deadline = Instant::now() + timeout;
+        let now = Instant::now();
+        let deadline = now
+            .checked_add(timeout)
+            .unwrap_or(now + Duration::from_secs(86_400));
         let mut st = self.inner.lock();
         loop {
             if let Some(e) = &st.dead {
                 return Err(e.clone());
             }
-            if st.seq > after_seq {
-                if let Some(s) = &st.latest {
-                    return Ok((s.clone(), st.seq));
-                }
+            if st.seq > after_seq
+                && let Some(s) = &st.latest
+            {
+                return Ok((s.clone(), st.seq));
             }
             let now = Instant::now();
             if now >= deadline {
@@ -241,7 +281,12 @@ impl UrRobot {
                     after: timeout,
                 });
             }
-            st = self.inner.cond.wait_timeout(st, deadline - now).map(|(g, _)| g).unwrap_or_else(|p| p.into_inner().0);
+            st = self
+                .inner
+                .cond
+                .wait_timeout(st, deadline - now)
+                .map(|(g, _)| g)
+                .unwrap_or_else(|p| p.into_inner().0);
         }
     }
 
@@ -254,18 +299,30 @@ impl UrRobot {
         match &st.latest {
             Some(s) if s.received.elapsed() <= self.cfg.stream_timeout => Ok(s.clone()),
             Some(s) => Err(RobotError::Timeout {
-                what: format!("RTDE data (last sample {:?} ago; stream stalled)", s.received.elapsed()),
+                what: format!(
+                    "RTDE data (last sample {:?} ago; stream stalled)",
+                    s.received.elapsed()
+                ),
                 after: self.cfg.stream_timeout,
             }),
-            None => Err(RobotError::Timeout { what: "first RTDE data package".into(), after: self.cfg.stream_timeout }),
+            None => Err(RobotError::Timeout {
+                what: "first RTDE data package".into(),
+                after: self.cfg.stream_timeout,
+            }),
         }
     }
 
-    fn dashboard<T>(&self, f: impl Fn(&mut DashboardClient) -> Result<T, RobotError>) -> Result<T, RobotError> {
+    fn dashboard<T>(
+        &self,
+        f: impl Fn(&mut DashboardClient) -> Result<T, RobotError>,
+    ) -> Result<T, RobotError> {
         let mut guard = self.dashboard.lock().unwrap_or_else(|p| p.into_inner());
         for attempt in 0..2 {
             if guard.is_none() {
-                *guard = Some(DashboardClient::connect((self.cfg.host.as_str(), self.cfg.dashboard_port), self.cfg.io_timeout)?);
+                *guard = Some(DashboardClient::connect(
+                    (self.cfg.host.as_str(), self.cfg.dashboard_port),
+                    self.cfg.io_timeout,
+                )?);
             }
             let Some(c) = guard.as_mut() else { continue };
             match f(c) {
@@ -280,7 +337,9 @@ impl UrRobot {
                 }
             }
         }
-        Err(RobotError::Disconnected { what: "dashboard server".into() })
+        Err(RobotError::Disconnected {
+            what: "dashboard server".into(),
+        })
     }
 
     /// Dashboard `is in remote control`.
@@ -319,7 +378,9 @@ impl UrRobot {
     }
 
     fn safety_error(mode: i32) -> RobotError {
-        RobotError::ProtectiveStop { detail: format!("safety mode {}", safety_mode_name(mode)) }
+        RobotError::ProtectiveStop {
+            detail: format!("safety mode {}", safety_mode_name(mode)),
+        }
     }
 
     fn remote_check(&self) -> Result<(), RobotError> {
@@ -357,7 +418,11 @@ impl Robot for UrRobot {
 
     fn joint_state(&self) -> Result<JointState, RobotError> {
         let s = self.fresh()?;
-        Ok(JointState { positions: s.q.to_vec(), velocities: s.qd.to_vec(), timestamp: s.timestamp })
+        Ok(JointState {
+            positions: s.q.to_vec(),
+            velocities: s.qd.to_vec(),
+            timestamp: s.timestamp,
+        })
     }
 
     fn flange_pose(&self) -> Result<[[f64; 4]; 4], RobotError> {
@@ -382,17 +447,28 @@ impl Robot for UrRobot {
         }
         self.remote_check()?;
         let l = &self.cfg.joint_limits;
-        let v = limits.speed_fraction * l.max_velocity.iter().cloned().fold(f64::INFINITY, f64::min);
-        let a = limits.acceleration_fraction * l.max_acceleration.iter().cloned().fold(f64::INFINITY, f64::min);
+        let v =
+            limits.speed_fraction * l.max_velocity.iter().cloned().fold(f64::INFINITY, f64::min);
+        let a = limits.acceleration_fraction
+            * l.max_acceleration
+                .iter()
+                .cloned()
+                .fold(f64::INFINITY, f64::min);
         let started = Instant::now();
         let mut seq = self.inner.lock().seq;
-        send_program((self.cfg.host.as_str(), self.cfg.script_port), &movej_program(target, a, v), self.cfg.io_timeout)?;
+        send_program(
+            (self.cfg.host.as_str(), self.cfg.script_port),
+            &movej_program(target, a, v),
+            self.cfg.io_timeout,
+        )?;
 
         let mut seen_playing = false;
         let mut stopped_since: Option<Instant> = None;
         loop {
             if self.inner.abort_gen.load(Ordering::SeqCst) != abort_gen {
-                return Err(RobotError::Aborted { reason: "stop() was called during the move".into() });
+                return Err(RobotError::Aborted {
+                    reason: "stop() was called during the move".into(),
+                });
             }
             let elapsed = started.elapsed();
             if elapsed > limits.settle_timeout {
@@ -407,11 +483,16 @@ impl Robot for UrRobot {
                 Ok(x) => x,
                 Err(RobotError::Timeout { .. }) => {
                     let st = self.inner.lock();
-                    let stale = st.latest.as_ref().map(|s| s.received.elapsed()).unwrap_or(elapsed);
+                    let stale = st
+                        .latest
+                        .as_ref()
+                        .map(|s| s.received.elapsed())
+                        .unwrap_or(elapsed);
                     drop(st);
                     if stale > self.cfg.stream_timeout {
                         return Err(self.abort_with(RobotError::Timeout {
-                            what: "RTDE data from the controller during a move (stream stalled)".into(),
+                            what: "RTDE data from the controller during a move (stream stalled)"
+                                .into(),
                             after: self.cfg.stream_timeout,
                         }));
                     }
@@ -425,12 +506,19 @@ impl Robot for UrRobot {
             }
             if s.robot_mode != robot_mode::RUNNING {
                 return Err(self.abort_with(RobotError::Aborted {
-                    reason: format!("robot mode changed to {} during the move", robot_mode_name(s.robot_mode)),
+                    reason: format!(
+                        "robot mode changed to {} during the move",
+                        robot_mode_name(s.robot_mode)
+                    ),
                 }));
             }
             let playing = s.runtime_state == runtime_state::PLAYING;
             seen_playing |= playing;
-            let max_err = s.q.iter().zip(target).map(|(q, t)| (q - t).abs()).fold(0.0, f64::max);
+            let max_err =
+                s.q.iter()
+                    .zip(target)
+                    .map(|(q, t)| (q - t).abs())
+                    .fold(0.0, f64::max);
             let max_vel = s.qd.iter().map(|v| v.abs()).fold(0.0, f64::max);
             let still = max_vel <= limits.velocity_tolerance;
             if !playing && still && max_err <= limits.joint_tolerance {
@@ -456,7 +544,8 @@ impl Robot for UrRobot {
                         reason: format!(
                             "the controller did not run the movej program within {:?}{}; check remote control mode and the pendant for errors",
                             self.cfg.program_start_timeout,
-                            text.map(|t| format!(" (last controller message: {t})")).unwrap_or_default()
+                            text.map(|t| format!(" (last controller message: {t})"))
+                                .unwrap_or_default()
                         ),
                     });
                 }
@@ -480,7 +569,8 @@ impl Robot for UrRobot {
             None
         };
         let text = self.inner.lock().last_error_text.clone();
-        let error = if s.safety_mode != safety_mode::NORMAL && s.safety_mode != safety_mode::REDUCED {
+        let error = if s.safety_mode != safety_mode::NORMAL && s.safety_mode != safety_mode::REDUCED
+        {
             Some(format!("safety mode {}", safety_mode_name(s.safety_mode)))
         } else {
             text

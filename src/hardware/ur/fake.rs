@@ -17,7 +17,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use super::rtde::codec::{self, ClientPacket, DataType, Framer, ServerPacket, Value};
-use super::script::{parse_commands, ScriptCommand};
+use super::script::{ScriptCommand, parse_commands};
 use super::{robot_mode, robot_mode_name, runtime_state, safety_mode, safety_mode_name};
 use crate::hardware::robot::rotvec_from_pose;
 
@@ -81,7 +81,11 @@ pub enum Fault {
 #[derive(Debug, thiserror::Error)]
 pub enum FakeUrError {
     #[error("fake UR: cannot bind 127.0.0.1:{port} for {what}: {source}; pick another port or 0")]
-    Bind { what: &'static str, port: u16, source: std::io::Error },
+    Bind {
+        what: &'static str,
+        port: u16,
+        source: std::io::Error,
+    },
     #[error("fake UR: cannot start a thread: {0}")]
     Thread(std::io::Error),
 }
@@ -91,11 +95,14 @@ pub struct FakeUr;
 
 impl FakeUr {
     pub fn start(config: FakeUrConfig) -> Result<FakeUrHandle, FakeUrError> {
-        let bind = |port: u16, what: &'static str| {
-            let l = TcpListener::bind(("127.0.0.1", port)).map_err(|source| FakeUrError::Bind { what, port, source })?;
-            l.set_nonblocking(true).map_err(|source| FakeUrError::Bind { what, port, source })?;
-            Ok::<_, FakeUrError>(l)
-        };
+        let bind =
+            |port: u16, what: &'static str| {
+                let l = TcpListener::bind(("127.0.0.1", port))
+                    .map_err(|source| FakeUrError::Bind { what, port, source })?;
+                l.set_nonblocking(true)
+                    .map_err(|source| FakeUrError::Bind { what, port, source })?;
+                Ok::<_, FakeUrError>(l)
+            };
         let rtde = bind(config.rtde_port, "RTDE")?;
         let script = bind(config.script_port, "secondary/URScript")?;
         let dash = bind(config.dashboard_port, "dashboard")?;
@@ -120,17 +127,31 @@ impl FakeUr {
         });
         let mut threads = Vec::new();
         let spawn = |name: &str, f: Box<dyn FnOnce() + Send>| {
-            std::thread::Builder::new().name(name.into()).spawn(f).map_err(FakeUrError::Thread)
+            std::thread::Builder::new()
+                .name(name.into())
+                .spawn(f)
+                .map_err(FakeUrError::Thread)
         };
         {
             let s = shared.clone();
             threads.push(spawn("fake-ur-sim", Box::new(move || sim_loop(s)))?);
         }
-        for (listener, kind) in [(rtde, Service::Rtde), (script, Service::Script), (dash, Service::Dashboard)] {
+        for (listener, kind) in [
+            (rtde, Service::Rtde),
+            (script, Service::Script),
+            (dash, Service::Dashboard),
+        ] {
             let s = shared.clone();
-            threads.push(spawn("fake-ur-accept", Box::new(move || accept_loop(s, listener, kind)))?);
+            threads.push(spawn(
+                "fake-ur-accept",
+                Box::new(move || accept_loop(s, listener, kind)),
+            )?);
         }
-        Ok(FakeUrHandle { shared, threads, ports })
+        Ok(FakeUrHandle {
+            shared,
+            threads,
+            ports,
+        })
     }
 }
 
@@ -200,12 +221,20 @@ impl FakeUrHandle {
 
     /// Every URScript program received on the script port, in order.
     pub fn programs(&self) -> Vec<String> {
-        self.shared.programs.lock().map(|p| p.clone()).unwrap_or_default()
+        self.shared
+            .programs
+            .lock()
+            .map(|p| p.clone())
+            .unwrap_or_default()
     }
 
     /// Text messages received from RTDE clients.
     pub fn client_messages(&self) -> Vec<String> {
-        self.shared.messages.lock().map(|p| p.clone()).unwrap_or_default()
+        self.shared
+            .messages
+            .lock()
+            .map(|p| p.clone())
+            .unwrap_or_default()
     }
 
     /// RTDE connections currently open.
@@ -225,8 +254,12 @@ impl FakeUrHandle {
         for t in self.threads.drain(..) {
             let _ = t.join();
         }
-        let conn_threads: Vec<JoinHandle<()>> =
-            self.shared.threads.lock().map(|mut v| v.drain(..).collect()).unwrap_or_default();
+        let conn_threads: Vec<JoinHandle<()>> = self
+            .shared
+            .threads
+            .lock()
+            .map(|mut v| v.drain(..).collect())
+            .unwrap_or_default();
         for t in conn_threads {
             let _ = t.join();
         }
@@ -342,7 +375,11 @@ impl Sim {
         Sim {
             q: c.initial_q,
             qd: [0.0; 6],
-            robot_mode: if c.powered { robot_mode::RUNNING } else { robot_mode::POWER_OFF },
+            robot_mode: if c.powered {
+                robot_mode::RUNNING
+            } else {
+                robot_mode::POWER_OFF
+            },
             safety_mode: safety_mode::NORMAL,
             runtime_state: runtime_state::STOPPED,
             motion: None,
@@ -376,13 +413,28 @@ impl Sim {
         for (t, x) in target.iter_mut().zip(q.iter()) {
             *t = *x;
         }
-        let length = self.q.iter().zip(&target).map(|(a, b)| (b - a).abs()).fold(0.0, f64::max);
+        let length = self
+            .q
+            .iter()
+            .zip(&target)
+            .map(|(a, b)| (b - a).abs())
+            .fold(0.0, f64::max);
         self.settling = None;
-        self.motion = Some(Motion { start: self.q, target, length, s: 0.0, sdot: 0.0, a, v, braking: None });
+        self.motion = Some(Motion {
+            start: self.q,
+            target,
+            length,
+            s: 0.0,
+            sdot: 0.0,
+            a,
+            v,
+            braking: None,
+        });
         self.runtime_state = runtime_state::PLAYING;
     }
 
     /// Advance by `dt` seconds. Returns faults that fired.
+    #[allow(clippy::needless_range_loop)]
     fn step(&mut self, dt: f64) -> Vec<Fault> {
         let mut fired = Vec::new();
         if self.motion.is_none() && self.settling.is_none() && !self.queue.is_empty() {
@@ -402,7 +454,11 @@ impl Sim {
             let frac = if m.length > 0.0 { m.s / m.length } else { 1.0 };
             for i in 0..6 {
                 self.q[i] = m.start[i] + (m.target[i] - m.start[i]) * frac;
-                self.qd[i] = if dt > 0.0 { (self.q[i] - prev_q[i]) / dt } else { 0.0 };
+                self.qd[i] = if dt > 0.0 {
+                    (self.q[i] - prev_q[i]) / dt
+                } else {
+                    0.0
+                };
             }
             if !self.armed.is_empty() && m.braking.is_none() && frac >= 0.5 {
                 fired.append(&mut self.armed);
@@ -454,7 +510,13 @@ impl Sim {
         for c in cmds {
             match c {
                 ScriptCommand::Movej { q, a, v } => {
-                    if self.queue.is_empty() && self.motion.as_ref().map(|m| m.braking.is_none()).unwrap_or(false) {
+                    if self.queue.is_empty()
+                        && self
+                            .motion
+                            .as_ref()
+                            .map(|m| m.braking.is_none())
+                            .unwrap_or(false)
+                    {
                         // Replace the current motion: continue from where we are.
                         self.motion = None;
                     }
@@ -500,27 +562,31 @@ fn accept_loop(shared: Arc<Shared>, listener: TcpListener, kind: Service) {
             Ok((stream, peer)) => {
                 let _ = stream.set_nonblocking(false);
                 let _ = stream.set_nodelay(true);
-                if let Ok(clone) = stream.try_clone() {
-                    if let Ok(mut c) = shared.conns.lock() {
-                        c.push((kind, clone));
-                    }
+                if let Ok(clone) = stream.try_clone()
+                    && let Ok(mut c) = shared.conns.lock()
+                {
+                    c.push((kind, clone));
                 }
                 let s = shared.clone();
-                let handle = std::thread::Builder::new().name("fake-ur-conn".into()).spawn(move || match kind {
-                    Service::Rtde => {
-                        s.rtde_clients.fetch_add(1, Ordering::SeqCst);
-                        rtde_conn(&s, stream, peer);
-                        s.rtde_clients.fetch_sub(1, Ordering::SeqCst);
-                    }
-                    Service::Script => script_conn(&s, stream),
-                    Service::Dashboard => dashboard_conn(&s, stream),
-                });
+                let handle = std::thread::Builder::new()
+                    .name("fake-ur-conn".into())
+                    .spawn(move || match kind {
+                        Service::Rtde => {
+                            s.rtde_clients.fetch_add(1, Ordering::SeqCst);
+                            rtde_conn(&s, stream, peer);
+                            s.rtde_clients.fetch_sub(1, Ordering::SeqCst);
+                        }
+                        Service::Script => script_conn(&s, stream),
+                        Service::Dashboard => dashboard_conn(&s, stream),
+                    });
                 if let (Ok(h), Ok(mut t)) = (handle, shared.threads.lock()) {
                     t.retain(|h| !h.is_finished());
                     t.push(h);
                 }
             }
-            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => std::thread::sleep(Duration::from_millis(5)),
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                std::thread::sleep(Duration::from_millis(5))
+            }
             Err(_) => std::thread::sleep(Duration::from_millis(20)),
         }
     }
@@ -537,7 +603,9 @@ fn value_for(name: &str, t: DataType, snap: &Snapshot, shared: &Shared) -> Value
         "timestamp" => Value::Double(snap.time),
         "actual_q" | "target_q" => Value::Vector6d(snap.q),
         "actual_qd" | "target_qd" => Value::Vector6d(snap.qd),
-        "actual_TCP_pose" | "target_TCP_pose" => Value::Vector6d(rotvec_from_pose(&(shared.kin)(&snap.q))),
+        "actual_TCP_pose" | "target_TCP_pose" => {
+            Value::Vector6d(rotvec_from_pose(&(shared.kin)(&snap.q)))
+        }
         "robot_mode" => Value::Int32(snap.robot_mode),
         "safety_mode" | "safety_status" => Value::Int32(snap.safety_mode),
         "runtime_state" => Value::Uint32(snap.runtime_state),
@@ -586,41 +654,124 @@ fn send_server(stream: &mut TcpStream, p: &ServerPacket) -> bool {
     }
 }
 
-fn rtde_conn(shared: &Shared, mut stream: TcpStream, _peer: SocketAddr) {
-    let generation = shared.drop_gen.load(Ordering::SeqCst);
-    let max_freq = if shared.config_version.0 >= 5 { 500.0 } else { 125.0 };
-    let mut framer = Framer::new();
-    let mut recipe: Option<Recipe> = None;
-    let mut started = false;
+/// State of one RTDE connection shared by its reader (requests) and streamer (data).
+struct RtdeConn {
+    writer: Mutex<TcpStream>,
+    recipe: Mutex<Option<Arc<Recipe>>>,
+    started: AtomicBool,
+    closed: AtomicBool,
+    generation: u64,
+}
+
+impl RtdeConn {
+    fn send(&self, p: &ServerPacket) -> bool {
+        let mut w = self.writer.lock().unwrap_or_else(|e| e.into_inner());
+        let ok = send_server(&mut w, p);
+        if !ok {
+            self.closed.store(true, Ordering::SeqCst);
+        }
+        ok
+    }
+    fn alive(&self, shared: &Shared) -> bool {
+        !self.closed.load(Ordering::SeqCst)
+            && !shared.stopped()
+            && shared.drop_gen.load(Ordering::SeqCst) == self.generation
+    }
+}
+
+/// Sends data packages at the recipe frequency (sleep-timed: socket read timeouts are
+/// too coarse for 500 Hz).
+fn rtde_streamer(shared: Arc<Shared>, conn: Arc<RtdeConn>) {
     let mut next_send = Instant::now();
-    let mut buf = [0u8; 4096];
-    let _ = stream.set_write_timeout(Some(Duration::from_secs(2)));
-    loop {
-        if shared.stopped() || shared.drop_gen.load(Ordering::SeqCst) != generation {
-            break;
+    let mut was_started = false;
+    while conn.alive(&shared) {
+        let recipe = conn.recipe.lock().map(|r| r.clone()).unwrap_or(None);
+        let started = conn.started.load(Ordering::SeqCst);
+        let Some(r) = recipe.filter(|_| started) else {
+            was_started = false;
+            std::thread::sleep(Duration::from_millis(2));
+            continue;
+        };
+        if !was_started {
+            next_send = Instant::now();
+            was_started = true;
         }
         let now = Instant::now();
-        let wait = if started && recipe.is_some() {
-            next_send.saturating_duration_since(now).max(Duration::from_micros(200))
-        } else {
-            Duration::from_millis(20)
-        };
-        let _ = stream.set_read_timeout(Some(wait.min(Duration::from_millis(20))));
+        if next_send > now {
+            std::thread::sleep(next_send - now);
+        }
+        if !shared.stall.load(Ordering::SeqCst) {
+            let snap = snapshot(&shared);
+            let values: Vec<Value> = r
+                .names
+                .iter()
+                .zip(&r.types)
+                .map(|(n, t)| value_for(n, *t, &snap, &shared))
+                .collect();
+            let pkt = ServerPacket::Data {
+                recipe_id: 1,
+                payload: codec::encode_values(&values),
+            };
+            if !conn.send(&pkt) {
+                break;
+            }
+            shared.data_packets.fetch_add(1, Ordering::SeqCst);
+        }
+        next_send += r.period;
+        let now = Instant::now();
+        if next_send + r.period < now {
+            next_send = now + r.period; // fell behind: skip, as a real controller does
+        }
+    }
+}
+
+fn rtde_conn(shared: &Arc<Shared>, mut stream: TcpStream, _peer: SocketAddr) {
+    let max_freq = if shared.config_version.0 >= 5 {
+        500.0
+    } else {
+        125.0
+    };
+    let _ = stream.set_write_timeout(Some(Duration::from_secs(2)));
+    let _ = stream.set_read_timeout(Some(Duration::from_millis(50)));
+    let Ok(writer) = stream.try_clone() else {
+        return;
+    };
+    let conn = Arc::new(RtdeConn {
+        writer: Mutex::new(writer),
+        recipe: Mutex::new(None),
+        started: AtomicBool::new(false),
+        closed: AtomicBool::new(false),
+        generation: shared.drop_gen.load(Ordering::SeqCst),
+    });
+    let streamer = {
+        let (s, c) = (shared.clone(), conn.clone());
+        std::thread::Builder::new()
+            .name("fake-ur-rtde-stream".into())
+            .spawn(move || rtde_streamer(s, c))
+    };
+    let mut framer = Framer::new();
+    let mut buf = [0u8; 4096];
+    'outer: while conn.alive(shared) {
         match stream.read(&mut buf) {
             Ok(0) => break,
             Ok(n) => framer.push(&buf[..n]),
-            Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {}
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock
+                        | std::io::ErrorKind::TimedOut
+                        | std::io::ErrorKind::Interrupted
+                ) =>
+            {
+                continue;
+            }
             Err(_) => break,
         }
         loop {
             let (kind, payload) = match framer.next_packet() {
                 Ok(Some(p)) => p,
                 Ok(None) => break,
-                Err(_) => {
-                    let _ = stream.shutdown(Shutdown::Both);
-                    return;
-                }
+                Err(_) => break 'outer, // corrupt stream: cannot resynchronise
             };
             let packet = match codec::decode_client(kind, &payload) {
                 Ok(p) => p,
@@ -630,57 +781,89 @@ fn rtde_conn(shared: &Shared, mut stream: TcpStream, _peer: SocketAddr) {
                         source: "RTDE".into(),
                         level: codec::level::ERROR,
                     };
-                    if !send_server(&mut stream, &msg) {
-                        return;
+                    if !conn.send(&msg) {
+                        break 'outer;
                     }
                     continue;
                 }
             };
+            let started = conn.started.load(Ordering::SeqCst);
             let reply = match packet {
-                ClientPacket::RequestProtocolVersion(v) => Some(ServerPacket::ProtocolVersionAccepted(v == 2)),
+                ClientPacket::RequestProtocolVersion(v) => {
+                    Some(ServerPacket::ProtocolVersionAccepted(v == 2))
+                }
                 ClientPacket::GetControllerVersion => {
                     let (major, minor, bugfix, build) = shared.config_version;
-                    Some(ServerPacket::ControllerVersion { major, minor, bugfix, build })
+                    Some(ServerPacket::ControllerVersion {
+                        major,
+                        minor,
+                        bugfix,
+                        build,
+                    })
                 }
-                ClientPacket::SetupOutputs { frequency, variables } => {
-                    let found: Vec<Option<DataType>> = variables.iter().map(|n| codec::output_type(n)).collect();
-                    let type_names: Vec<String> =
-                        found.iter().map(|t| t.map(|t| t.name().to_string()).unwrap_or_else(|| "NOT_FOUND".into())).collect();
+                ClientPacket::SetupOutputs {
+                    frequency,
+                    variables,
+                } => {
+                    let found: Vec<Option<DataType>> =
+                        variables.iter().map(|n| codec::output_type(n)).collect();
+                    let type_names: Vec<String> = found
+                        .iter()
+                        .map(|t| {
+                            t.map(|t| t.name().to_string())
+                                .unwrap_or_else(|| "NOT_FOUND".into())
+                        })
+                        .collect();
                     let ok_freq = frequency.is_finite() && frequency > 0.0 && frequency <= max_freq;
-                    let ok = !variables.is_empty() && found.iter().all(Option::is_some) && ok_freq && !started;
+                    let ok = !variables.is_empty()
+                        && found.iter().all(Option::is_some)
+                        && ok_freq
+                        && !started;
                     if ok {
-                        recipe = Some(Recipe {
+                        let recipe = Recipe {
                             names: variables,
                             types: found.into_iter().flatten().collect(),
                             period: Duration::from_secs_f64(1.0 / frequency),
-                        });
+                        };
+                        if let Ok(mut r) = conn.recipe.lock() {
+                            *r = Some(Arc::new(recipe));
+                        }
                     }
                     if !ok_freq {
-                        let _ = send_server(
-                            &mut stream,
-                            &ServerPacket::TextMessage {
-                                message: format!("frequency {frequency} outside (0, {max_freq}]"),
-                                source: "RTDE".into(),
-                                level: codec::level::ERROR,
-                            },
-                        );
+                        conn.send(&ServerPacket::TextMessage {
+                            message: format!("frequency {frequency} outside (0, {max_freq}]"),
+                            source: "RTDE".into(),
+                            level: codec::level::ERROR,
+                        });
                     }
-                    Some(ServerPacket::SetupOutputsReply { recipe_id: if ok { 1 } else { 0 }, types: type_names })
+                    Some(ServerPacket::SetupOutputsReply {
+                        recipe_id: if ok { 1 } else { 0 },
+                        types: type_names,
+                    })
                 }
                 ClientPacket::SetupInputs { variables } => Some(ServerPacket::SetupInputsReply {
                     recipe_id: 0,
                     types: variables.iter().map(|_| "NOT_FOUND".to_string()).collect(),
                 }),
                 ClientPacket::Start => {
-                    started = recipe.is_some();
-                    next_send = Instant::now();
-                    Some(ServerPacket::StartAccepted(started))
+                    let has_recipe = conn.recipe.lock().map(|r| r.is_some()).unwrap_or(false);
+                    // Reply first so the accept precedes the first data package.
+                    let ok = conn.send(&ServerPacket::StartAccepted(has_recipe));
+                    conn.started.store(has_recipe, Ordering::SeqCst);
+                    if !ok {
+                        break 'outer;
+                    }
+                    None
                 }
                 ClientPacket::Pause => {
-                    started = false;
+                    conn.started.store(false, Ordering::SeqCst);
                     Some(ServerPacket::PauseAccepted(true))
                 }
-                ClientPacket::TextMessage { message, source, level } => {
+                ClientPacket::TextMessage {
+                    message,
+                    source,
+                    level,
+                } => {
                     if let Ok(mut m) = shared.messages.lock() {
                         m.push(format!("[{level}] {source}: {message}"));
                     }
@@ -688,32 +871,18 @@ fn rtde_conn(shared: &Shared, mut stream: TcpStream, _peer: SocketAddr) {
                 }
                 ClientPacket::Data { .. } => None,
             };
-            if let Some(r) = reply {
-                if !send_server(&mut stream, &r) {
-                    return;
-                }
-            }
-        }
-        if started && Instant::now() >= next_send {
-            if let Some(r) = &recipe {
-                if !shared.stall.load(Ordering::SeqCst) {
-                    let snap = snapshot(shared);
-                    let values: Vec<Value> =
-                        r.names.iter().zip(&r.types).map(|(n, t)| value_for(n, *t, &snap, shared)).collect();
-                    let pkt = ServerPacket::Data { recipe_id: 1, payload: codec::encode_values(&values) };
-                    if !send_server(&mut stream, &pkt) {
-                        return;
-                    }
-                    shared.data_packets.fetch_add(1, Ordering::SeqCst);
-                }
-                next_send += r.period;
-                if next_send + r.period < Instant::now() {
-                    next_send = Instant::now() + r.period; // fell behind: skip, as a real controller does
-                }
+            if let Some(r) = reply
+                && !conn.send(&r)
+            {
+                break 'outer;
             }
         }
     }
+    conn.closed.store(true, Ordering::SeqCst);
     let _ = stream.shutdown(Shutdown::Both);
+    if let Ok(h) = streamer {
+        let _ = h.join();
+    }
 }
 
 fn script_conn(shared: &Shared, stream: TcpStream) {
@@ -735,7 +904,10 @@ fn script_conn(shared: &Shared, stream: TcpStream) {
                 let t = line.trim().to_string();
                 program.push_str(&line);
                 line.clear();
-                let first = t.split(|c: char| !c.is_alphanumeric() && c != '_').next().unwrap_or("");
+                let first = t
+                    .split(|c: char| !c.is_alphanumeric() && c != '_')
+                    .next()
+                    .unwrap_or("");
                 match first {
                     "def" | "sec" | "if" | "while" | "for" | "thread" => depth += 1,
                     "end" => depth -= 1,
@@ -749,7 +921,14 @@ fn script_conn(shared: &Shared, stream: TcpStream) {
                     }
                 }
             }
-            Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => continue,
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                continue;
+            }
             Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
             Err(_) => break,
         }
@@ -762,7 +941,11 @@ fn script_conn(shared: &Shared, stream: TcpStream) {
 fn execute_program(shared: &Shared, program: String) {
     let name = program
         .lines()
-        .find_map(|l| l.trim().strip_prefix("def ").map(|r| r.split('(').next().unwrap_or("").trim().to_string()))
+        .find_map(|l| {
+            l.trim()
+                .strip_prefix("def ")
+                .map(|r| r.split('(').next().unwrap_or("").trim().to_string())
+        })
         .unwrap_or_else(|| "<unnamed>".into());
     if let Ok(mut p) = shared.programs.lock() {
         p.push(program.clone());
@@ -770,9 +953,13 @@ fn execute_program(shared: &Shared, program: String) {
     if !shared.remote.load(Ordering::SeqCst) {
         return; // local control: the secondary interface ignores programs
     }
-    let Ok(cmds) = parse_commands(&program) else { return };
+    let Ok(cmds) = parse_commands(&program) else {
+        return;
+    };
     let mut sim = shared.lock_sim();
-    let is_stop_only = cmds.iter().all(|c| matches!(c, ScriptCommand::Stopj { .. }));
+    let is_stop_only = cmds
+        .iter()
+        .all(|c| matches!(c, ScriptCommand::Stopj { .. }));
     if sim.safety_mode != safety_mode::NORMAL && !is_stop_only {
         return; // programs cannot start during a protective stop
     }
@@ -784,9 +971,14 @@ fn execute_program(shared: &Shared, program: String) {
 
 fn dashboard_conn(shared: &Shared, stream: TcpStream) {
     let _ = stream.set_read_timeout(Some(Duration::from_millis(50)));
-    let Ok(mut writer) = stream.try_clone() else { return };
+    let Ok(mut writer) = stream.try_clone() else {
+        return;
+    };
     let mut reader = BufReader::new(stream);
-    if writer.write_all(b"Connected: Universal Robots Dashboard Server\n").is_err() {
+    if writer
+        .write_all(b"Connected: Universal Robots Dashboard Server\n")
+        .is_err()
+    {
         return;
     }
     let mut line = String::new();
@@ -807,7 +999,14 @@ fn dashboard_conn(shared: &Shared, stream: TcpStream) {
                     return;
                 }
             }
-            Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => continue,
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                continue;
+            }
             Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
             Err(_) => return,
         }
@@ -817,7 +1016,8 @@ fn dashboard_conn(shared: &Shared, stream: TcpStream) {
 fn dashboard_reply(shared: &Shared, cmd: &str) -> (String, bool) {
     let remote = shared.remote.load(Ordering::SeqCst);
     let lower = cmd.to_ascii_lowercase();
-    let local_refusal = "Command is not allowed due to the robot being in local control mode".to_string();
+    let local_refusal =
+        "Command is not allowed due to the robot being in local control mode".to_string();
     let mut sim = shared.lock_sim();
     let reply = match lower.as_str() {
         "robotmode" => format!("Robotmode: {}", robot_mode_name(sim.robot_mode)),
@@ -855,10 +1055,17 @@ fn dashboard_reply(shared: &Shared, cmd: &str) -> (String, bool) {
             sim.halt();
             "Stopped".into()
         }
-        "running" => format!("Program running: {}", sim.runtime_state == runtime_state::PLAYING),
+        "running" => format!(
+            "Program running: {}",
+            sim.runtime_state == runtime_state::PLAYING
+        ),
         "programstate" => {
             let playing = sim.runtime_state == runtime_state::PLAYING;
-            format!("{} {}", if playing { "PLAYING" } else { "STOPPED" }, sim.program_name)
+            format!(
+                "{} {}",
+                if playing { "PLAYING" } else { "STOPPED" },
+                sim.program_name
+            )
         }
         "polyscopeversion" => {
             let (a, b, c, d) = shared.config_version;
@@ -877,14 +1084,31 @@ mod tests {
     use super::*;
 
     fn sim() -> Sim {
-        let cfg = FakeUrConfig::new([0.0; 6], Box::new(|_| [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0; 4]]));
+        let cfg = FakeUrConfig::new(
+            [0.0; 6],
+            Box::new(|_| {
+                [
+                    [1.0, 0.0, 0.0, 0.0],
+                    [0.0, 1.0, 0.0, 0.0],
+                    [0.0, 0.0, 1.0, 0.0],
+                    [0.0; 4],
+                ]
+            }),
+        );
         Sim::new(&cfg)
     }
 
     #[test]
     fn movej_profile_reaches_target_and_respects_speed() {
         let mut s = sim();
-        s.run_program(vec![ScriptCommand::Movej { q: vec![1.0, 0.5, 0.0, 0.0, 0.0, -1.0], a: 2.0, v: 0.5 }], "p".into());
+        s.run_program(
+            vec![ScriptCommand::Movej {
+                q: vec![1.0, 0.5, 0.0, 0.0, 0.0, -1.0],
+                a: 2.0,
+                v: 0.5,
+            }],
+            "p".into(),
+        );
         assert_eq!(s.runtime_state, runtime_state::PLAYING);
         let mut t = 0.0;
         let mut peak: f64 = 0.0;
@@ -903,7 +1127,14 @@ mod tests {
     #[test]
     fn stopj_brakes_and_protective_stop_halts() {
         let mut s = sim();
-        s.run_program(vec![ScriptCommand::Movej { q: vec![2.0, 0.0, 0.0, 0.0, 0.0, 0.0], a: 10.0, v: 1.0 }], "p".into());
+        s.run_program(
+            vec![ScriptCommand::Movej {
+                q: vec![2.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                a: 10.0,
+                v: 1.0,
+            }],
+            "p".into(),
+        );
         for _ in 0..200 {
             s.step(0.002);
         }
@@ -915,8 +1146,20 @@ mod tests {
         assert_eq!(s.runtime_state, runtime_state::STOPPED);
         assert!(s.motion.is_none());
         // From 1 rad/s at 10 rad/s² the brake distance is 0.05 rad.
-        assert!((s.q[0] - q_at_stop - 0.05).abs() < 0.01, "{} {}", s.q[0], q_at_stop);
-        s.run_program(vec![ScriptCommand::Movej { q: vec![0.0; 6], a: 10.0, v: 1.0 }], "p".into());
+        assert!(
+            (s.q[0] - q_at_stop - 0.05).abs() < 0.01,
+            "{} {}",
+            s.q[0],
+            q_at_stop
+        );
+        s.run_program(
+            vec![ScriptCommand::Movej {
+                q: vec![0.0; 6],
+                a: 10.0,
+                v: 1.0,
+            }],
+            "p".into(),
+        );
         s.step(0.01);
         s.protective_stop();
         assert_eq!(s.safety_mode, safety_mode::PROTECTIVE_STOP);

@@ -9,7 +9,7 @@ pub mod rtde;
 pub mod script;
 
 pub use driver::{UrConfig, UrRobot};
-pub use fake::{Fault, FakeUr, FakeUrConfig, FakeUrError, FakeUrHandle};
+pub use fake::{FakeUr, FakeUrConfig, FakeUrError, FakeUrHandle, Fault};
 
 use crate::hardware::robot::{RobotMode, SafetyState};
 
@@ -119,8 +119,12 @@ pub fn to_safety_state(m: i32) -> SafetyState {
         safety_mode::NORMAL => SafetyState::Normal,
         safety_mode::REDUCED => SafetyState::Reduced,
         safety_mode::PROTECTIVE_STOP => SafetyState::ProtectiveStop,
-        safety_mode::SAFEGUARD_STOP | safety_mode::AUTOMATIC_MODE_SAFEGUARD_STOP => SafetyState::SafeguardStop,
-        safety_mode::SYSTEM_EMERGENCY_STOP | safety_mode::ROBOT_EMERGENCY_STOP => SafetyState::EmergencyStop,
+        safety_mode::SAFEGUARD_STOP | safety_mode::AUTOMATIC_MODE_SAFEGUARD_STOP => {
+            SafetyState::SafeguardStop
+        }
+        safety_mode::SYSTEM_EMERGENCY_STOP | safety_mode::ROBOT_EMERGENCY_STOP => {
+            SafetyState::EmergencyStop
+        }
         safety_mode::VIOLATION | safety_mode::FAULT => SafetyState::Fault,
         other => SafetyState::Other(format!("{} ({other})", safety_mode_name(other))),
     }

@@ -31,7 +31,11 @@ pub mod codec {
         #[error("RTDE packet header announces size {0}, below the 3-byte header")]
         BadSize(u16),
         #[error("RTDE {what}: payload too short (need {need} bytes, have {have})")]
-        Truncated { what: &'static str, need: usize, have: usize },
+        Truncated {
+            what: &'static str,
+            need: usize,
+            have: usize,
+        },
         #[error("RTDE {what}: {extra} unexpected trailing bytes")]
         Trailing { what: &'static str, extra: usize },
         #[error("RTDE packet type {0} ({1:?}) is not used in this direction")]
@@ -42,7 +46,9 @@ pub mod codec {
         TooLarge(usize),
         #[error("RTDE unknown data type {0:?}")]
         UnknownDataType(String),
-        #[error("RTDE data package: recipe has {types} fields but {values} values were given / value types differ")]
+        #[error(
+            "RTDE data package: recipe has {types} fields but {values} values were given / value types differ"
+        )]
         ValueMismatch { types: usize, values: usize },
     }
 
@@ -160,29 +166,59 @@ pub mod codec {
         RequestProtocolVersion(u16),
         GetControllerVersion,
         /// Output recipe: frequency (Hz) and variable names.
-        SetupOutputs { frequency: f64, variables: Vec<String> },
-        SetupInputs { variables: Vec<String> },
+        SetupOutputs {
+            frequency: f64,
+            variables: Vec<String>,
+        },
+        SetupInputs {
+            variables: Vec<String>,
+        },
         Start,
         Pause,
-        TextMessage { message: String, source: String, level: u8 },
+        TextMessage {
+            message: String,
+            source: String,
+            level: u8,
+        },
         /// Input data package: recipe id and raw field bytes.
-        Data { recipe_id: u8, payload: Vec<u8> },
+        Data {
+            recipe_id: u8,
+            payload: Vec<u8>,
+        },
     }
 
     /// Packets the controller sends to a client.
     #[derive(Debug, Clone, PartialEq)]
     pub enum ServerPacket {
         ProtocolVersionAccepted(bool),
-        ControllerVersion { major: u32, minor: u32, bugfix: u32, build: u32 },
+        ControllerVersion {
+            major: u32,
+            minor: u32,
+            bugfix: u32,
+            build: u32,
+        },
         /// Recipe id and one type name per variable (`"NOT_FOUND"` for unknown names).
-        SetupOutputsReply { recipe_id: u8, types: Vec<String> },
+        SetupOutputsReply {
+            recipe_id: u8,
+            types: Vec<String>,
+        },
         /// Recipe id and one type name per variable (`"IN_USE"`, `"NOT_FOUND"` on failure).
-        SetupInputsReply { recipe_id: u8, types: Vec<String> },
+        SetupInputsReply {
+            recipe_id: u8,
+            types: Vec<String>,
+        },
         StartAccepted(bool),
         PauseAccepted(bool),
-        TextMessage { message: String, source: String, level: u8 },
+        TextMessage {
+            message: String,
+            source: String,
+            level: u8,
+        },
         /// Output data package: recipe id and raw field bytes.
-        Data { recipe_id: u8, payload: Vec<u8> },
+        Data {
+            recipe_id: u8,
+            payload: Vec<u8>,
+        },
     }
 
     /// Text-message levels.
@@ -228,19 +264,28 @@ pub mod codec {
     /// Encode a client packet (header included).
     pub fn encode_client(p: &ClientPacket) -> Result<Vec<u8>, CodecError> {
         match p {
-            ClientPacket::RequestProtocolVersion(v) => frame(kind::REQUEST_PROTOCOL_VERSION, &v.to_be_bytes()),
+            ClientPacket::RequestProtocolVersion(v) => {
+                frame(kind::REQUEST_PROTOCOL_VERSION, &v.to_be_bytes())
+            }
             ClientPacket::GetControllerVersion => frame(kind::GET_URCONTROL_VERSION, &[]),
-            ClientPacket::SetupOutputs { frequency, variables } => {
+            ClientPacket::SetupOutputs {
+                frequency,
+                variables,
+            } => {
                 let mut pl = frequency.to_be_bytes().to_vec();
                 pl.extend_from_slice(variables.join(",").as_bytes());
                 frame(kind::SETUP_OUTPUTS, &pl)
             }
-            ClientPacket::SetupInputs { variables } => frame(kind::SETUP_INPUTS, variables.join(",").as_bytes()),
+            ClientPacket::SetupInputs { variables } => {
+                frame(kind::SETUP_INPUTS, variables.join(",").as_bytes())
+            }
             ClientPacket::Start => frame(kind::START, &[]),
             ClientPacket::Pause => frame(kind::PAUSE, &[]),
-            ClientPacket::TextMessage { message, source, level } => {
-                frame(kind::TEXT_MESSAGE, &text_payload(message, source, *level))
-            }
+            ClientPacket::TextMessage {
+                message,
+                source,
+                level,
+            } => frame(kind::TEXT_MESSAGE, &text_payload(message, source, *level)),
             ClientPacket::Data { recipe_id, payload } => {
                 let mut pl = vec![*recipe_id];
                 pl.extend_from_slice(payload);
@@ -252,8 +297,15 @@ pub mod codec {
     /// Encode a server packet (header included).
     pub fn encode_server(p: &ServerPacket) -> Result<Vec<u8>, CodecError> {
         match p {
-            ServerPacket::ProtocolVersionAccepted(ok) => frame(kind::REQUEST_PROTOCOL_VERSION, &[*ok as u8]),
-            ServerPacket::ControllerVersion { major, minor, bugfix, build } => {
+            ServerPacket::ProtocolVersionAccepted(ok) => {
+                frame(kind::REQUEST_PROTOCOL_VERSION, &[*ok as u8])
+            }
+            ServerPacket::ControllerVersion {
+                major,
+                minor,
+                bugfix,
+                build,
+            } => {
                 let mut pl = Vec::with_capacity(16);
                 for v in [major, minor, bugfix, build] {
                     pl.extend_from_slice(&v.to_be_bytes());
@@ -272,9 +324,11 @@ pub mod codec {
             }
             ServerPacket::StartAccepted(ok) => frame(kind::START, &[*ok as u8]),
             ServerPacket::PauseAccepted(ok) => frame(kind::PAUSE, &[*ok as u8]),
-            ServerPacket::TextMessage { message, source, level } => {
-                frame(kind::TEXT_MESSAGE, &text_payload(message, source, *level))
-            }
+            ServerPacket::TextMessage {
+                message,
+                source,
+                level,
+            } => frame(kind::TEXT_MESSAGE, &text_payload(message, source, *level)),
             ServerPacket::Data { recipe_id, payload } => {
                 let mut pl = vec![*recipe_id];
                 pl.extend_from_slice(payload);
@@ -296,7 +350,11 @@ pub mod codec {
         fn take(&mut self, n: usize) -> Result<&'a [u8], CodecError> {
             let have = self.buf.len() - self.pos;
             if have < n {
-                return Err(CodecError::Truncated { what: self.what, need: self.pos + n, have: self.buf.len() });
+                return Err(CodecError::Truncated {
+                    what: self.what,
+                    need: self.pos + n,
+                    have: self.buf.len(),
+                });
             }
             let s = &self.buf[self.pos..self.pos + n];
             self.pos += n;
@@ -322,7 +380,10 @@ pub mod codec {
         }
         fn finish(&self) -> Result<(), CodecError> {
             if self.pos != self.buf.len() {
-                return Err(CodecError::Trailing { what: self.what, extra: self.buf.len() - self.pos });
+                return Err(CodecError::Trailing {
+                    what: self.what,
+                    extra: self.buf.len() - self.pos,
+                });
             }
             Ok(())
         }
@@ -331,7 +392,11 @@ pub mod codec {
     fn split_list(s: &str) -> Vec<String> {
         // Clients such as SDU's ur_rtde end the list with a comma ("a,b,c,"): a real
         // controller accepts that, so empty items are dropped.
-        s.split(',').map(str::trim).filter(|t| !t.is_empty()).map(String::from).collect()
+        s.split(',')
+            .map(str::trim)
+            .filter(|t| !t.is_empty())
+            .map(String::from)
+            .collect()
     }
 
     fn text_message(r: &mut Reader<'_>) -> Result<(String, String, u8), CodecError> {
@@ -360,13 +425,21 @@ pub mod codec {
                 let mut r = Reader::new(payload, "setup outputs");
                 let frequency = f64::from_be_bytes(r.arr()?);
                 let rest = r.rest();
-                let names = std::str::from_utf8(rest).map_err(|_| CodecError::NotUtf8 { what: "setup outputs" })?;
-                Ok(ClientPacket::SetupOutputs { frequency, variables: split_list(names) })
+                let names = std::str::from_utf8(rest).map_err(|_| CodecError::NotUtf8 {
+                    what: "setup outputs",
+                })?;
+                Ok(ClientPacket::SetupOutputs {
+                    frequency,
+                    variables: split_list(names),
+                })
             }
             kind::SETUP_INPUTS => {
-                let names =
-                    std::str::from_utf8(payload).map_err(|_| CodecError::NotUtf8 { what: "setup inputs" })?;
-                Ok(ClientPacket::SetupInputs { variables: split_list(names) })
+                let names = std::str::from_utf8(payload).map_err(|_| CodecError::NotUtf8 {
+                    what: "setup inputs",
+                })?;
+                Ok(ClientPacket::SetupInputs {
+                    variables: split_list(names),
+                })
             }
             kind::START => {
                 Reader::new(payload, "start").finish()?;
@@ -380,12 +453,19 @@ pub mod codec {
                 let mut r = Reader::new(payload, "text message");
                 let (message, source, level) = text_message(&mut r)?;
                 r.finish()?;
-                Ok(ClientPacket::TextMessage { message, source, level })
+                Ok(ClientPacket::TextMessage {
+                    message,
+                    source,
+                    level,
+                })
             }
             kind::DATA_PACKAGE => {
                 let mut r = Reader::new(payload, "data package");
                 let recipe_id = r.u8()?;
-                Ok(ClientPacket::Data { recipe_id, payload: r.rest().to_vec() })
+                Ok(ClientPacket::Data {
+                    recipe_id,
+                    payload: r.rest().to_vec(),
+                })
             }
             k => Err(CodecError::UnknownType(k, k as char)),
         }
@@ -401,9 +481,10 @@ pub mod codec {
     /// Decode one controller→client packet from its type byte and payload (header removed).
     pub fn decode_server(kind_byte: u8, payload: &[u8]) -> Result<ServerPacket, CodecError> {
         match kind_byte {
-            kind::REQUEST_PROTOCOL_VERSION => {
-                Ok(ServerPacket::ProtocolVersionAccepted(accepted(payload, "protocol version reply")?))
-            }
+            kind::REQUEST_PROTOCOL_VERSION => Ok(ServerPacket::ProtocolVersionAccepted(accepted(
+                payload,
+                "protocol version reply",
+            )?)),
             kind::GET_URCONTROL_VERSION => {
                 let mut r = Reader::new(payload, "controller version");
                 let major = u32::from_be_bytes(r.arr()?);
@@ -411,10 +492,19 @@ pub mod codec {
                 let bugfix = u32::from_be_bytes(r.arr()?);
                 let build = u32::from_be_bytes(r.arr()?);
                 r.finish()?;
-                Ok(ServerPacket::ControllerVersion { major, minor, bugfix, build })
+                Ok(ServerPacket::ControllerVersion {
+                    major,
+                    minor,
+                    bugfix,
+                    build,
+                })
             }
             kind::SETUP_OUTPUTS | kind::SETUP_INPUTS => {
-                let what = if kind_byte == kind::SETUP_OUTPUTS { "setup outputs reply" } else { "setup inputs reply" };
+                let what = if kind_byte == kind::SETUP_OUTPUTS {
+                    "setup outputs reply"
+                } else {
+                    "setup inputs reply"
+                };
                 let mut r = Reader::new(payload, what);
                 let recipe_id = r.u8()?;
                 let n = payload.len() - 1;
@@ -425,18 +515,31 @@ pub mod codec {
                     Ok(ServerPacket::SetupInputsReply { recipe_id, types })
                 }
             }
-            kind::START => Ok(ServerPacket::StartAccepted(accepted(payload, "start reply")?)),
-            kind::PAUSE => Ok(ServerPacket::PauseAccepted(accepted(payload, "pause reply")?)),
+            kind::START => Ok(ServerPacket::StartAccepted(accepted(
+                payload,
+                "start reply",
+            )?)),
+            kind::PAUSE => Ok(ServerPacket::PauseAccepted(accepted(
+                payload,
+                "pause reply",
+            )?)),
             kind::TEXT_MESSAGE => {
                 let mut r = Reader::new(payload, "text message");
                 let (message, source, level) = text_message(&mut r)?;
                 r.finish()?;
-                Ok(ServerPacket::TextMessage { message, source, level })
+                Ok(ServerPacket::TextMessage {
+                    message,
+                    source,
+                    level,
+                })
             }
             kind::DATA_PACKAGE => {
                 let mut r = Reader::new(payload, "data package");
                 let recipe_id = r.u8()?;
-                Ok(ServerPacket::Data { recipe_id, payload: r.rest().to_vec() })
+                Ok(ServerPacket::Data {
+                    recipe_id,
+                    payload: r.rest().to_vec(),
+                })
             }
             k => Err(CodecError::UnknownType(k, k as char)),
         }
@@ -444,7 +547,10 @@ pub mod codec {
 
     /// Parse a list of type names from a setup reply into data types.
     pub fn parse_types(types: &[String]) -> Result<Vec<DataType>, CodecError> {
-        types.iter().map(|t| DataType::parse(t).ok_or_else(|| CodecError::UnknownDataType(t.clone()))).collect()
+        types
+            .iter()
+            .map(|t| DataType::parse(t).ok_or_else(|| CodecError::UnknownDataType(t.clone())))
+            .collect()
     }
 
     /// Encode the field values of a data package (without recipe id).
@@ -458,10 +564,18 @@ pub mod codec {
                 Value::Uint64(x) => out.extend_from_slice(&x.to_be_bytes()),
                 Value::Int32(x) => out.extend_from_slice(&x.to_be_bytes()),
                 Value::Double(x) => out.extend_from_slice(&x.to_be_bytes()),
-                Value::Vector3d(a) => a.iter().for_each(|x| out.extend_from_slice(&x.to_be_bytes())),
-                Value::Vector6d(a) => a.iter().for_each(|x| out.extend_from_slice(&x.to_be_bytes())),
-                Value::Vector6Int32(a) => a.iter().for_each(|x| out.extend_from_slice(&x.to_be_bytes())),
-                Value::Vector6Uint32(a) => a.iter().for_each(|x| out.extend_from_slice(&x.to_be_bytes())),
+                Value::Vector3d(a) => a
+                    .iter()
+                    .for_each(|x| out.extend_from_slice(&x.to_be_bytes())),
+                Value::Vector6d(a) => a
+                    .iter()
+                    .for_each(|x| out.extend_from_slice(&x.to_be_bytes())),
+                Value::Vector6Int32(a) => a
+                    .iter()
+                    .for_each(|x| out.extend_from_slice(&x.to_be_bytes())),
+                Value::Vector6Uint32(a) => a
+                    .iter()
+                    .for_each(|x| out.extend_from_slice(&x.to_be_bytes())),
             }
         }
         out
@@ -562,21 +676,63 @@ pub mod codec {
     pub fn output_type(name: &str) -> Option<DataType> {
         use DataType::*;
         Some(match name {
-            "timestamp" | "actual_execution_time" | "speed_scaling" | "target_speed_fraction" | "actual_momentum"
-            | "actual_main_voltage" | "actual_robot_voltage" | "actual_robot_current" | "standard_analog_input0"
-            | "standard_analog_input1" | "standard_analog_output0" | "standard_analog_output1"
-            | "tool_analog_input0" | "tool_analog_input1" | "tool_output_current" | "tool_temperature"
-            | "payload" | "io_current" | "speed_scaling_combined" => Double,
-            "target_q" | "target_qd" | "target_qdd" | "target_current" | "target_moment" | "actual_q" | "actual_qd"
-            | "actual_current" | "joint_control_output" | "actual_TCP_pose" | "actual_TCP_speed" | "actual_TCP_force"
-            | "target_TCP_pose" | "target_TCP_speed" | "joint_temperatures" | "actual_joint_voltage"
-            | "elbow_position" | "elbow_velocity" | "tcp_force_scalar_dummy" | "ft_raw_wrench"
-            | "actual_current_window" | "actual_current_as_torque" => Vector6d,
+            "timestamp"
+            | "actual_execution_time"
+            | "speed_scaling"
+            | "target_speed_fraction"
+            | "actual_momentum"
+            | "actual_main_voltage"
+            | "actual_robot_voltage"
+            | "actual_robot_current"
+            | "standard_analog_input0"
+            | "standard_analog_input1"
+            | "standard_analog_output0"
+            | "standard_analog_output1"
+            | "tool_analog_input0"
+            | "tool_analog_input1"
+            | "tool_output_current"
+            | "tool_temperature"
+            | "payload"
+            | "io_current"
+            | "speed_scaling_combined" => Double,
+            "target_q"
+            | "target_qd"
+            | "target_qdd"
+            | "target_current"
+            | "target_moment"
+            | "actual_q"
+            | "actual_qd"
+            | "actual_current"
+            | "joint_control_output"
+            | "actual_TCP_pose"
+            | "actual_TCP_speed"
+            | "actual_TCP_force"
+            | "target_TCP_pose"
+            | "target_TCP_speed"
+            | "joint_temperatures"
+            | "actual_joint_voltage"
+            | "elbow_position"
+            | "elbow_velocity"
+            | "tcp_force_scalar_dummy"
+            | "ft_raw_wrench"
+            | "actual_current_window"
+            | "actual_current_as_torque"
+            | "payload_inertia" => Vector6d,
             "actual_tool_accelerometer" | "payload_cog" => Vector3d,
-            "robot_mode" | "safety_mode" | "safety_status" | "tool_mode" | "tool_output_voltage" => Int32,
+            "robot_mode"
+            | "safety_mode"
+            | "safety_status"
+            | "tool_mode"
+            | "tool_output_voltage" => Int32,
             "joint_mode" => Vector6Int32,
-            "runtime_state" | "robot_status_bits" | "safety_status_bits" | "analog_io_types" | "tool_analog_input_types"
-            | "output_bit_registers0_to_31" | "output_bit_registers32_to_63" | "script_control_line" => Uint32,
+            "runtime_state"
+            | "robot_status_bits"
+            | "safety_status_bits"
+            | "analog_io_types"
+            | "tool_analog_input_types"
+            | "output_bit_registers0_to_31"
+            | "output_bit_registers32_to_63"
+            | "script_control_line" => Uint32,
             "actual_digital_input_bits" | "actual_digital_output_bits" => Uint64,
             "tool_output_mode" | "tool_digital_output0_mode" | "tool_digital_output1_mode" => Uint8,
             _ => {
@@ -588,10 +744,12 @@ pub mod codec {
                     if n.parse::<u8>().map(|i| i < 48).unwrap_or(false) {
                         return Some(Double);
                     }
-                } else if let Some(n) = name.strip_prefix("output_bit_register_") {
-                    if n.parse::<u8>().map(|i| (64..128).contains(&i)).unwrap_or(false) {
-                        return Some(Bool);
-                    }
+                } else if let Some(n) = name.strip_prefix("output_bit_register_")
+                    && n.parse::<u8>()
+                        .map(|i| (64..128).contains(&i))
+                        .unwrap_or(false)
+                {
+                    return Some(Bool);
                 }
                 return None;
             }
@@ -606,16 +764,29 @@ pub mod codec {
         fn request_protocol_version_bytes() {
             let b = encode_client(&ClientPacket::RequestProtocolVersion(2)).unwrap();
             assert_eq!(b, vec![0x00, 0x05, 0x56, 0x00, 0x02]);
-            assert_eq!(decode_client(b[2], &b[3..]).unwrap(), ClientPacket::RequestProtocolVersion(2));
+            assert_eq!(
+                decode_client(b[2], &b[3..]).unwrap(),
+                ClientPacket::RequestProtocolVersion(2)
+            );
         }
 
         #[test]
         fn get_version_and_reply_bytes() {
-            assert_eq!(encode_client(&ClientPacket::GetControllerVersion).unwrap(), vec![0, 3, b'v']);
-            let reply = [0u8, 19, b'v', 0, 0, 0, 5, 0, 0, 0, 11, 0, 0, 0, 1, 0, 1, 0xA8, 0x5E];
+            assert_eq!(
+                encode_client(&ClientPacket::GetControllerVersion).unwrap(),
+                vec![0, 3, b'v']
+            );
+            let reply = [
+                0u8, 19, b'v', 0, 0, 0, 5, 0, 0, 0, 11, 0, 0, 0, 1, 0, 1, 0xA8, 0x5E,
+            ];
             assert_eq!(
                 decode_server(reply[2], &reply[3..]).unwrap(),
-                ServerPacket::ControllerVersion { major: 5, minor: 11, bugfix: 1, build: 108_638 }
+                ServerPacket::ControllerVersion {
+                    major: 5,
+                    minor: 11,
+                    bugfix: 1,
+                    build: 108_638
+                }
             );
             let encoded = encode_server(&ServerPacket::ControllerVersion {
                 major: 5,
@@ -645,7 +816,10 @@ pub mod codec {
             // Re-encoded without the trailing comma: one byte shorter, size field adjusted.
             let again = encode_client(&p).unwrap();
             assert_eq!(again.len(), b.len() - 1);
-            assert_eq!(u16::from_be_bytes([again[0], again[1]]) as usize, again.len());
+            assert_eq!(
+                u16::from_be_bytes([again[0], again[1]]) as usize,
+                again.len()
+            );
             assert_eq!(&again[2..], &b[2..b.len() - 1]);
         }
 
@@ -656,23 +830,52 @@ pub mod codec {
             let n = b.len() as u16;
             b[0..2].copy_from_slice(&n.to_be_bytes());
             let p = decode_server(b[2], &b[3..]).unwrap();
-            let ServerPacket::SetupOutputsReply { recipe_id, types } = &p else { panic!("{p:?}") };
+            let ServerPacket::SetupOutputsReply { recipe_id, types } = &p else {
+                panic!("{p:?}")
+            };
             assert_eq!(*recipe_id, 1);
             assert_eq!(types, &["VECTOR6D", "NOT_FOUND", "INT32"]);
-            assert_eq!(parse_types(types), Err(CodecError::UnknownDataType("NOT_FOUND".into())));
+            assert_eq!(
+                parse_types(types),
+                Err(CodecError::UnknownDataType("NOT_FOUND".into()))
+            );
             assert_eq!(encode_server(&p).unwrap(), b);
         }
 
         #[test]
         fn start_pause_and_replies() {
-            assert_eq!(encode_client(&ClientPacket::Start).unwrap(), vec![0, 3, b'S']);
-            assert_eq!(encode_client(&ClientPacket::Pause).unwrap(), vec![0, 3, b'P']);
-            assert_eq!(decode_server(b'S', &[1]).unwrap(), ServerPacket::StartAccepted(true));
-            assert_eq!(decode_server(b'P', &[0]).unwrap(), ServerPacket::PauseAccepted(false));
-            assert_eq!(decode_server(b'V', &[1]).unwrap(), ServerPacket::ProtocolVersionAccepted(true));
-            assert!(matches!(decode_server(b'S', &[]), Err(CodecError::Truncated { .. })));
-            assert!(matches!(decode_server(b'S', &[1, 1]), Err(CodecError::Trailing { .. })));
-            assert!(matches!(decode_client(b'S', &[9]), Err(CodecError::Trailing { .. })));
+            assert_eq!(
+                encode_client(&ClientPacket::Start).unwrap(),
+                vec![0, 3, b'S']
+            );
+            assert_eq!(
+                encode_client(&ClientPacket::Pause).unwrap(),
+                vec![0, 3, b'P']
+            );
+            assert_eq!(
+                decode_server(b'S', &[1]).unwrap(),
+                ServerPacket::StartAccepted(true)
+            );
+            assert_eq!(
+                decode_server(b'P', &[0]).unwrap(),
+                ServerPacket::PauseAccepted(false)
+            );
+            assert_eq!(
+                decode_server(b'V', &[1]).unwrap(),
+                ServerPacket::ProtocolVersionAccepted(true)
+            );
+            assert!(matches!(
+                decode_server(b'S', &[]),
+                Err(CodecError::Truncated { .. })
+            ));
+            assert!(matches!(
+                decode_server(b'S', &[1, 1]),
+                Err(CodecError::Trailing { .. })
+            ));
+            assert!(matches!(
+                decode_client(b'S', &[9]),
+                Err(CodecError::Trailing { .. })
+            ));
         }
 
         #[test]
@@ -684,19 +887,39 @@ pub mod codec {
             })
             .unwrap();
             assert_eq!(b, vec![0, 11, b'M', 2, b'h', b'i', 3, b'c', b't', b'l', 2]);
-            assert!(matches!(decode_server(b'M', &[5, b'a']), Err(CodecError::Truncated { .. })));
-            assert!(matches!(decode_server(b'M', &[0, 0]), Err(CodecError::Truncated { .. })));
+            assert!(matches!(
+                decode_server(b'M', &[5, b'a']),
+                Err(CodecError::Truncated { .. })
+            ));
+            assert!(matches!(
+                decode_server(b'M', &[0, 0]),
+                Err(CodecError::Truncated { .. })
+            ));
             // Over-long text is cut to 255 bytes, not wrapped.
             let long = "é".repeat(200);
-            let b = encode_client(&ClientPacket::TextMessage { message: long, source: String::new(), level: 3 }).unwrap();
+            let b = encode_client(&ClientPacket::TextMessage {
+                message: long,
+                source: String::new(),
+                level: 3,
+            })
+            .unwrap();
             assert_eq!(b[3], 254);
-            let ClientPacket::TextMessage { message, .. } = decode_client(b[2], &b[3..]).unwrap() else { panic!() };
+            let ClientPacket::TextMessage { message, .. } = decode_client(b[2], &b[3..]).unwrap()
+            else {
+                panic!()
+            };
             assert_eq!(message.chars().count(), 127);
         }
 
         #[test]
         fn data_values_round_trip_and_exact_layout() {
-            let types = [DataType::Double, DataType::Int32, DataType::Uint32, DataType::Vector6d, DataType::Bool];
+            let types = [
+                DataType::Double,
+                DataType::Int32,
+                DataType::Uint32,
+                DataType::Vector6d,
+                DataType::Bool,
+            ];
             let vals = vec![
                 Value::Double(1.5),
                 Value::Int32(-3),
@@ -714,11 +937,24 @@ pub mod codec {
             }
             let mut long = bytes.clone();
             long.push(0);
-            assert!(matches!(decode_values(&long, &types), Err(CodecError::Trailing { .. })));
-            let pkt = encode_server(&ServerPacket::Data { recipe_id: 1, payload: bytes.clone() }).unwrap();
+            assert!(matches!(
+                decode_values(&long, &types),
+                Err(CodecError::Trailing { .. })
+            ));
+            let pkt = encode_server(&ServerPacket::Data {
+                recipe_id: 1,
+                payload: bytes.clone(),
+            })
+            .unwrap();
             assert_eq!(pkt[2], b'U');
             assert_eq!(pkt[3], 1);
-            assert_eq!(decode_server(pkt[2], &pkt[3..]).unwrap(), ServerPacket::Data { recipe_id: 1, payload: bytes });
+            assert_eq!(
+                decode_server(pkt[2], &pkt[3..]).unwrap(),
+                ServerPacket::Data {
+                    recipe_id: 1,
+                    payload: bytes
+                }
+            );
         }
 
         #[test]
@@ -770,9 +1006,18 @@ pub mod codec {
                     }
                 }
             }
-            assert!(matches!(decode_server(b'X', &[]), Err(CodecError::UnknownType(b'X', 'X'))));
-            assert!(matches!(decode_server(b'O', &[1, 0xFF, 0xFE]), Err(CodecError::NotUtf8 { .. })));
-            assert!(matches!(decode_server(b'v', &[0; 15]), Err(CodecError::Truncated { .. })));
+            assert!(matches!(
+                decode_server(b'X', &[]),
+                Err(CodecError::UnknownType(b'X', 'X'))
+            ));
+            assert!(matches!(
+                decode_server(b'O', &[1, 0xFF, 0xFE]),
+                Err(CodecError::NotUtf8 { .. })
+            ));
+            assert!(matches!(
+                decode_server(b'v', &[0; 15]),
+                Err(CodecError::Truncated { .. })
+            ));
         }
 
         #[test]
@@ -793,15 +1038,22 @@ use crate::hardware::robot::RobotError;
 
 impl From<CodecError> for RobotError {
     fn from(e: CodecError) -> Self {
-        RobotError::Protocol { what: e.to_string() }
+        RobotError::Protocol {
+            what: e.to_string(),
+        }
     }
 }
 
 fn io_to_robot(e: std::io::Error, what: &str) -> RobotError {
     use std::io::ErrorKind::*;
     match e.kind() {
-        WouldBlock | TimedOut => RobotError::Timeout { what: what.to_string(), after: Duration::ZERO },
-        _ => RobotError::Disconnected { what: format!("{what}: {e}") },
+        WouldBlock | TimedOut => RobotError::Timeout {
+            what: what.to_string(),
+            after: Duration::ZERO,
+        },
+        _ => RobotError::Disconnected {
+            what: format!("{what}: {e}"),
+        },
     }
 }
 
@@ -827,7 +1079,11 @@ pub enum Incoming {
     /// A data package decoded by the output recipe, in recipe order.
     Data(Vec<Value>),
     /// A text message from the controller.
-    Text { message: String, source: String, level: u8 },
+    Text {
+        message: String,
+        source: String,
+        level: u8,
+    },
 }
 
 /// Blocking RTDE client: connect, negotiate v2, set up one output recipe, start, read.
@@ -846,13 +1102,18 @@ impl RtdeClient {
     pub fn connect(addr: impl ToSocketAddrs, io_timeout: Duration) -> Result<Self, RobotError> {
         let addrs: Vec<SocketAddr> = addr
             .to_socket_addrs()
-            .map_err(|e| RobotError::Disconnected { what: format!("cannot resolve RTDE address: {e}") })?
+            .map_err(|e| RobotError::Disconnected {
+                what: format!("cannot resolve RTDE address: {e}"),
+            })?
             .collect();
-        let first = addrs
-            .first()
-            .ok_or_else(|| RobotError::Disconnected { what: "RTDE address resolves to nothing".into() })?;
-        let stream = TcpStream::connect_timeout(first, io_timeout)
-            .map_err(|e| RobotError::Disconnected { what: format!("cannot connect to RTDE at {first}: {e}") })?;
+        let first = addrs.first().ok_or_else(|| RobotError::Disconnected {
+            what: "RTDE address resolves to nothing".into(),
+        })?;
+        let stream = TcpStream::connect_timeout(first, io_timeout).map_err(|e| {
+            RobotError::Disconnected {
+                what: format!("cannot connect to RTDE at {first}: {e}"),
+            }
+        })?;
         let _ = stream.set_nodelay(true);
         stream
             .set_read_timeout(Some(io_timeout))
@@ -861,12 +1122,19 @@ impl RtdeClient {
         let mut c = RtdeClient {
             stream,
             framer: Framer::new(),
-            version: ControllerVersion { major: 0, minor: 0, bugfix: 0, build: 0 },
+            version: ControllerVersion {
+                major: 0,
+                minor: 0,
+                bugfix: 0,
+                build: 0,
+            },
             recipe: None,
             io_timeout,
             pending_text: Vec::new(),
         };
-        c.send(&ClientPacket::RequestProtocolVersion(codec::PROTOCOL_VERSION))?;
+        c.send(&ClientPacket::RequestProtocolVersion(
+            codec::PROTOCOL_VERSION,
+        ))?;
         match c.reply(codec::kind::REQUEST_PROTOCOL_VERSION)? {
             ServerPacket::ProtocolVersionAccepted(true) => {}
             _ => {
@@ -877,8 +1145,19 @@ impl RtdeClient {
             }
         }
         c.send(&ClientPacket::GetControllerVersion)?;
-        if let ServerPacket::ControllerVersion { major, minor, bugfix, build } = c.reply(codec::kind::GET_URCONTROL_VERSION)? {
-            c.version = ControllerVersion { major, minor, bugfix, build };
+        if let ServerPacket::ControllerVersion {
+            major,
+            minor,
+            bugfix,
+            build,
+        } = c.reply(codec::kind::GET_URCONTROL_VERSION)?
+        {
+            c.version = ControllerVersion {
+                major,
+                minor,
+                bugfix,
+                build,
+            };
         }
         Ok(c)
     }
@@ -890,17 +1169,32 @@ impl RtdeClient {
     /// Configure the output recipe. Every variable must be known to the controller.
     pub fn setup_outputs(&mut self, variables: &[&str], frequency: f64) -> Result<u8, RobotError> {
         let names: Vec<String> = variables.iter().map(|s| s.to_string()).collect();
-        self.send(&ClientPacket::SetupOutputs { frequency, variables: names.clone() })?;
-        let ServerPacket::SetupOutputsReply { recipe_id, types } = self.reply(codec::kind::SETUP_OUTPUTS)? else {
-            return Err(RobotError::Protocol { what: "setup outputs: wrong reply".into() });
+        self.send(&ClientPacket::SetupOutputs {
+            frequency,
+            variables: names.clone(),
+        })?;
+        let ServerPacket::SetupOutputsReply { recipe_id, types } =
+            self.reply(codec::kind::SETUP_OUTPUTS)?
+        else {
+            return Err(RobotError::Protocol {
+                what: "setup outputs: wrong reply".into(),
+            });
         };
         if types.len() != names.len() {
             return Err(RobotError::Protocol {
-                what: format!("setup outputs: asked for {} variables, controller answered {} types", names.len(), types.len()),
+                what: format!(
+                    "setup outputs: asked for {} variables, controller answered {} types",
+                    names.len(),
+                    types.len()
+                ),
             });
         }
-        let unknown: Vec<&str> =
-            names.iter().zip(&types).filter(|(_, t)| DataType::parse(t).is_none()).map(|(n, _)| n.as_str()).collect();
+        let unknown: Vec<&str> = names
+            .iter()
+            .zip(&types)
+            .filter(|(_, t)| DataType::parse(t).is_none())
+            .map(|(n, _)| n.as_str())
+            .collect();
         if !unknown.is_empty() || recipe_id == 0 {
             return Err(RobotError::Rejected {
                 reason: format!(
@@ -919,7 +1213,9 @@ impl RtdeClient {
         self.send(&ClientPacket::Start)?;
         match self.reply(codec::kind::START)? {
             ServerPacket::StartAccepted(true) => Ok(()),
-            _ => Err(RobotError::Rejected { reason: "RTDE start refused: set up an output recipe first".into() }),
+            _ => Err(RobotError::Rejected {
+                reason: "RTDE start refused: set up an output recipe first".into(),
+            }),
         }
     }
 
@@ -928,14 +1224,18 @@ impl RtdeClient {
         self.send(&ClientPacket::Pause)?;
         match self.reply(codec::kind::PAUSE)? {
             ServerPacket::PauseAccepted(true) => Ok(()),
-            _ => Err(RobotError::Rejected { reason: "RTDE pause refused".into() }),
+            _ => Err(RobotError::Rejected {
+                reason: "RTDE pause refused".into(),
+            }),
         }
     }
 
     /// Change the socket read timeout used by [`RtdeClient::read`].
     pub fn set_read_timeout(&mut self, t: Duration) -> Result<(), RobotError> {
         self.io_timeout = t;
-        self.stream.set_read_timeout(Some(t)).map_err(|e| io_to_robot(e, "configuring RTDE socket"))
+        self.stream
+            .set_read_timeout(Some(t))
+            .map_err(|e| io_to_robot(e, "configuring RTDE socket"))
     }
 
     /// Read the next data package or text message. Times out with [`RobotError::Timeout`]
@@ -943,19 +1243,33 @@ impl RtdeClient {
     pub fn read(&mut self) -> Result<Incoming, RobotError> {
         loop {
             if let Some(t) = self.pending_text.pop() {
-                return Ok(Incoming::Text { message: t.0, source: t.1, level: t.2 });
+                return Ok(Incoming::Text {
+                    message: t.0,
+                    source: t.1,
+                    level: t.2,
+                });
             }
             let (kind, payload) = self.next_raw()?;
             match codec::decode_server(kind, &payload)? {
                 ServerPacket::Data { recipe_id, payload } => {
-                    let Some((id, _, types)) = &self.recipe else { continue };
+                    let Some((id, _, types)) = &self.recipe else {
+                        continue;
+                    };
                     if recipe_id != *id {
                         continue;
                     }
                     return Ok(Incoming::Data(codec::decode_values(&payload, types)?));
                 }
-                ServerPacket::TextMessage { message, source, level } => {
-                    return Ok(Incoming::Text { message, source, level });
+                ServerPacket::TextMessage {
+                    message,
+                    source,
+                    level,
+                } => {
+                    return Ok(Incoming::Text {
+                        message,
+                        source,
+                        level,
+                    });
                 }
                 // Late replies (e.g. to a pause) are ignored.
                 _ => continue,
@@ -970,7 +1284,9 @@ impl RtdeClient {
 
     fn send(&mut self, p: &ClientPacket) -> Result<(), RobotError> {
         let bytes = codec::encode_client(p)?;
-        self.stream.write_all(&bytes).map_err(|e| io_to_robot(e, "sending to RTDE"))
+        self.stream
+            .write_all(&bytes)
+            .map_err(|e| io_to_robot(e, "sending to RTDE"))
     }
 
     fn next_raw(&mut self) -> Result<(u8, Vec<u8>), RobotError> {
@@ -980,12 +1296,19 @@ impl RtdeClient {
                 return Ok(p);
             }
             match self.stream.read(&mut buf) {
-                Ok(0) => return Err(RobotError::Disconnected { what: "RTDE connection closed by the controller".into() }),
+                Ok(0) => {
+                    return Err(RobotError::Disconnected {
+                        what: "RTDE connection closed by the controller".into(),
+                    });
+                }
                 Ok(n) => self.framer.push(&buf[..n]),
                 Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
                 Err(e) => {
                     return Err(match io_to_robot(e, "RTDE data") {
-                        RobotError::Timeout { what, .. } => RobotError::Timeout { what, after: self.io_timeout },
+                        RobotError::Timeout { what, .. } => RobotError::Timeout {
+                            what,
+                            after: self.io_timeout,
+                        },
                         other => other,
                     });
                 }
@@ -998,7 +1321,12 @@ impl RtdeClient {
         for _ in 0..10_000 {
             let (k, payload) = self.next_raw()?;
             if k == codec::kind::TEXT_MESSAGE {
-                if let Ok(ServerPacket::TextMessage { message, source, level }) = codec::decode_server(k, &payload) {
+                if let Ok(ServerPacket::TextMessage {
+                    message,
+                    source,
+                    level,
+                }) = codec::decode_server(k, &payload)
+                {
                     self.pending_text.push((message, source, level));
                 }
                 continue;
@@ -1008,12 +1336,17 @@ impl RtdeClient {
             }
             if k != kind {
                 return Err(RobotError::Protocol {
-                    what: format!("expected RTDE reply {:?}, got packet type {:?}", kind as char, k as char),
+                    what: format!(
+                        "expected RTDE reply {:?}, got packet type {:?}",
+                        kind as char, k as char
+                    ),
                 });
             }
             return Ok(codec::decode_server(k, &payload)?);
         }
-        Err(RobotError::Protocol { what: "no RTDE reply among 10000 packets".into() })
+        Err(RobotError::Protocol {
+            what: "no RTDE reply among 10000 packets".into(),
+        })
     }
 
     /// Close the connection (also done on drop).

@@ -1,0 +1,312 @@
+//! Evaluation: the paper's metric on held-out captures and, in simulation, the true
+//! errors that only a ground truth can give (DESIGN section 1).
+//!
+//! Paper metric: for every ordered pair (i, j) of test captures at the same placement,
+//! board poses come from PnP under the evaluated intrinsics; image j's corners are
+//! lifted to the base frame through `t_base_ee(q_j) t_ee_cam t_cam_board_j`. The 3D
+//! error is their distance to image i's lifted corners (mm); the 2D error is the
+//! distance between image i's detected corners and the projection of image j's lifted
+//! corners into camera i (px). Statistics run over all corners of all pairs.
+//!
+//! Point-in-camera error: the point 0.5 m in front of the camera at capture i,
+//! expressed in the camera frame at capture j through the true and through the
+//! evaluated model; gauge-free, so it measures what a calibration predicts.
+
+use super::pnp::{PnpOptions, solve_pnp};
+use super::problem::Problem;
+use crate::camera_model::Intrinsics;
+use crate::geometry::Pose;
+use crate::kinematics::{Mdh, ParamKind, fk};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use serde::Serialize;
+
+/// The parts of a calibration that predict observations.
+#[derive(Debug, Clone)]
+pub struct CameraArm {
+    /// Kinematics.
+    pub mdh: Mdh,
+    /// `t_ee_cam`.
+    pub t_ee_cam: Pose,
+    /// Intrinsics.
+    pub intrinsics: Intrinsics,
+}
+
+impl CameraArm {
+    fn t_base_cam(&self, problem: &Problem, o: usize) -> Pose {
+        let ob = &problem.observations[o];
+        let ee = match (&ob.joints, &ob.flange_pose) {
+            (Some(q), _) => fk(&self.mdh, q).unwrap_or_else(|_| Pose::identity()),
+            (None, Some(p)) => *p,
+            _ => Pose::identity(),
+        };
+        ee * self.t_ee_cam
+    }
+}
+
+/// Mean, standard deviation and RMS of a sample.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct Stats {
+    /// Mean.
+    pub mean: f64,
+    /// Standard deviation.
+    pub std: f64,
+    /// Root mean square.
+    pub rmse: f64,
+    /// Largest value.
+    pub max: f64,
+    /// Sample size.
+    pub count: usize,
+}
+
+impl Stats {
+    /// Of a sample.
+    pub fn of(v: &[f64]) -> Self {
+        if v.is_empty() {
+            return Self::default();
+        }
+        let n = v.len() as f64;
+        let mean = v.iter().sum::<f64>() / n;
+        let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
+        let rmse = (v.iter().map(|x| x * x).sum::<f64>() / n).sqrt();
+        Self {
+            mean,
+            std: var.sqrt(),
+            rmse,
+            max: v.iter().cloned().fold(0.0, f64::max),
+            count: v.len(),
+        }
+    }
+}
+
+/// The paper's metric on the test split.
+#[derive(Debug, Clone, Serialize)]
+pub struct PaperMetric {
+    /// 2D error, px.
+    pub err2d_px: Stats,
+    /// 3D error, mm.
+    pub err3d_mm: Stats,
+    /// Ordered pairs used.
+    pub pairs: usize,
+    /// Test captures used.
+    pub captures: usize,
+}
+
+/// Errors against the truth (simulation).
+#[derive(Debug, Clone, Serialize)]
+pub struct TruthMetrics {
+    /// Point-in-camera error over all ordered test pairs, mm.
+    pub point_in_camera_mm: Stats,
+    /// The same over pairs at the same placement, mm.
+    pub point_in_camera_same_placement_mm: Stats,
+    /// Gauge-aligned hand-eye error.
+    pub hand_eye: HandEyeError,
+    /// Intrinsics minus truth.
+    pub intrinsics: Intrinsics,
+    /// Largest gauge-free kinematic length error, mm, and angle error, degrees.
+    pub kinematics: KinematicsError,
+}
+
+/// Hand-eye error after aligning the last joint's gauge.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct HandEyeError {
+    /// Translation, mm.
+    pub translation_mm: f64,
+    /// Rotation, degrees.
+    pub rotation_deg: f64,
+}
+
+/// Largest gauge-free kinematic parameter errors.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct KinematicsError {
+    /// Lengths, mm.
+    pub max_length_mm: f64,
+    /// Angles, degrees.
+    pub max_angle_deg: f64,
+}
+
+/// Computes the paper's metric on the test captures of `problem`. The corner order of
+/// each test capture is matched to the first test capture of its placement (a
+/// 180°-symmetric board may be detected either way round).
+pub fn paper_metric(problem: &Problem, model: &CameraArm) -> PaperMetric {
+    let test = problem.test();
+    let mut lifted: Vec<Option<Vec<Point3<f64>>>> = vec![None; problem.observations.len()];
+    let mut corners: Vec<Vec<[f64; 2]>> = problem
+        .observations
+        .iter()
+        .map(|o| o.corners.clone())
+        .collect();
+    let mut first_of: Vec<Option<usize>> = vec![None; problem.placements];
+    for &o in &test {
+        let t_base_cam = model.t_base_cam(problem, o);
+        let lift = |px: &[[f64; 2]]| -> Option<Vec<Point3<f64>>> {
+            let r = solve_pnp(
+                &model.intrinsics,
+                &problem.object_points,
+                px,
+                &PnpOptions::default(),
+            )
+            .ok()?;
+            Some(
+                problem
+                    .object_points
+                    .iter()
+                    .map(|p| t_base_cam * (r.pose * p))
+                    .collect(),
+            )
+        };
+        let Some(mut pts) = lift(&corners[o]) else {
+            continue;
+        };
+        let p = problem.observations[o].placement;
+        if let Some(first) = first_of[p]
+            && let Some(reference) = &lifted[first]
+        {
+            let mut rev = corners[o].clone();
+            rev.reverse();
+            if let Some(pts_rev) = lift(&rev) {
+                let d = |a: &[Point3<f64>]| {
+                    a.iter()
+                        .zip(reference)
+                        .map(|(x, y)| (x - y).norm())
+                        .sum::<f64>()
+                };
+                if d(&pts_rev) < d(&pts) {
+                    pts = pts_rev;
+                    corners[o] = rev;
+                }
+            }
+        } else {
+            first_of[p] = Some(o);
+        }
+        lifted[o] = Some(pts);
+    }
+    let mut e2 = Vec::new();
+    let mut e3 = Vec::new();
+    let mut pairs = 0;
+    for &i in &test {
+        let Some(li) = &lifted[i] else { continue };
+        let t_cam_base_i = model.t_base_cam(problem, i).inverse();
+        for &j in &test {
+            if i == j || problem.observations[i].placement != problem.observations[j].placement {
+                continue;
+            }
+            let Some(lj) = &lifted[j] else { continue };
+            pairs += 1;
+            for (k, (pi, pj)) in li.iter().zip(lj).enumerate() {
+                e3.push((pi - pj).norm() * 1e3);
+                if let Ok(px) = model.intrinsics.project(&(t_cam_base_i * pj).coords) {
+                    e2.push((px.x - corners[i][k][0]).hypot(px.y - corners[i][k][1]));
+                }
+            }
+        }
+    }
+    PaperMetric {
+        err2d_px: Stats::of(&e2),
+        err3d_mm: Stats::of(&e3),
+        pairs,
+        captures: lifted.iter().filter(|l| l.is_some()).count(),
+    }
+}
+
+/// The camera relative to the last joint's axis frame at zero joint angle: everything
+/// after the last `RotX TransX RotY`, which removes the gauge of the last joint's zero
+/// offset and d and of the flange row.
+fn wrist_to_camera(mdh: &Mdh, t_ee_cam: &Pose) -> Pose {
+    let n = mdh.joints();
+    let last = mdh.rows[n - 1];
+    let f = mdh.rows[n];
+    let rz = |a: f64| {
+        Isometry3::from_parts(
+            Translation3::identity(),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), a),
+        )
+    };
+    let rx = |a: f64| {
+        Isometry3::from_parts(
+            Translation3::identity(),
+            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), a),
+        )
+    };
+    let ry = |a: f64| {
+        Isometry3::from_parts(
+            Translation3::identity(),
+            UnitQuaternion::from_axis_angle(&Vector3::y_axis(), a),
+        )
+    };
+    rz(last.theta)
+        * Isometry3::translation(0.0, 0.0, last.d)
+        * rx(f.alpha)
+        * Isometry3::translation(f.a, 0.0, 0.0)
+        * ry(f.beta)
+        * rz(f.theta)
+        * Isometry3::translation(0.0, 0.0, f.d)
+        * t_ee_cam
+}
+
+/// Point 0.5 m in front of the camera.
+const PROBE_DEPTH_M: f64 = 0.5;
+
+/// True errors of a model against the truth, over the test captures.
+pub fn truth_metrics(problem: &Problem, model: &CameraArm, truth: &CameraArm) -> TruthMetrics {
+    let test = problem.test();
+    let cams: Vec<(Pose, Pose)> = test
+        .iter()
+        .map(|&o| (model.t_base_cam(problem, o), truth.t_base_cam(problem, o)))
+        .collect();
+    let probe = Point3::new(0.0, 0.0, PROBE_DEPTH_M);
+    let mut all = Vec::new();
+    let mut same = Vec::new();
+    for (a, &i) in test.iter().enumerate() {
+        for (b, &j) in test.iter().enumerate() {
+            if i == j {
+                continue;
+            }
+            let est = cams[b].0.inverse() * (cams[a].0 * probe);
+            let tru = cams[b].1.inverse() * (cams[a].1 * probe);
+            let d = (est - tru).norm() * 1e3;
+            all.push(d);
+            if problem.observations[i].placement == problem.observations[j].placement {
+                same.push(d);
+            }
+        }
+    }
+    let we = wrist_to_camera(&model.mdh, &model.t_ee_cam);
+    let wt = wrist_to_camera(&truth.mdh, &truth.t_ee_cam);
+    let hand_eye = HandEyeError {
+        translation_mm: (we.translation.vector - wt.translation.vector).norm() * 1e3,
+        rotation_deg: (we.rotation * wt.rotation.inverse()).angle().to_degrees(),
+    };
+    let mut ki = model.intrinsics.to_array();
+    for (v, t) in ki.iter_mut().zip(truth.intrinsics.to_array()) {
+        *v -= t;
+    }
+    let n = model.mdh.joints();
+    let (mut len, mut ang): (f64, f64) = (0.0, 0.0);
+    for (row, kind) in model.mdh.parameters() {
+        // Gauge-free: rows 2..N; the last joint's zero and d and rows with Hayati's
+        // beta (whose d is redundant) are excluded, as are the first row and the flange.
+        let gauge = row == 0
+            || row >= n
+            || (row == n - 1 && matches!(kind, ParamKind::Theta | ParamKind::D))
+            || (model.mdh.has_beta[row] && kind == ParamKind::D);
+        if gauge {
+            continue;
+        }
+        let e = (model.mdh.rows[row].get(kind) - truth.mdh.rows[row].get(kind)).abs();
+        if kind.is_angle() {
+            ang = ang.max(e.to_degrees());
+        } else {
+            len = len.max(e * 1e3);
+        }
+    }
+    TruthMetrics {
+        point_in_camera_mm: Stats::of(&all),
+        point_in_camera_same_placement_mm: Stats::of(&same),
+        hand_eye,
+        intrinsics: Intrinsics::from_array(&ki),
+        kinematics: KinematicsError {
+            max_length_mm: len,
+            max_angle_deg: ang,
+        },
+    }
+}

@@ -1,0 +1,37 @@
+//! Calibration: observations, the parameter layout, solvers, identifiability,
+//! covariance and evaluation. Pure: no IO; the CLI and service feed it observations.
+//!
+//! Conventions are [`crate::geometry`]'s. The default method `ba` is maximum
+//! likelihood: minimise over kinematic offsets θ, `t_ee_cam`, intrinsics and one
+//! `t_base_board` per placement the robust sum of squared pixel residuals
+//! `x_obs − π(K, dist, (fk(q; θ) t_ee_cam)⁻¹ t_base_board X)`.
+
+mod covariance;
+mod evaluate;
+mod identify;
+mod init;
+mod lm;
+mod output;
+mod paper;
+mod pnp;
+mod problem;
+mod solve;
+mod state;
+
+pub use covariance::{Correlation, Covariance};
+pub use evaluate::{
+    CameraArm, HandEyeError, KinematicsError, PaperMetric, Stats, TruthMetrics, paper_metric,
+    truth_metrics,
+};
+pub use identify::{Unidentifiable, find_unidentifiable};
+pub use init::{InitError, Skipped, initialize, mean_pose};
+pub use lm::{Linearization, LmOptions, LmReport, minimize};
+pub use output::{CALIBRATION_FORMAT, Calibration, CalibrationError, FixedParam, ResidualSummary};
+pub use pnp::{
+    PnpError, PnpOptions, PnpResult, homography, reprojection_errors, solve_pnp, zhang_intrinsics,
+};
+pub use problem::{Loss, Observation, Problem, Residuals, ba_corner_jacobian, ba_evaluate};
+pub use solve::{
+    Method, Outlier, Solution, SolveError, SolveOptions, Timings, paper_dh_set, solve,
+};
+pub use state::{Blocks, Layout, POSE_NAMES, ParamId, ParamInfo, State};

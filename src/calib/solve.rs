@@ -1,0 +1,407 @@
+//! The solve pipeline shared by all methods: initialise, lay out parameters, fix
+//! what the data cannot identify, optimise with a robust loss, reject outliers,
+//! re-check identifiability at the solution, and compute the covariance.
+
+use super::covariance::{Correlation, Covariance};
+use super::identify::{Unidentifiable, find_unidentifiable};
+use super::init::{InitError, Skipped, initialize};
+use super::lm::{LmOptions, LmReport, minimize};
+use super::problem::{Loss, Problem, ba_evaluate};
+use super::state::{Blocks, Layout, State};
+use crate::camera_model::Intrinsics;
+use crate::geometry::{HandEyeMethod, HandEyeOptions, Pose, solve_hand_eye_grouped};
+use crate::kinematics::ParamKind;
+use std::time::Instant;
+
+/// Calibration methods (names are a CLI and API contract).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum Method {
+    /// Maximum likelihood over kinematics, hand-eye, intrinsics and board poses.
+    Ba,
+    /// Hand-eye and intrinsics with nominal kinematics (the paper's Table 1 baseline).
+    HandEye,
+    /// Closed-form hand-eye on nominal kinematics and PnP poses.
+    HandEyeClosedForm(HandEyeMethod),
+    /// The paper's eq. (9), Small preset (hand-eye + 23 DH).
+    PaperSmall,
+    /// The paper's eq. (9), Medium preset (Small + intrinsics).
+    PaperMedium,
+    /// The paper's eq. (9), Full preset (Medium + per-image poses).
+    PaperFull,
+}
+
+impl Method {
+    /// The contract name.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Method::Ba => "ba",
+            Method::HandEye => "hand-eye",
+            Method::HandEyeClosedForm(_) => "hand-eye-closed-form",
+            Method::PaperSmall => "paper-small",
+            Method::PaperMedium => "paper-medium",
+            Method::PaperFull => "paper-full",
+        }
+    }
+    /// Parses a contract name; `variant` selects the closed form.
+    pub fn parse(name: &str, variant: Option<HandEyeMethod>) -> Result<Self, String> {
+        Ok(match name {
+            "ba" => Method::Ba,
+            "hand-eye" => Method::HandEye,
+            "hand-eye-closed-form" => {
+                Method::HandEyeClosedForm(variant.unwrap_or(HandEyeMethod::Park))
+            }
+            "paper-small" => Method::PaperSmall,
+            "paper-medium" => Method::PaperMedium,
+            "paper-full" => Method::PaperFull,
+            _ => {
+                return Err(format!(
+                    "unknown method '{name}': use ba, hand-eye, hand-eye-closed-form, paper-small, paper-medium or paper-full"
+                ));
+            }
+        })
+    }
+    /// Whether the method calibrates kinematics (needs joint angles).
+    pub fn needs_joints(&self) -> bool {
+        matches!(
+            self,
+            Method::Ba | Method::PaperSmall | Method::PaperMedium | Method::PaperFull
+        )
+    }
+}
+
+/// Tunables of a solve.
+#[derive(Debug, Clone)]
+pub struct SolveOptions {
+    /// Robust loss.
+    pub loss: Loss,
+    /// Corners farther than this many robust σ from their prediction are rejected.
+    pub outlier_sigma: f64,
+    /// Never reject corners closer than this (px).
+    pub outlier_min_px: f64,
+    /// Unexplained fraction below which a parameter counts as redundant.
+    pub identifiability_tolerance: f64,
+    /// Optimiser settings.
+    pub lm: LmOptions,
+    /// Parameters to hold fixed (names; a trailing `*` matches a prefix).
+    pub fix: Vec<String>,
+    /// Parameters to free even if a preset fixes them.
+    pub free: Vec<String>,
+    /// Nominal intrinsics (else Zhang's method).
+    pub nominal_intrinsics: Option<Intrinsics>,
+    /// Nominal hand-eye (only a fallback; the closed form initialises).
+    pub nominal_hand_eye: Option<Pose>,
+}
+
+impl Default for SolveOptions {
+    fn default() -> Self {
+        Self {
+            loss: Loss::Huber(1.0),
+            outlier_sigma: 5.0,
+            outlier_min_px: 1.0,
+            identifiability_tolerance: 1e-8,
+            lm: LmOptions::default(),
+            fix: Vec::new(),
+            free: Vec::new(),
+            nominal_intrinsics: None,
+            nominal_hand_eye: None,
+        }
+    }
+}
+
+/// Why a solve failed.
+#[derive(Debug, thiserror::Error)]
+pub enum SolveError {
+    /// Initialisation failed.
+    #[error(transparent)]
+    Init(#[from] InitError),
+    /// The data cannot support the method.
+    #[error("{0}")]
+    Unsupported(String),
+    /// The optimiser produced a non-finite state.
+    #[error("the solve diverged ({0}); check the corner detections and the robot model")]
+    Diverged(String),
+    /// A user-named parameter does not exist.
+    #[error(
+        "unknown parameter '{0}' in --fix/--free: names look like joint3.alpha, hand_eye.tx, intrinsics.k3"
+    )]
+    UnknownParameter(String),
+}
+
+/// A rejected corner.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Outlier {
+    /// Capture id.
+    pub capture: String,
+    /// Corner index (OpenCV order).
+    pub corner: usize,
+    /// Its residual, px.
+    pub residual_px: f64,
+}
+
+/// Timings of a solve, milliseconds.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct Timings {
+    /// Initial values.
+    pub init_ms: f64,
+    /// Optimisation, identifiability, outliers, covariance.
+    pub solve_ms: f64,
+}
+
+/// Result of a solve.
+#[derive(Debug, Clone)]
+pub struct Solution {
+    /// Method used.
+    pub method: Method,
+    /// Estimated state.
+    pub state: State,
+    /// Parameter layout with fixed parameters and reasons.
+    pub layout: Layout,
+    /// The problem as solved (observations after skips and order resolution).
+    pub problem: Problem,
+    /// Corner mask after outlier rejection.
+    pub mask: Vec<Vec<bool>>,
+    /// Captures left out.
+    pub skipped: Vec<Skipped>,
+    /// Corners rejected as outliers.
+    pub outliers: Vec<Outlier>,
+    /// Parameters fixed because the data cannot identify them.
+    pub unidentifiable: Vec<Unidentifiable>,
+    /// Covariance of the free parameters.
+    pub covariance: Option<Covariance>,
+    /// RMS reprojection error of the training corners at the start and end, px.
+    pub rms_px: (f64, f64),
+    /// Optimiser report.
+    pub lm: Option<LmReport>,
+    /// Timings.
+    pub timings: Timings,
+    /// Strongest correlations.
+    pub correlations: Vec<Correlation>,
+}
+
+fn matches_name(pattern: &str, name: &str) -> bool {
+    match pattern.strip_suffix('*') {
+        Some(prefix) => name.starts_with(prefix),
+        None => pattern == name,
+    }
+}
+
+/// The paper's 23-parameter DH set: every offset of joints 2..N except joint N's zero
+/// offset (4 (links - 1) - 1 for the Panda).
+pub fn paper_dh_set(row: usize, kind: ParamKind, joints: usize) -> bool {
+    row >= 1
+        && row < joints
+        && kind != ParamKind::Beta
+        && !(row == joints - 1 && kind == ParamKind::Theta)
+}
+
+fn rms(res: &super::problem::Residuals) -> f64 {
+    let (s, n) = res
+        .iter()
+        .flatten()
+        .flatten()
+        .fold((0.0, 0usize), |a, r| (a.0 + r.norm_squared(), a.1 + 2));
+    if n == 0 { 0.0 } else { (s / n as f64).sqrt() }
+}
+
+/// Solves a problem with a method.
+pub fn solve(
+    mut problem: Problem,
+    method: Method,
+    opts: &SolveOptions,
+    progress: &mut dyn FnMut(usize, f64),
+) -> Result<Solution, SolveError> {
+    if method.needs_joints() && !problem.has_joints() {
+        return Err(SolveError::Unsupported(format!(
+            "method '{}' calibrates kinematics and needs joint angles, but this dataset has flange poses only: use hand-eye or hand-eye-closed-form",
+            method.name()
+        )));
+    }
+    if matches!(
+        method,
+        Method::PaperSmall | Method::PaperMedium | Method::PaperFull
+    ) {
+        return super::paper::solve_paper(problem, method, opts, progress);
+    }
+    let t0 = Instant::now();
+    let (mut state, skipped) =
+        initialize(&mut problem, opts.nominal_intrinsics, opts.nominal_hand_eye)?;
+    let init_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let t1 = Instant::now();
+    let train = problem.train();
+    if train.is_empty() {
+        return Err(SolveError::Unsupported(
+            "no usable training captures".into(),
+        ));
+    }
+    let n_corners = problem.object_points.len();
+    let mut mask = vec![vec![true; n_corners]; problem.observations.len()];
+    if let Method::HandEyeClosedForm(variant) = method {
+        let ee: Vec<Pose> = train
+            .iter()
+            .map(|&o| problem.t_base_ee(&state, o))
+            .collect();
+        let cam: Vec<Pose> = train.iter().map(|&o| state.image_poses[o]).collect();
+        let groups: Vec<usize> = train
+            .iter()
+            .map(|&o| problem.observations[o].placement)
+            .collect();
+        state.t_ee_cam =
+            solve_hand_eye_grouped(&ee, &cam, &groups, variant, &HandEyeOptions::default())
+                .map_err(InitError::from)?;
+        let layout = Layout::new(
+            &state.mdh,
+            problem.placements,
+            0,
+            Blocks {
+                kinematics: false,
+                hand_eye: false,
+                intrinsics: false,
+                boards: false,
+                image_poses: false,
+            },
+            &|_| None,
+        );
+        let (_, res) = ba_evaluate(&problem, &train, &state, &layout, Loss::None, &mask, false);
+        let r = rms(&res);
+        return Ok(Solution {
+            method,
+            state,
+            layout,
+            problem,
+            mask,
+            skipped,
+            outliers: vec![],
+            unidentifiable: vec![],
+            covariance: None,
+            rms_px: (r, r),
+            lm: None,
+            timings: Timings {
+                init_ms,
+                solve_ms: t1.elapsed().as_secs_f64() * 1e3,
+            },
+            correlations: vec![],
+        });
+    }
+    let blocks = Blocks {
+        kinematics: method == Method::Ba,
+        hand_eye: true,
+        intrinsics: true,
+        boards: true,
+        image_poses: false,
+    };
+    let mut layout = Layout::new(&state.mdh, problem.placements, 0, blocks, &|_| None);
+    for pat in opts.fix.iter().chain(&opts.free) {
+        if !layout.params.iter().any(|p| matches_name(pat, &p.name)) {
+            return Err(SolveError::UnknownParameter(pat.clone()));
+        }
+    }
+    for p in &mut layout.params {
+        if p.fixed_reason.is_none() && opts.fix.iter().any(|f| matches_name(f, &p.name)) {
+            p.fixed_reason = Some("fixed by the user".into());
+        }
+    }
+    layout.reindex();
+    let mut unidentifiable = Vec::new();
+    let fix_unidentifiable = |layout: &mut Layout,
+                              state: &State,
+                              mask: &[Vec<bool>],
+                              found: &mut Vec<Unidentifiable>| {
+        let (lin, _) = ba_evaluate(&problem, &train, state, layout, Loss::None, mask, true);
+        let bad = find_unidentifiable(&lin.jtj, layout, opts.identifiability_tolerance);
+        let any = !bad.is_empty();
+        for (idx, u) in bad {
+            // A user may insist on freeing a parameter; it then stays free (and its
+            // standard deviation shows what that costs).
+            if opts.free.iter().any(|f| matches_name(f, &u.name)) {
+                continue;
+            }
+            layout.fix(idx, u.reason.clone());
+            found.push(u);
+        }
+        layout.reindex();
+        any
+    };
+    fix_unidentifiable(&mut layout, &state, &mask, &mut unidentifiable);
+    let (_, res0) = ba_evaluate(&problem, &train, &state, &layout, opts.loss, &mask, false);
+    let rms0 = rms(&res0);
+    let mut report = None;
+    let mut outliers = Vec::new();
+    for round in 0..3 {
+        let lin = |s: &State| ba_evaluate(&problem, &train, s, &layout, opts.loss, &mask, true).0;
+        let cost = |s: &State| {
+            ba_evaluate(&problem, &train, s, &layout, opts.loss, &mask, false)
+                .0
+                .cost
+        };
+        let apply = |s: &State, d: &nalgebra::DVector<f64>| layout.apply(s, d);
+        let (s, rep) = minimize(state.clone(), &lin, &cost, &apply, &opts.lm, progress);
+        if !rep.final_cost.is_finite() || !s.intrinsics.to_array().iter().all(|v| v.is_finite()) {
+            return Err(SolveError::Diverged(format!("cost {}", rep.final_cost)));
+        }
+        state = s;
+        report = Some(rep);
+        if round == 2 {
+            break;
+        }
+        // Outliers: residuals beyond k robust sigmas.
+        let (_, res) = ba_evaluate(&problem, &train, &state, &layout, Loss::None, &mask, false);
+        let mut norms: Vec<f64> = res.iter().flatten().flatten().map(|r| r.norm()).collect();
+        norms.sort_by(f64::total_cmp);
+        let median = norms.get(norms.len() / 2).copied().unwrap_or(0.0);
+        // The median of a 2D Gaussian residual's norm is 1.1774 σ (Rayleigh).
+        let threshold = (opts.outlier_sigma * median / 1.1774).max(opts.outlier_min_px);
+        let mut changed = false;
+        for &o in &train {
+            for (k, r) in res[o].iter().enumerate() {
+                if let Some(r) = r
+                    && r.norm() > threshold
+                {
+                    mask[o][k] = false;
+                    changed = true;
+                    outliers.push(Outlier {
+                        capture: problem.observations[o].id.clone(),
+                        corner: k,
+                        residual_px: r.norm(),
+                    });
+                }
+            }
+        }
+        let newly_unidentifiable =
+            fix_unidentifiable(&mut layout, &state, &mask, &mut unidentifiable);
+        if !changed && !newly_unidentifiable {
+            break;
+        }
+    }
+    let (lin, res) = ba_evaluate(&problem, &train, &state, &layout, Loss::None, &mask, true);
+    let m = res.iter().flatten().flatten().count() * 2;
+    let sq: f64 = res
+        .iter()
+        .flatten()
+        .flatten()
+        .map(|r| r.norm_squared())
+        .sum();
+    let covariance = Covariance::new(&lin.jtj, sq, m);
+    let correlations = covariance
+        .as_ref()
+        .map(|c| c.strongest(&layout, 5))
+        .unwrap_or_default();
+    let rms1 = rms(&res);
+    Ok(Solution {
+        method,
+        state,
+        layout,
+        problem,
+        mask,
+        skipped,
+        outliers,
+        unidentifiable,
+        covariance,
+        rms_px: (rms0, rms1),
+        lm: report,
+        timings: Timings {
+            init_ms,
+            solve_ms: t1.elapsed().as_secs_f64() * 1e3,
+        },
+        correlations,
+    })
+}

@@ -1,0 +1,62 @@
+//! Shared CLI helpers: loading datasets into calibration problems.
+
+use super::hint;
+use armcal::calib::{Problem, Skipped};
+use armcal::dataset::Dataset;
+use armcal::kinematics::RobotModel;
+use std::path::{Path, PathBuf};
+
+/// A dataset loaded as a calibration problem.
+pub struct Loaded {
+    pub dir: PathBuf,
+    pub problem: Problem,
+    pub skipped: Vec<Skipped>,
+}
+
+/// Reads a dataset, its robot model and the corners of every capture.
+pub fn load_problem(path: &Path) -> anyhow::Result<Loaded> {
+    let (dataset, dir) = Dataset::load(path).map_err(|e| {
+        hint(
+            e,
+            "pass a dataset directory containing dataset.json (see DESIGN section 5)",
+        )
+    })?;
+    let model = RobotModel::load(&dataset.robot).map_err(|e| {
+        hint(
+            e,
+            "the dataset's \"robot\" must name a built-in model or a model file",
+        )
+    })?;
+    let mut corners = Vec::with_capacity(dataset.captures.len());
+    let mut missing = Vec::new();
+    for c in &dataset.captures {
+        match &c.corners {
+            Some(k) => corners.push(Some(k.clone())),
+            None => {
+                let img = dir.join(&c.image);
+                match super::detect::detect_file(&img, dataset.board.cols, dataset.board.rows) {
+                    Ok(found) => corners.push(found),
+                    Err(e) => {
+                        missing.push(Skipped {
+                            id: c.id.clone(),
+                            reason: format!("image {}: {e}", c.image),
+                        });
+                        corners.push(None);
+                    }
+                }
+            }
+        }
+    }
+    let (problem, mut skipped) = Problem::from_dataset(&dataset, model, corners);
+    // Report unreadable images rather than "no board".
+    for m in missing {
+        if let Some(s) = skipped.iter_mut().find(|s| s.id == m.id) {
+            s.reason = m.reason;
+        }
+    }
+    Ok(Loaded {
+        dir,
+        problem,
+        skipped,
+    })
+}

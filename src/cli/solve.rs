@@ -1,0 +1,201 @@
+//! `armcal solve`: calibrate from a dataset and write calibration.json.
+
+use super::common::load_problem;
+use super::hint;
+use armcal::calib::{Calibration, Loss, Method, ParamId, Solution, SolveOptions, solve};
+use armcal::geometry::HandEyeMethod;
+use armcal::kinematics::ParamKind;
+use clap::Args;
+use indicatif::ProgressBar;
+use std::path::PathBuf;
+
+#[derive(Args)]
+pub struct SolveArgs {
+    /// Dataset directory (dataset.json + images).
+    dataset: PathBuf,
+    /// ba | hand-eye | hand-eye-closed-form | paper-small | paper-medium | paper-full
+    #[arg(long, default_value = "ba")]
+    method: String,
+    /// Closed-form variant for hand-eye-closed-form: park | tsai | daniilidis.
+    #[arg(long)]
+    variant: Option<String>,
+    /// Write calibration.json here.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Hold parameters fixed (names like joint3.alpha; a trailing * matches a prefix).
+    #[arg(long, value_delimiter = ',')]
+    fix: Vec<String>,
+    /// Keep parameters free even if found unidentifiable.
+    #[arg(long, value_delimiter = ',')]
+    free: Vec<String>,
+    /// Robust loss: huber | cauchy | none.
+    #[arg(long, default_value = "huber")]
+    loss: String,
+    /// Scale of the robust loss, pixels.
+    #[arg(long, default_value_t = 1.0)]
+    loss_scale: f64,
+    /// Print the calibration as JSON on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(a: SolveArgs) -> anyhow::Result<()> {
+    let variant = a
+        .variant
+        .as_deref()
+        .map(|v| v.parse::<HandEyeMethod>())
+        .transpose()
+        .map_err(|e| {
+            hint(
+                anyhow::anyhow!(e),
+                "--variant takes park, tsai or daniilidis",
+            )
+        })?;
+    let method = Method::parse(&a.method, variant)
+        .map_err(|e| hint(anyhow::anyhow!(e), "see armcal solve --help"))?;
+    if a.loss_scale.is_nan() || a.loss_scale <= 0.0 {
+        return Err(hint(
+            anyhow::anyhow!("--loss-scale must be positive"),
+            "use e.g. --loss-scale 1.0",
+        ));
+    }
+    let loss = match a.loss.as_str() {
+        "huber" => Loss::Huber(a.loss_scale),
+        "cauchy" => Loss::Cauchy(a.loss_scale),
+        "none" => Loss::None,
+        other => {
+            return Err(hint(
+                anyhow::anyhow!("unknown loss '{other}'"),
+                "--loss takes huber, cauchy or none",
+            ));
+        }
+    };
+    let loaded = load_problem(&a.dataset)?;
+    let opts = SolveOptions {
+        loss,
+        fix: a.fix.clone(),
+        free: a.free.clone(),
+        ..Default::default()
+    };
+    let bar = if a.json {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new_spinner()
+    };
+    let mut progress =
+        |iter: usize, cost: f64| bar.set_message(format!("iteration {iter}: cost {cost:.6e}"));
+    let mut sol = solve(loaded.problem, method, &opts, &mut progress).map_err(|e| {
+        hint(
+            e,
+            "check the dataset's captures and the method's requirements (armcal solve --help)",
+        )
+    })?;
+    bar.finish_and_clear();
+    let mut skipped = loaded.skipped;
+    skipped.append(&mut sol.skipped);
+    sol.skipped = skipped;
+    let cal = Calibration::from_solution(&sol);
+    if let Some(out) = &a.out {
+        let text = serde_json::to_string_pretty(&cal)?;
+        write_atomic(out, text.as_bytes())
+            .map_err(|e| hint(e, "check that the --out directory exists and is writable"))?;
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&cal)?);
+    } else {
+        print_table(&sol);
+        if let Some(out) = &a.out {
+            println!("wrote {}", out.display());
+        }
+    }
+    Ok(())
+}
+
+/// Writes a file via a temporary sibling and a rename, so readers never see half a file.
+pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<()> {
+    let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
+    std::fs::write(&tmp, bytes)?;
+    std::fs::rename(&tmp, path)
+}
+
+fn print_table(sol: &Solution) {
+    let nominal = &sol.problem.model.nominal;
+    println!(
+        "method {}: {} training captures, RMS {:.3} px -> {:.3} px, {} outlier corners, solve {:.1} ms (+{:.1} ms initialisation)",
+        sol.method.name(),
+        sol.problem.train().len(),
+        sol.rms_px.0,
+        sol.rms_px.1,
+        sol.outliers.len(),
+        sol.timings.solve_ms,
+        sol.timings.init_ms
+    );
+    for s in &sol.skipped {
+        println!("  skipped {}: {}", s.id, s.reason);
+    }
+    println!(
+        "{:<20} {:>14} {:>14} {:>12} {:>10}  status",
+        "parameter", "nominal", "calibrated", "delta", "std"
+    );
+    for p in &sol.layout.params {
+        let (nom, cal, unit, scale) = match p.id {
+            ParamId::Kin(row, kind) => {
+                let (u, s) = if kind.is_angle() {
+                    ("deg", 180.0 / std::f64::consts::PI)
+                } else {
+                    ("mm", 1e3)
+                };
+                let _ = matches!(kind, ParamKind::Beta);
+                (
+                    nominal.rows[row].get(kind),
+                    sol.state.mdh.rows[row].get(kind),
+                    u,
+                    s,
+                )
+            }
+            ParamId::Intrinsic(k) => (f64::NAN, sol.state.intrinsics.to_array()[k], "", 1.0),
+            ParamId::HandEye(_) | ParamId::Board(..) => continue,
+            ParamId::Image(..) => continue,
+        };
+        let std = p
+            .column
+            .and_then(|c| sol.covariance.as_ref().map(|cv| cv.std(c) * scale));
+        let status = match &p.fixed_reason {
+            Some(r) => format!("fixed: {r}"),
+            None => "free".into(),
+        };
+        let fmt = |v: f64| {
+            if v.is_nan() {
+                "-".to_string()
+            } else {
+                format!("{:.4}", v * scale)
+            }
+        };
+        println!(
+            "{:<20} {:>14} {:>14} {:>12} {:>10}  {status}",
+            format!("{} [{unit}]", p.name).trim_end_matches(" []"),
+            fmt(nom),
+            fmt(cal),
+            if nom.is_nan() {
+                "-".into()
+            } else {
+                format!("{:+.4}", (cal - nom) * scale)
+            },
+            std.map(|s| format!("{s:.4}")).unwrap_or_else(|| "-".into()),
+        );
+    }
+    let he = sol.state.t_ee_cam;
+    let (a, b, g) = armcal::geometry::zyx_angles(&he.rotation.to_rotation_matrix());
+    println!(
+        "hand-eye T_ee_cam: t = ({:.2}, {:.2}, {:.2}) mm, R = Rz({:.3}°) Ry({:.3}°) Rx({:.3}°)",
+        he.translation.x * 1e3,
+        he.translation.y * 1e3,
+        he.translation.z * 1e3,
+        g.to_degrees(),
+        b.to_degrees(),
+        a.to_degrees()
+    );
+    for c in &sol.correlations {
+        println!("  correlation {} ~ {}: {:+.3}", c.a, c.b, c.rho);
+    }
+}

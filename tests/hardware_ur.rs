@@ -1,0 +1,628 @@
+//! The UR `Robot` implementation against the fake UR controller (loopback, random ports).
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use armcal::hardware::robot::{Robot, RobotError, RobotMode, SafetyState};
+use armcal::hardware::ur::dashboard::DashboardClient;
+use armcal::hardware::ur::fake::{FakeUr, FakeUrConfig, FakeUrHandle, Fault, Kinematics};
+use armcal::hardware::ur::rtde::RtdeClient;
+use armcal::hardware::ur::rtde::codec::{self, ClientPacket, Framer, ServerPacket};
+use armcal::hardware::ur::{UrConfig, UrRobot, runtime_state, safety_mode};
+use armcal::hardware::{JointLimits, MotionLimits};
+
+const Q0: [f64; 6] = [0.0, -1.2, 1.0, -0.5, 0.3, 0.1];
+
+/// Toy forward kinematics: position from the first three joints, rotation about z by q5.
+fn toy_fk() -> Kinematics {
+    Box::new(|q: &[f64]| {
+        let (s, c) = q[5].sin_cos();
+        [
+            [c, -s, 0.0, 0.1 * q[0]],
+            [s, c, 0.0, 0.1 * q[1]],
+            [0.0, 0.0, 1.0, 0.1 * q[2]],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    })
+}
+
+fn fake_with(f: impl FnOnce(&mut FakeUrConfig)) -> FakeUrHandle {
+    let mut cfg = FakeUrConfig::new(Q0, toy_fk());
+    f(&mut cfg);
+    FakeUr::start(cfg).expect("start fake UR")
+}
+
+fn driver_cfg(fake: &FakeUrHandle) -> UrConfig {
+    let mut c = UrConfig::new("127.0.0.1", "ur5e");
+    c.rtde_port = fake.rtde_port();
+    c.script_port = fake.script_port();
+    c.dashboard_port = fake.dashboard_port();
+    c.stream_timeout = Duration::from_millis(400);
+    c.io_timeout = Duration::from_secs(2);
+    c.stop_deceleration = 20.0;
+    c
+}
+
+fn connect(fake: &FakeUrHandle) -> UrRobot {
+    UrRobot::connect(driver_cfg(fake)).expect("connect to fake UR")
+}
+
+fn fast() -> MotionLimits {
+    MotionLimits {
+        speed_fraction: 0.5,
+        acceleration_fraction: 1.0,
+        joint_tolerance: 1e-3,
+        velocity_tolerance: 1e-2,
+        settle_timeout: Duration::from_secs(10),
+        limit_margin: 0.05,
+    }
+}
+
+fn target() -> Vec<f64> {
+    vec![0.4, -1.0, 1.2, -0.5, 0.3, -0.2]
+}
+
+/// Wait until the fake arm is still (bounded).
+fn assert_arm_stops(fake: &FakeUrHandle) {
+    let t0 = Instant::now();
+    while fake.arm_state().moving {
+        assert!(
+            t0.elapsed() < Duration::from_secs(2),
+            "fake arm still moving: {:?}",
+            fake.arm_state()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// Whether a stopj program reached the fake (it reads scripts asynchronously: wait up to 1 s).
+fn stopj_sent(fake: &FakeUrHandle) -> bool {
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(1) {
+        if fake.programs().iter().any(|p| p.contains("stopj(")) {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    false
+}
+
+#[test]
+fn connect_reports_state_pose_and_status() {
+    let fake = fake_with(|_| {});
+    let robot = connect(&fake);
+    assert_eq!(robot.model(), "ur5e");
+    assert_eq!(robot.controller_version().major, 5);
+    let js = robot.joint_state().unwrap();
+    assert_eq!(js.positions, Q0.to_vec());
+    assert_eq!(js.velocities, vec![0.0; 6]);
+    assert!(js.timestamp >= 0.0);
+    // Timestamps advance with the stream.
+    std::thread::sleep(Duration::from_millis(50));
+    assert!(robot.joint_state().unwrap().timestamp > js.timestamp);
+
+    let pose = robot.flange_pose().unwrap();
+    let expect = (toy_fk())(&Q0);
+    for i in 0..4 {
+        for j in 0..4 {
+            assert!(
+                (pose[i][j] - expect[i][j]).abs() < 1e-9,
+                "pose {pose:?} vs {expect:?}"
+            );
+        }
+    }
+    let st = robot.status().unwrap();
+    assert_eq!(st.mode, RobotMode::Idle);
+    assert_eq!(st.safety, SafetyState::Normal);
+    assert!(!st.program_running);
+    assert_eq!(st.remote_control, Some(true));
+    assert_eq!(st.error, None);
+    assert_eq!(fake.rtde_clients(), 1);
+}
+
+#[test]
+fn move_joints_reaches_target_and_settles() {
+    let fake = fake_with(|_| {});
+    let robot = connect(&fake);
+    let t0 = Instant::now();
+    let report = robot.move_joints(&target(), &fast()).unwrap();
+    assert!(t0.elapsed() < Duration::from_secs(5));
+    assert!(report.max_joint_error <= 1e-3, "{report:?}");
+    for (q, t) in report.final_positions.iter().zip(target()) {
+        assert!((q - t).abs() <= 1e-3);
+    }
+    let arm = fake.arm_state();
+    assert!(!arm.moving);
+    assert_eq!(arm.runtime_state, runtime_state::STOPPED);
+    for (q, t) in arm.q.iter().zip(target()) {
+        assert!((q - t).abs() < 1e-9);
+    }
+    // Leading axis 0.4 rad at v = 0.5·π rad/s: at least 0.25 s of travel.
+    assert!(report.elapsed >= Duration::from_millis(250), "{report:?}");
+    let progs = fake.programs();
+    assert_eq!(progs.len(), 1);
+    assert!(
+        progs[0].contains("movej([0.4, -1.0, 1.2, -0.5, 0.3, -0.2], a=1.4, v=1.5707963267948966)"),
+        "{}",
+        progs[0]
+    );
+    // The joint state now reports the target, and the pose follows it.
+    let js = robot.joint_state().unwrap();
+    assert!((js.positions[0] - 0.4).abs() < 1e-9);
+    assert!((robot.flange_pose().unwrap()[0][3] - 0.04).abs() < 1e-9);
+    // A second move back.
+    robot.move_joints(&Q0, &fast()).unwrap();
+    assert!((fake.arm_state().q[1] - Q0[1]).abs() < 1e-9);
+}
+
+#[test]
+fn limit_violation_is_rejected_before_anything_is_sent() {
+    let fake = fake_with(|_| {});
+    let robot = connect(&fake);
+    let mut t = target();
+    t[2] = 3.2; // elbow limit ±π, margin 0.05
+    match robot.move_joints(&t, &fast()) {
+        Err(RobotError::LimitViolation {
+            joint,
+            value,
+            lower,
+            upper,
+        }) => {
+            assert_eq!(joint, 2);
+            assert_eq!(value, 3.2);
+            assert!((upper - (std::f64::consts::PI - 0.05)).abs() < 1e-12);
+            assert!((lower + std::f64::consts::PI - 0.05).abs() < 1e-12);
+        }
+        other => panic!("expected LimitViolation, got {other:?}"),
+    }
+    let bad = MotionLimits {
+        speed_fraction: 1.5,
+        ..fast()
+    };
+    assert!(matches!(
+        robot.move_joints(&target(), &bad),
+        Err(RobotError::InvalidRequest { .. })
+    ));
+    assert!(matches!(
+        robot.move_joints(&[0.0; 5], &fast()),
+        Err(RobotError::InvalidRequest { .. })
+    ));
+    std::thread::sleep(Duration::from_millis(50));
+    assert!(
+        fake.programs().is_empty(),
+        "something was sent: {:?}",
+        fake.programs()
+    );
+    assert!(!fake.arm_state().moving);
+}
+
+fn long_move() -> (Vec<f64>, MotionLimits) {
+    // 1.5 rad at 0.3·π rad/s ≈ 1.6 s: long enough to inject faults mid-way.
+    let mut t = Q0.to_vec();
+    t[0] = 1.5;
+    (
+        t,
+        MotionLimits {
+            speed_fraction: 0.3,
+            ..fast()
+        },
+    )
+}
+
+#[test]
+fn protective_stop_mid_move_is_typed_and_arm_stopped() {
+    let fake = fake_with(|_| {});
+    let robot = connect(&fake);
+    fake.inject_mid_move(Fault::ProtectiveStop);
+    let (t, lim) = long_move();
+    let t0 = Instant::now();
+    let err = robot.move_joints(&t, &lim).unwrap_err();
+    assert!(matches!(err, RobotError::ProtectiveStop { .. }), "{err:?}");
+    assert!(err.to_string().contains("PROTECTIVE_STOP"), "{err}");
+    assert!(t0.elapsed() < Duration::from_secs(4));
+    assert_arm_stops(&fake);
+    assert!(stopj_sent(&fake));
+    let q = fake.arm_state().q[0];
+    assert!(q > 0.3 && q < 1.4, "stopped mid-way, q0 = {q}");
+    // Status reports it; a new move is refused up front; unlocking clears it.
+    let st = robot.status().unwrap();
+    assert_eq!(st.safety, SafetyState::ProtectiveStop);
+    assert!(st.error.unwrap().contains("PROTECTIVE_STOP"));
+    let n = fake.programs().len();
+    assert!(matches!(
+        robot.move_joints(&Q0, &fast()),
+        Err(RobotError::ProtectiveStop { .. })
+    ));
+    assert_eq!(fake.programs().len(), n);
+    robot.unlock_protective_stop().unwrap();
+    assert_eq!(fake.arm_state().safety_mode, safety_mode::NORMAL);
+    std::thread::sleep(Duration::from_millis(50));
+    robot.move_joints(&Q0, &fast()).unwrap();
+}
+
+#[test]
+fn dropped_connection_mid_move_is_disconnected_and_arm_stopped() {
+    let fake = fake_with(|_| {});
+    let robot = connect(&fake);
+    fake.inject_mid_move(Fault::DropConnection);
+    let (t, lim) = long_move();
+    let t0 = Instant::now();
+    let err = robot.move_joints(&t, &lim).unwrap_err();
+    assert!(matches!(err, RobotError::Disconnected { .. }), "{err:?}");
+    assert!(t0.elapsed() < Duration::from_secs(4));
+    assert_arm_stops(&fake);
+    assert!(stopj_sent(&fake));
+    assert!(fake.arm_state().q[0] < 1.4);
+    // Later calls keep failing with the typed error instead of hanging.
+    assert!(matches!(
+        robot.joint_state(),
+        Err(RobotError::Disconnected { .. })
+    ));
+    assert!(matches!(
+        robot.move_joints(&Q0, &fast()),
+        Err(RobotError::Disconnected { .. })
+    ));
+    // A fresh driver can connect again.
+    let again = connect(&fake);
+    assert!(again.joint_state().is_ok());
+}
+
+#[test]
+fn stalled_stream_mid_move_times_out_and_arm_stopped() {
+    let fake = fake_with(|_| {});
+    let robot = connect(&fake);
+    fake.inject_mid_move(Fault::StallStream);
+    let (t, lim) = long_move();
+    let t0 = Instant::now();
+    let err = robot.move_joints(&t, &lim).unwrap_err();
+    let took = t0.elapsed();
+    assert!(matches!(err, RobotError::Timeout { .. }), "{err:?}");
+    assert!(err.to_string().contains("stalled"), "{err}");
+    assert!(took < Duration::from_secs(4), "{took:?}");
+    assert_arm_stops(&fake);
+    assert!(stopj_sent(&fake));
+    assert!(fake.arm_state().q[0] < 1.4);
+    assert!(matches!(
+        robot.joint_state(),
+        Err(RobotError::Timeout { .. })
+    ));
+    fake.clear_faults();
+    std::thread::sleep(Duration::from_millis(50));
+    assert!(
+        robot.joint_state().is_ok(),
+        "stream resumes after the stall"
+    );
+}
+
+#[test]
+fn not_in_remote_control_is_rejected_with_instructions() {
+    let fake = fake_with(|_| {});
+    let robot = connect(&fake);
+    fake.inject(Fault::NotInRemote);
+    let err = robot.move_joints(&target(), &fast()).unwrap_err();
+    match &err {
+        RobotError::Rejected { reason } => {
+            assert!(reason.contains("not in remote control mode"), "{reason}");
+            assert!(reason.contains("Remote"), "{reason}");
+        }
+        other => panic!("{other:?}"),
+    }
+    assert!(fake.programs().is_empty());
+    assert_eq!(robot.status().unwrap().remote_control, Some(false));
+}
+
+#[test]
+fn not_in_remote_without_dashboard_check_fails_within_start_timeout() {
+    let fake = fake_with(|_| {});
+    let mut cfg = driver_cfg(&fake);
+    cfg.check_remote_control = false;
+    cfg.program_start_timeout = Duration::from_millis(500);
+    let robot = UrRobot::connect(cfg).unwrap();
+    fake.inject(Fault::NotInRemote);
+    let t0 = Instant::now();
+    let err = robot.move_joints(&target(), &fast()).unwrap_err();
+    assert!(matches!(err, RobotError::Rejected { .. }), "{err:?}");
+    assert!(t0.elapsed() < Duration::from_secs(3));
+    assert!(!fake.arm_state().moving);
+}
+
+#[test]
+fn stop_from_another_thread_aborts_a_blocking_move() {
+    let fake = fake_with(|_| {});
+    let robot = Arc::new(connect(&fake));
+    let (t, lim) = long_move();
+    let r2 = robot.clone();
+    let mover = std::thread::spawn(move || r2.move_joints(&t, &lim));
+    // Wait until the arm moves, then stop it.
+    let t0 = Instant::now();
+    while !fake.arm_state().moving {
+        assert!(t0.elapsed() < Duration::from_secs(3));
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    robot.stop().unwrap();
+    let res = mover.join().unwrap();
+    assert!(matches!(res, Err(RobotError::Aborted { .. })), "{res:?}");
+    assert!(t0.elapsed() < Duration::from_secs(3));
+    assert_arm_stops(&fake);
+    assert!(fake.arm_state().q[0] < 1.0);
+}
+
+#[test]
+fn unpowered_arm_is_rejected_until_powered_via_dashboard() {
+    let fake = fake_with(|c| c.powered = false);
+    let robot = connect(&fake);
+    assert_eq!(robot.status().unwrap().mode, RobotMode::PowerOff);
+    let err = robot.move_joints(&target(), &fast()).unwrap_err();
+    assert!(
+        matches!(&err, RobotError::Rejected { reason } if reason.contains("POWER_OFF")),
+        "{err:?}"
+    );
+    robot.power_on_and_release_brakes().unwrap();
+    std::thread::sleep(Duration::from_millis(30));
+    assert_eq!(robot.status().unwrap().mode, RobotMode::Idle);
+    robot.move_joints(&target(), &fast()).unwrap();
+}
+
+#[test]
+fn settle_timeout_is_reported_and_arm_stopped() {
+    let fake = fake_with(|_| {});
+    let robot = connect(&fake);
+    let (t, _) = long_move();
+    let lim = MotionLimits {
+        speed_fraction: 0.3,
+        settle_timeout: Duration::from_millis(300),
+        ..fast()
+    };
+    let err = robot.move_joints(&t, &lim).unwrap_err();
+    assert!(matches!(err, RobotError::Timeout { .. }), "{err:?}");
+    assert_arm_stops(&fake);
+    assert!(stopj_sent(&fake));
+}
+
+#[test]
+fn dashboard_lines() {
+    let fake = fake_with(|_| {});
+    let mut d =
+        DashboardClient::connect(("127.0.0.1", fake.dashboard_port()), Duration::from_secs(2))
+            .unwrap();
+    assert_eq!(d.greeting, "Connected: Universal Robots Dashboard Server");
+    assert!(d.is_in_remote_control().unwrap());
+    assert_eq!(d.robot_mode().unwrap(), "RUNNING");
+    assert_eq!(d.safety_status().unwrap(), "NORMAL");
+    assert!(
+        d.command("PolyscopeVersion")
+            .unwrap()
+            .starts_with("URSoftware 5.11.1")
+    );
+    assert!(
+        d.command("bogus")
+            .unwrap()
+            .starts_with("could not understand")
+    );
+    fake.inject(Fault::NotInRemote);
+    assert!(!d.is_in_remote_control().unwrap());
+    assert!(matches!(d.power_on(), Err(RobotError::Rejected { .. })));
+}
+
+#[test]
+fn rtde_unknown_variable_and_trailing_comma() {
+    let fake = fake_with(|_| {});
+    let mut c =
+        RtdeClient::connect(("127.0.0.1", fake.rtde_port()), Duration::from_secs(2)).unwrap();
+    let err = c
+        .setup_outputs(&["actual_q", "no_such_variable"], 125.0)
+        .unwrap_err();
+    assert!(
+        matches!(&err, RobotError::Rejected { reason } if reason.contains("no_such_variable")),
+        "{err:?}"
+    );
+    assert!(
+        c.start().is_err(),
+        "start without a valid recipe must be refused"
+    );
+
+    // Raw bytes as SDU's ur_rtde sends them: a trailing comma after the last name.
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", fake.rtde_port())).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+    let mut pkt = codec::encode_client(&ClientPacket::RequestProtocolVersion(2)).unwrap();
+    let mut setup = vec![0, 0, b'O'];
+    setup.extend_from_slice(&125.0f64.to_be_bytes());
+    setup.extend_from_slice(b"timestamp,actual_q,");
+    let n = setup.len() as u16;
+    setup[..2].copy_from_slice(&n.to_be_bytes());
+    pkt.extend_from_slice(&setup);
+    pkt.extend_from_slice(&codec::encode_client(&ClientPacket::Start).unwrap());
+    s.write_all(&pkt).unwrap();
+    let mut f = Framer::new();
+    let mut got = Vec::new();
+    let mut buf = [0u8; 1024];
+    while got.len() < 4 {
+        let n = s.read(&mut buf).unwrap();
+        assert!(n > 0);
+        f.push(&buf[..n]);
+        while let Some((k, p)) = f.next_packet().unwrap() {
+            got.push(codec::decode_server(k, &p).unwrap());
+        }
+    }
+    assert_eq!(got[0], ServerPacket::ProtocolVersionAccepted(true));
+    assert_eq!(
+        got[1],
+        ServerPacket::SetupOutputsReply {
+            recipe_id: 1,
+            types: vec!["DOUBLE".into(), "VECTOR6D".into()]
+        }
+    );
+    assert_eq!(got[2], ServerPacket::StartAccepted(true));
+    let ServerPacket::Data {
+        recipe_id: 1,
+        payload,
+    } = &got[3]
+    else {
+        panic!("{:?}", got[3])
+    };
+    assert_eq!(payload.len(), 8 + 48);
+}
+
+#[test]
+fn stream_frequency_follows_recipe() {
+    let fake = fake_with(|c| c.controller_version = (3, 15, 7, 106_331));
+    let mut c =
+        RtdeClient::connect(("127.0.0.1", fake.rtde_port()), Duration::from_secs(2)).unwrap();
+    assert!(!c.controller_version().is_e_series());
+    // CB3 tops out at 125 Hz.
+    assert!(c.setup_outputs(&["timestamp"], 500.0).is_err());
+    c.setup_outputs(&["timestamp"], 100.0).unwrap();
+    c.start().unwrap();
+    let t0 = Instant::now();
+    let mut stamps = Vec::new();
+    while t0.elapsed() < Duration::from_millis(500) {
+        if let armcal::hardware::ur::rtde::Incoming::Data(v) = c.read().unwrap()
+            && let codec::Value::Double(t) = v[0]
+        {
+            stamps.push(t);
+        }
+    }
+    // 100 Hz for 0.5 s: about 50 packages; allow for a loaded machine.
+    assert!(
+        stamps.len() >= 40 && stamps.len() <= 55,
+        "{} packages",
+        stamps.len()
+    );
+    assert!(stamps.windows(2).all(|w| w[1] >= w[0]));
+    let mean_dt = (stamps[stamps.len() - 1] - stamps[0]) / (stamps.len() - 1) as f64;
+    assert!((mean_dt - 0.01).abs() < 0.002, "mean period {mean_dt}");
+    c.pause().unwrap();
+}
+
+#[test]
+fn fake_shuts_down_cleanly_and_frees_ports() {
+    let mut fake = fake_with(|_| {});
+    let port = fake.rtde_port();
+    let robot = connect(&fake);
+    fake.shutdown();
+    // The driver notices.
+    let t0 = Instant::now();
+    loop {
+        match robot.joint_state() {
+            Err(RobotError::Disconnected { .. }) | Err(RobotError::Timeout { .. }) => break,
+            _ => {}
+        }
+        assert!(t0.elapsed() < Duration::from_secs(2));
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // The port can be bound again.
+    let mut cfg = FakeUrConfig::new(Q0, toy_fk());
+    cfg.rtde_port = port;
+    let _again = FakeUr::start(cfg).expect("rebind the same port after shutdown");
+    let _ = JointLimits::ur_e_series();
+}
+
+#[test]
+fn connect_failures_are_typed_and_bounded() {
+    // Nothing listening: Disconnected at once.
+    let port = {
+        let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        l.local_addr().unwrap().port()
+    };
+    let mut cfg = UrConfig::new("127.0.0.1", "ur5e");
+    cfg.rtde_port = port;
+    cfg.io_timeout = Duration::from_millis(300);
+    assert!(matches!(
+        UrRobot::connect(cfg.clone()),
+        Err(RobotError::Disconnected { .. })
+    ));
+
+    // A server that accepts but never answers: Timeout within the I/O timeout.
+    let silent = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    cfg.rtde_port = silent.local_addr().unwrap().port();
+    let t0 = Instant::now();
+    let r = UrRobot::connect(cfg.clone());
+    assert!(
+        matches!(r, Err(RobotError::Timeout { .. })),
+        "{:?}",
+        r.err()
+    );
+    assert!(t0.elapsed() < Duration::from_secs(2));
+
+    // A server that answers garbage: Protocol error, no panic.
+    let garbage = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    cfg.rtde_port = garbage.local_addr().unwrap().port();
+    let th = std::thread::spawn(move || {
+        use std::io::Write;
+        let (mut s, _) = garbage.accept().unwrap();
+        let _ = s.write_all(&[0, 1, 0xFF, 0xFF, 0xFF]);
+        std::thread::sleep(Duration::from_millis(300));
+    });
+    let r = UrRobot::connect(cfg);
+    assert!(
+        matches!(r, Err(RobotError::Protocol { .. })),
+        "{:?}",
+        r.err()
+    );
+    th.join().unwrap();
+}
+
+#[test]
+fn rtde_text_messages_both_ways() {
+    let fake = fake_with(|_| {});
+    let mut c =
+        RtdeClient::connect(("127.0.0.1", fake.rtde_port()), Duration::from_secs(2)).unwrap();
+    // An out-of-range frequency is refused with an error text message from the controller.
+    assert!(c.setup_outputs(&["timestamp"], 1000.0).is_err());
+    assert!(
+        c.pending_text
+            .iter()
+            .any(|(m, src, level)| m.contains("frequency") && src == "RTDE" && *level == 1),
+        "{:?}",
+        c.pending_text
+    );
+    // A client text message reaches the controller.
+    use std::io::Write;
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", fake.rtde_port())).unwrap();
+    let msg = ClientPacket::TextMessage {
+        message: "hello".into(),
+        source: "armcal".into(),
+        level: 3,
+    };
+    s.write_all(&codec::encode_client(&msg).unwrap()).unwrap();
+    let t0 = Instant::now();
+    while fake.client_messages().is_empty() {
+        assert!(t0.elapsed() < Duration::from_secs(2));
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert_eq!(
+        fake.client_messages(),
+        vec!["[3] armcal: hello".to_string()]
+    );
+}
+
+#[test]
+fn e_series_streams_at_500_hz() {
+    let fake = fake_with(|_| {});
+    let mut c =
+        RtdeClient::connect(("127.0.0.1", fake.rtde_port()), Duration::from_secs(2)).unwrap();
+    c.setup_outputs(&["timestamp", "actual_q"], 500.0).unwrap();
+    c.start().unwrap();
+    let t0 = Instant::now();
+    let mut n = 0;
+    while t0.elapsed() < Duration::from_millis(500) {
+        if let armcal::hardware::ur::rtde::Incoming::Data(_) = c.read().unwrap() {
+            n += 1;
+        }
+    }
+    // 250 expected; a loaded machine may skip some.
+    assert!((150..=260).contains(&n), "{n} packages in 0.5 s");
+}
+
+#[test]
+fn cb3_controller_uses_125_hz_and_skips_the_remote_check() {
+    let fake = fake_with(|c| c.controller_version = (3, 15, 7, 106_331));
+    let robot = connect(&fake);
+    assert_eq!(robot.controller_version().major, 3);
+    // CB3 has no remote-control query: None, and moves are not blocked by it.
+    assert_eq!(robot.status().unwrap().remote_control, None);
+    let r = robot.move_joints(&target(), &fast()).unwrap();
+    assert!(r.max_joint_error <= 1e-3);
+}

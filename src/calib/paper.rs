@@ -130,6 +130,9 @@ pub fn calibrate_camera(
 
 /// Per image: the camera pose, its base-frame corners and the spatial twists of the
 /// camera pose for each "global" parameter (kinematics and hand-eye).
+/// Normal-equation contributions `(JᵀJ, Jᵀr)` over all free columns.
+type NormalBlock = (DMatrix<f64>, DVector<f64>);
+
 /// A spatial twist `(omega, v)` in the base frame.
 type Twist3 = (Vector3<f64>, Vector3<f64>);
 
@@ -350,7 +353,7 @@ impl PaperEval<'_> {
             })
             .collect();
         // Residuals per ordered pair.
-        let parts: Vec<(f64, Option<(DMatrix<f64>, DVector<f64>)>)> = (0..m)
+        let parts: Vec<(f64, Option<NormalBlock>)> = (0..m)
             .into_par_iter()
             .map(|i| {
                 let oi = self.train[i];
@@ -358,13 +361,8 @@ impl PaperEval<'_> {
                 let cam_i_inv = frames[i].cam.inverse();
                 let r_ci_t = frames[i].cam.rotation.inverse();
                 let mut cost = 0.0;
-                let mut block = jac.then(|| {
-                    (
-                        vec![0.0f64; 0],
-                        DMatrix::<f64>::zeros(n, n),
-                        DVector::<f64>::zeros(n),
-                    )
-                });
+                let mut block =
+                    jac.then(|| (DMatrix::<f64>::zeros(n, n), DVector::<f64>::zeros(n)));
                 for j in 0..m {
                     if i == j {
                         continue;

@@ -17,6 +17,7 @@
 pub mod calib;
 pub mod camera_model;
 pub mod dataset;
+pub mod experiments;
 pub mod geometry;
 pub mod hardware;
 pub mod kinematics;

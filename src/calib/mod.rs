@@ -17,6 +17,7 @@ mod pnp;
 mod problem;
 mod solve;
 mod state;
+mod uncertainty;
 
 pub use covariance::{Correlation, Covariance};
 pub use evaluate::{
@@ -27,6 +28,7 @@ pub use identify::{Unidentifiable, find_unidentifiable};
 pub use init::{InitError, Skipped, initialize, mean_pose};
 pub use lm::{Linearization, LmOptions, LmReport, minimize};
 pub use output::{CALIBRATION_FORMAT, Calibration, CalibrationError, FixedParam, ResidualSummary};
+pub use paper::calibrate_camera;
 pub use pnp::{
     PnpError, PnpOptions, PnpResult, homography, reprojection_errors, solve_pnp, zhang_intrinsics,
 };
@@ -35,3 +37,4 @@ pub use solve::{
     Method, Outlier, Solution, SolveError, SolveOptions, Timings, paper_dh_set, solve,
 };
 pub use state::{Blocks, Layout, POSE_NAMES, ParamId, ParamInfo, State};
+pub use uncertainty::predicted_point_in_camera_rms_mm;

@@ -1,0 +1,97 @@
+//! Predicted uncertainty of what a calibration predicts: the point-in-camera error.
+//!
+//! For captures i and j, the point `p` 0.5 m in front of camera i is predicted in
+//! camera j as `p_j = C_j⁻¹ C_i p` with `C = t_base_ee(q) t_ee_cam`. Its Jacobian with
+//! respect to the free kinematic and hand-eye parameters follows from the spatial
+//! twists of `C_i` and `C_j`: `dp_j = R_jᵀ [(ω_i − ω_j) × P + v_i − v_j]`, `P = C_i p`.
+//! Propagating the parameter covariance gives `E|δp_j|² = tr(J Σ Jᵀ)`; the RMS over
+//! pairs is the predicted counterpart of the true point-in-camera error.
+
+use super::solve::Solution;
+use crate::geometry::Pose;
+use crate::kinematics::fk_with_jacobians;
+use nalgebra::{DMatrix, Point3, Vector3};
+
+/// Depth of the probe point in front of the camera, metres (as in the evaluation).
+const PROBE_DEPTH_M: f64 = 0.5;
+
+fn unit(i: usize) -> Vector3<f64> {
+    let mut v = Vector3::zeros();
+    v[i] = 1.0;
+    v
+}
+
+/// Camera pose and its spatial twists (base frame) for every free column that moves it.
+fn camera_twists(
+    sol: &Solution,
+    q: &[f64],
+) -> Option<(Pose, Vec<(usize, Vector3<f64>, Vector3<f64>)>)> {
+    let chain = fk_with_jacobians(&sol.state.mdh, q).ok()?;
+    let t_be = chain.t_base_ee;
+    let mut out = Vec::new();
+    for (i, c) in sol.layout.kin_cols.iter().enumerate() {
+        if let (Some(c), Some(t)) = (c, chain.params.get(i)) {
+            out.push((
+                *c,
+                Vector3::new(t[0], t[1], t[2]),
+                Vector3::new(t[3], t[4], t[5]),
+            ));
+        }
+    }
+    let t_ec = sol.state.t_ee_cam.translation.vector;
+    for k in 0..6 {
+        if let Some(c) = sol.layout.he_cols[k] {
+            let (w_ee, v_ee) = if k < 3 {
+                (unit(k), t_ec.cross(&unit(k)))
+            } else {
+                (Vector3::zeros(), unit(k - 3))
+            };
+            let w = t_be.rotation * w_ee;
+            let v = t_be.rotation * v_ee + t_be.translation.vector.cross(&w);
+            out.push((c, w, v));
+        }
+    }
+    Some((t_be * sol.state.t_ee_cam, out))
+}
+
+/// Covariance-predicted RMS point-in-camera error (mm) over the given joint
+/// configurations (all ordered pairs), or `None` without a covariance.
+pub fn predicted_point_in_camera_rms_mm(
+    sol: &Solution,
+    configurations: &[Vec<f64>],
+) -> Option<f64> {
+    let cov = sol.covariance.as_ref()?;
+    let frames: Vec<_> = configurations
+        .iter()
+        .filter_map(|q| camera_twists(sol, q))
+        .collect();
+    let n = sol.layout.n_free;
+    let probe = Point3::new(0.0, 0.0, PROBE_DEPTH_M);
+    let mut sum = 0.0;
+    let mut count = 0usize;
+    for (a, (ci, ti)) in frames.iter().enumerate() {
+        let p = (ci * probe).coords;
+        for (b, (cj, tj)) in frames.iter().enumerate() {
+            if a == b {
+                continue;
+            }
+            let rjt = cj.rotation.inverse();
+            let mut j = DMatrix::zeros(3, n);
+            for (c, w, v) in ti {
+                let d = rjt * (w.cross(&p) + v);
+                for r in 0..3 {
+                    j[(r, *c)] += d[r];
+                }
+            }
+            for (c, w, v) in tj {
+                let d = rjt * (w.cross(&p) + v);
+                for r in 0..3 {
+                    j[(r, *c)] -= d[r];
+                }
+            }
+            sum += (&j * &cov.matrix * j.transpose()).trace();
+            count += 1;
+        }
+    }
+    (count > 0).then(|| (sum / count as f64).sqrt() * 1e3)
+}

@@ -21,11 +21,11 @@ fn unit(i: usize) -> Vector3<f64> {
     v
 }
 
+/// A free column and the spatial twist `(omega, v)` it gives the camera pose.
+type ColumnTwist = (usize, Vector3<f64>, Vector3<f64>);
+
 /// Camera pose and its spatial twists (base frame) for every free column that moves it.
-fn camera_twists(
-    sol: &Solution,
-    q: &[f64],
-) -> Option<(Pose, Vec<(usize, Vector3<f64>, Vector3<f64>)>)> {
+fn camera_twists(sol: &Solution, q: &[f64]) -> Option<(Pose, Vec<ColumnTwist>)> {
     let chain = fk_with_jacobians(&sol.state.mdh, q).ok()?;
     let t_be = chain.t_base_ee;
     let mut out = Vec::new();

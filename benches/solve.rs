@@ -35,6 +35,16 @@ fn best_of(n: usize, f: impl Fn() -> (f64, f64)) -> (f64, f64) {
 }
 
 fn main() {
+    // `cargo test --all-targets` runs this binary without `--bench`: a quick smoke run.
+    if !std::env::args().any(|a| a == "--bench") {
+        let (_, sol) = run(Method::Ba, 1, 6, 7, 10);
+        assert!(sol.rms_px.1 < 0.3, "ba residual {}", sol.rms_px.1);
+        println!(
+            "solve bench smoke run: ba {:.1} ms; run `cargo bench --bench solve` for figures",
+            sol.timings.solve_ms
+        );
+        return;
+    }
     println!("## Solve time, default cell (6 placements x 7 poses, seed 1), best of runs");
     println!("| method | solve ms | init ms | ratio to ba |");
     println!("|---|---|---|---|");

@@ -16,9 +16,11 @@
 
 pub mod calib;
 pub mod camera_model;
+pub mod config;
 pub mod dataset;
 pub mod experiments;
 pub mod geometry;
 pub mod hardware;
 pub mod kinematics;
 pub mod sim;
+pub mod vision;

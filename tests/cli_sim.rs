@@ -166,3 +166,97 @@ fn unwritable_output_is_reported() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).starts_with("error: "));
 }
+
+/// Rendered images, detected by armcal's own detector, land on the simulator's true
+/// corners; and a dataset without pre-computed corners solves end to end from images.
+#[test]
+fn detector_finds_rendered_corners_and_images_solve_end_to_end() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("d");
+    let o = armcal(&[
+        "sim",
+        "dataset",
+        "--out",
+        d.to_str().unwrap(),
+        "--seed",
+        "5",
+        "--placements",
+        "3",
+        "--poses",
+        "4",
+        "--test-poses",
+        "2",
+        "--noise-px",
+        "0",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (ds, _) = armcal::dataset::Dataset::load(&d).unwrap();
+    let mut sq = 0.0;
+    let mut n = 0usize;
+    for c in &ds.captures {
+        let out = armcal(&[
+            "detect",
+            d.join(&c.image).to_str().unwrap(),
+            "--board",
+            "7x5",
+            "--json",
+        ]);
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(v["found"], true, "{}", c.id);
+        let got: Vec<[f64; 2]> = serde_json::from_value(v["corners"].clone()).unwrap();
+        let truth = c.corners.as_ref().unwrap();
+        // A 7x5 board is 180°-symmetric: compare in whichever order fits.
+        let fwd: f64 = got
+            .iter()
+            .zip(truth)
+            .map(|(a, b)| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2))
+            .sum();
+        let rev: f64 = got
+            .iter()
+            .rev()
+            .zip(truth)
+            .map(|(a, b)| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2))
+            .sum();
+        sq += fwd.min(rev);
+        n += got.len();
+    }
+    let rms = (sq / n as f64).sqrt();
+    assert!(rms < 0.1, "detector vs truth on renders: RMS {rms} px");
+
+    // Drop the corners so the solver has to detect them in the images.
+    let mut text: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("dataset.json")).unwrap()).unwrap();
+    for c in text["captures"].as_array_mut().unwrap() {
+        c.as_object_mut().unwrap().remove("corners");
+    }
+    std::fs::write(
+        d.join("dataset.json"),
+        serde_json::to_string(&text).unwrap(),
+    )
+    .unwrap();
+    let cal = tmp.path().join("cal.json");
+    let o = armcal(&[
+        "solve",
+        d.to_str().unwrap(),
+        "--method",
+        "ba",
+        "--out",
+        cal.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = armcal(&[
+        "evaluate",
+        d.to_str().unwrap(),
+        "--calibration",
+        cal.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let pic = v["truth"]["point_in_camera_mm"]["mean"].as_f64().unwrap();
+    let test2d = v["test"]["err2d_px"]["mean"].as_f64().unwrap();
+    assert!(pic < 3.0, "point-in-camera error {pic} mm");
+    assert!(test2d < 1.0, "test 2D error {test2d} px");
+}

@@ -23,20 +23,14 @@ pub struct Unidentifiable {
     pub reason: String,
 }
 
-/// Finds free parameters the data cannot separate. `jtj` is over the free columns.
+/// Finds free parameters the data cannot separate. `jtj` is over the free columns;
+/// returns layout parameter indices.
 pub fn find_unidentifiable(
     jtj: &DMatrix<f64>,
     layout: &Layout,
     tolerance: f64,
 ) -> Vec<(usize, Unidentifiable)> {
-    let n = layout.n_free;
-    let diag: Vec<f64> = (0..n).map(|i| jtj[(i, i)]).collect();
-    let max_diag = diag.iter().cloned().fold(0.0, f64::max);
-    let mut kept: Vec<usize> = Vec::new();
-    // Rows of the Cholesky factor for kept columns, indexed by kept position.
-    let mut l: Vec<Vec<f64>> = Vec::new();
-    let mut out = Vec::new();
-    let col_param: Vec<usize> = (0..n)
+    let col_param: Vec<usize> = (0..layout.n_free)
         .map(|c| {
             layout
                 .params
@@ -45,14 +39,36 @@ pub fn find_unidentifiable(
                 .unwrap_or(0)
         })
         .collect();
+    let names: Vec<String> = col_param
+        .iter()
+        .map(|&p| layout.params[p].name.clone())
+        .collect();
+    find_unidentifiable_named(jtj, &names, tolerance)
+        .into_iter()
+        .map(|(c, u)| (col_param[c], u))
+        .collect()
+}
+
+/// Like [`find_unidentifiable`] for columns named directly; returns column indices.
+pub fn find_unidentifiable_named(
+    jtj: &DMatrix<f64>,
+    names: &[String],
+    tolerance: f64,
+) -> Vec<(usize, Unidentifiable)> {
+    let n = names.len();
+    let diag: Vec<f64> = (0..n).map(|i| jtj[(i, i)]).collect();
+    let max_diag = diag.iter().cloned().fold(0.0, f64::max);
+    let mut kept: Vec<usize> = Vec::new();
+    // Rows of the Cholesky factor for kept columns, indexed by kept position.
+    let mut l: Vec<Vec<f64>> = Vec::new();
+    let mut out = Vec::new();
     let norm = |i: usize, j: usize| jtj[(i, j)] / (diag[i] * diag[j]).sqrt();
     for c in 0..n {
-        let pidx = col_param[c];
         if diag[c] <= 1e-18 * max_diag.max(1e-300) {
             out.push((
-                pidx,
+                c,
                 Unidentifiable {
-                    name: layout.params[pidx].name.clone(),
+                    name: names[c].clone(),
                     reason: "no observation depends on it".into(),
                 },
             ));
@@ -72,16 +88,16 @@ pub fn find_unidentifiable(
             let mut partners: Vec<(f64, usize)> =
                 kept.iter().map(|&k| (norm(k, c).abs(), k)).collect();
             partners.sort_by(|a, b| b.0.total_cmp(&a.0));
-            let names: Vec<String> = partners
+            let partner_names: Vec<String> = partners
                 .iter()
                 .take(3)
-                .map(|(r, k)| format!("{} (|ρ| {:.3})", layout.params[col_param[*k]].name, r))
+                .map(|(r, k)| format!("{} (|ρ| {:.3})", names[*k], r))
                 .collect();
             out.push((
-                pidx,
+                c,
                 Unidentifiable {
-                    name: layout.params[pidx].name.clone(),
-                    reason: format!("not identifiable from this data: redundant with {} (unexplained fraction {:.1e})", names.join(", "), d.max(0.0)),
+                    name: names[c].clone(),
+                    reason: format!("not identifiable from this data: redundant with {} (unexplained fraction {:.1e})", partner_names.join(", "), d.max(0.0)),
                 },
             ));
             continue;

@@ -7,6 +7,7 @@ use super::problem::Problem;
 use super::state::State;
 use crate::camera_model::Intrinsics;
 use crate::geometry::{HandEyeMethod, HandEyeOptions, Pose, solve_hand_eye_grouped};
+use crate::kinematics::Mdh;
 use nalgebra::{Isometry3, Matrix4, Quaternion, Translation3, UnitQuaternion, Vector3};
 
 /// Why initialisation failed.
@@ -81,6 +82,7 @@ pub fn initialize(
     problem: &mut Problem,
     nominal_intrinsics: Option<Intrinsics>,
     t_ee_cam_nominal: Option<Pose>,
+    kinematics: Option<&Mdh>,
 ) -> Result<(State, Vec<Skipped>), InitError> {
     let mut skipped = Vec::new();
     let plane: Vec<[f64; 2]> = problem.object_points.iter().map(|p| [p.x, p.y]).collect();
@@ -119,7 +121,9 @@ pub fn initialize(
         }
     }
     retain(problem, &keep);
-    let mdh = problem.model.nominal.clone();
+    let mdh = kinematics
+        .cloned()
+        .unwrap_or_else(|| problem.model.nominal.clone());
     let mut state = State {
         mdh,
         t_ee_cam: t_ee_cam_nominal.unwrap_or_else(Pose::identity),
@@ -191,9 +195,6 @@ pub fn initialize(
                 if flip_it {
                     let ob = &mut problem.observations[o];
                     ob.corners.reverse();
-                    if let Some(d) = &mut ob.depth_points {
-                        d.reverse();
-                    }
                     ob.reversed = true;
                     state.image_poses[o] = flipped_pose;
                 }

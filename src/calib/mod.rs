@@ -17,6 +17,7 @@ mod pnp;
 mod problem;
 mod solve;
 mod state;
+mod tracker;
 mod uncertainty;
 
 pub use covariance::{Correlation, Covariance};
@@ -24,7 +25,7 @@ pub use evaluate::{
     CameraArm, HandEyeError, KinematicsError, PaperMetric, Stats, TruthMetrics, paper_metric,
     truth_metrics,
 };
-pub use identify::{Unidentifiable, find_unidentifiable};
+pub use identify::{Unidentifiable, find_unidentifiable, find_unidentifiable_named};
 pub use init::{InitError, Skipped, initialize, mean_pose};
 pub use lm::{Linearization, LmOptions, LmReport, minimize};
 pub use output::{CALIBRATION_FORMAT, Calibration, CalibrationError, FixedParam, ResidualSummary};
@@ -32,9 +33,13 @@ pub use paper::calibrate_camera;
 pub use pnp::{
     PnpError, PnpOptions, PnpResult, homography, reprojection_errors, solve_pnp, zhang_intrinsics,
 };
-pub use problem::{Loss, Observation, Problem, Residuals, ba_corner_jacobian, ba_evaluate};
+pub use problem::{
+    DepthImage, Loss, Observation, Problem, Residuals, TrackerMeasurement, ba_corner_jacobian,
+    ba_evaluate,
+};
 pub use solve::{
     Method, Outlier, Solution, SolveError, SolveOptions, Timings, paper_dh_set, solve,
 };
 pub use state::{Blocks, Layout, POSE_NAMES, ParamId, ParamInfo, State};
+pub use tracker::{TrackerError, TrackerSolution, calibrate_from_tracker, parse_tracker_csv};
 pub use uncertainty::predicted_point_in_camera_rms_mm;

@@ -23,7 +23,7 @@
 use super::covariance::Covariance;
 use super::init::initialize;
 use super::lm::{Linearization, minimize};
-use super::problem::{Loss, Problem, ba_evaluate};
+use super::problem::{DepthImage, Loss, Problem, ba_evaluate};
 use super::solve::{Method, Solution, SolveError, SolveOptions, Timings, paper_dh_set};
 use super::state::{Blocks, Layout, State};
 use crate::camera_model::Intrinsics;
@@ -148,6 +148,51 @@ struct PaperEval<'a> {
     train: &'a [usize],
     /// Global columns (kinematics, hand-eye) in twist order.
     global_cols: Vec<usize>,
+    /// RGB-D: each training image's corners in its camera frame from depth, used
+    /// instead of `t_cam_board X` (indexed like `train`).
+    points_cam: Option<Vec<Vec<Vector3<f64>>>>,
+}
+
+/// Lifts corners to 3D camera-frame points with an aligned depth image (mm): the depth
+/// at the corner's pixel (bilinear over valid neighbours) along the undistorted ray.
+/// `None` if any corner has no valid depth.
+pub fn lift_depth(
+    k: &Intrinsics,
+    depth: &DepthImage,
+    corners: &[[f64; 2]],
+) -> Option<Vec<Vector3<f64>>> {
+    corners
+        .iter()
+        .map(|c| {
+            let (x0, y0) = (c[0].floor(), c[1].floor());
+            let (fx, fy) = (c[0] - x0, c[1] - y0);
+            let mut sum = 0.0;
+            let mut wsum = 0.0;
+            for (dx, dy, w) in [
+                (0.0, 0.0, (1.0 - fx) * (1.0 - fy)),
+                (1.0, 0.0, fx * (1.0 - fy)),
+                (0.0, 1.0, (1.0 - fx) * fy),
+                (1.0, 1.0, fx * fy),
+            ] {
+                let (px, py) = (x0 + dx, y0 + dy);
+                if px < 0.0 || py < 0.0 || px >= depth.width() as f64 || py >= depth.height() as f64
+                {
+                    continue;
+                }
+                let v = depth.get_pixel(px as u32, py as u32)[0];
+                if v > 0 {
+                    sum += w * v as f64;
+                    wsum += w;
+                }
+            }
+            if wsum < 0.5 {
+                return None;
+            }
+            let z = sum / wsum * 1e-3;
+            let n = k.undistort_point(c[0], c[1]).ok()?;
+            Some(Vector3::new(n.x * z, n.y * z, z))
+        })
+        .collect()
 }
 
 fn unit(i: usize) -> Vector3<f64> {
@@ -172,12 +217,21 @@ impl PaperEval<'_> {
                     .unwrap_or_else(Pose::identity);
                 let cam = t_be * s.t_ee_cam;
                 let pose = s.image_poses[o];
-                let corners_base = self
-                    .problem
-                    .object_points
-                    .iter()
-                    .map(|x| (cam * (pose * x)).coords)
-                    .collect();
+                let corners_base = match &self.points_cam {
+                    Some(pts) => {
+                        let a = self.train.iter().position(|&t| t == o).unwrap_or(0);
+                        pts[a]
+                            .iter()
+                            .map(|p| (cam * Point3::from(*p)).coords)
+                            .collect()
+                    }
+                    None => self
+                        .problem
+                        .object_points
+                        .iter()
+                        .map(|x| (cam * (pose * x)).coords)
+                        .collect(),
+                };
                 let mut twists = Vec::new();
                 if jac {
                     for (i, c) in self.layout.kin_cols.iter().enumerate() {
@@ -489,8 +543,42 @@ pub fn solve_paper(
     progress: &mut dyn FnMut(usize, f64),
 ) -> Result<Solution, SolveError> {
     let t0 = Instant::now();
-    let (mut state, skipped) =
-        initialize(&mut problem, opts.nominal_intrinsics, opts.nominal_hand_eye)?;
+    let mut depth_skipped = Vec::new();
+    if method == Method::Rgbd {
+        // Training images need depth at every corner.
+        problem.observations.retain(|o| {
+            if o.split != crate::dataset::Split::Train {
+                return true;
+            }
+            let ok = o.depth.as_ref().is_some_and(|d| {
+                o.corners.iter().all(|c| {
+                    let (x, y) = (c[0].round(), c[1].round());
+                    x >= 0.0
+                        && y >= 0.0
+                        && x < d.width() as f64
+                        && y < d.height() as f64
+                        && d.get_pixel(x as u32, y as u32)[0] > 0
+                })
+            });
+            if !ok {
+                depth_skipped.push(super::init::Skipped {
+                    id: o.id.clone(),
+                    reason: "no depth at every corner (rgbd needs a depth image)".into(),
+                });
+            }
+            ok
+        });
+        if problem.train().is_empty() {
+            return Err(SolveError::Unsupported("method 'rgbd' needs depth images: simulate with --depth or capture with a depth camera".into()));
+        }
+    }
+    let (mut state, mut skipped) = initialize(
+        &mut problem,
+        opts.nominal_intrinsics,
+        opts.nominal_hand_eye,
+        opts.kinematics.as_ref(),
+    )?;
+    skipped.extend(depth_skipped);
     let train = problem.train();
     // Camera-only calibration on the training images: the intrinsics a user of the
     // paper's method would have from OpenCV, and the per-image poses under them.
@@ -516,7 +604,7 @@ pub fn solve_paper(
     let blocks = Blocks {
         kinematics: true,
         hand_eye: true,
-        intrinsics: method != Method::PaperSmall,
+        intrinsics: !matches!(method, Method::PaperSmall | Method::Rgbd),
         boards: false,
         image_poses: method == Method::PaperFull,
     };
@@ -543,11 +631,30 @@ pub fn solve_paper(
     layout.reindex();
     let mut global_cols: Vec<usize> = layout.kin_cols.iter().flatten().copied().collect();
     global_cols.extend(layout.he_cols.iter().flatten().copied());
+    let points_cam = (method == Method::Rgbd).then(|| {
+        train
+            .iter()
+            .map(|&o| {
+                let ob = &problem.observations[o];
+                ob.depth
+                    .as_ref()
+                    .and_then(|d| lift_depth(&state.intrinsics, d, &ob.corners))
+                    .unwrap_or_else(|| {
+                        problem
+                            .object_points
+                            .iter()
+                            .map(|x| (state.image_poses[o] * x).coords)
+                            .collect()
+                    })
+            })
+            .collect()
+    });
     let eval = PaperEval {
         problem: &problem,
         layout: &layout,
         train: &train,
         global_cols,
+        points_cam,
     };
     let initial = eval.evaluate(&state, false).cost;
     let n_res = train.len() * (train.len() - 1) * problem.object_points.len() * 2;
@@ -634,7 +741,7 @@ mod tests {
                     joints: Some(q),
                     flange_pose: None,
                     corners,
-                    depth_points: None,
+                    depth: None,
                     reversed: false,
                 });
             }
@@ -646,6 +753,7 @@ mod tests {
             observations,
             placements: 2,
             object_points: world.board.object_points(),
+            tracker: Vec::new(),
         };
         let train = problem.train();
         let mut state = State {
@@ -705,6 +813,7 @@ mod tests {
             layout: &layout,
             train: &train,
             global_cols,
+            points_cam: None,
         };
         let lin = eval.evaluate(&state, true);
         assert!(lin.cost > 1.0);

@@ -16,6 +16,7 @@ use crate::geometry::Pose;
 use crate::kinematics::{RobotModel, fk, fk_with_jacobians};
 use nalgebra::{DMatrix, DVector, Matrix3, Point3, Vector2, Vector3};
 use rayon::prelude::*;
+use std::sync::Arc;
 
 /// One capture as the solver sees it.
 #[derive(Debug, Clone)]
@@ -32,8 +33,8 @@ pub struct Observation {
     pub flange_pose: Option<Pose>,
     /// Detected corners, OpenCV order, pixels.
     pub corners: Vec<[f64; 2]>,
-    /// Per corner: the 3D point in the camera frame from depth (RGB-D), if available.
-    pub depth_points: Option<Vec<Option<Vector3<f64>>>>,
+    /// Aligned depth image (millimetres, 0 = no data), for the RGB-D method.
+    pub depth: Option<Arc<DepthImage>>,
     /// Whether the corner order was reversed to match the placement's board frame.
     pub reversed: bool,
 }
@@ -53,6 +54,20 @@ pub struct Problem {
     pub placements: usize,
     /// Board points in OpenCV order, metres.
     pub object_points: Vec<Point3<f64>>,
+    /// Laser-tracker measurements, where the dataset has `tracker.csv`.
+    pub tracker: Vec<TrackerMeasurement>,
+}
+
+/// A 16-bit depth image in millimetres aligned to the colour image.
+pub type DepthImage = image::ImageBuffer<image::Luma<u16>, Vec<u16>>;
+
+/// One laser-tracker measurement: joints and the marker position in the tracker frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrackerMeasurement {
+    /// Joint angles, radians.
+    pub joints: Vec<f64>,
+    /// Marker position in the tracker frame, metres.
+    pub position: Vector3<f64>,
 }
 
 impl Problem {
@@ -106,7 +121,7 @@ impl Problem {
                 joints: c.joints.clone(),
                 flange_pose,
                 corners,
-                depth_points: None,
+                depth: None,
                 reversed: false,
             });
         }
@@ -153,6 +168,7 @@ impl Problem {
             observations,
             placements: next,
             object_points: ds.board.object_points(),
+            tracker: Vec::new(),
         };
         (problem, skipped)
     }
@@ -535,7 +551,7 @@ mod tests {
                 corners: (0..12)
                     .map(|_| [rng.random_range(0.0..100.0), rng.random_range(0.0..100.0)])
                     .collect(),
-                depth_points: None,
+                depth: None,
                 reversed: false,
             })
             .collect::<Vec<_>>();
@@ -569,6 +585,7 @@ mod tests {
             observations,
             placements: 2,
             object_points: board.object_points(),
+            tracker: Vec::new(),
         };
         // Put each board 0.5 m in front of the first camera that sees it.
         for p in 0..2 {

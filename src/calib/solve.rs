@@ -28,6 +28,10 @@ pub enum Method {
     PaperMedium,
     /// The paper's eq. (9), Full preset (Medium + per-image poses).
     PaperFull,
+    /// The paper's RGB-D variant: 3D corners from depth, intrinsics fixed (Table 2).
+    Rgbd,
+    /// Kinematics from laser-tracker measurements, then hand-eye (Table 3).
+    Tracker,
 }
 
 impl Method {
@@ -40,6 +44,8 @@ impl Method {
             Method::PaperSmall => "paper-small",
             Method::PaperMedium => "paper-medium",
             Method::PaperFull => "paper-full",
+            Method::Rgbd => "rgbd",
+            Method::Tracker => "tracker",
         }
     }
     /// Parses a contract name; `variant` selects the closed form.
@@ -53,9 +59,11 @@ impl Method {
             "paper-small" => Method::PaperSmall,
             "paper-medium" => Method::PaperMedium,
             "paper-full" => Method::PaperFull,
+            "rgbd" => Method::Rgbd,
+            "tracker" => Method::Tracker,
             _ => {
                 return Err(format!(
-                    "unknown method '{name}': use ba, hand-eye, hand-eye-closed-form, paper-small, paper-medium or paper-full"
+                    "unknown method '{name}': use ba, hand-eye, hand-eye-closed-form, paper-small, paper-medium, paper-full, rgbd or tracker"
                 ));
             }
         })
@@ -64,7 +72,12 @@ impl Method {
     pub fn needs_joints(&self) -> bool {
         matches!(
             self,
-            Method::Ba | Method::PaperSmall | Method::PaperMedium | Method::PaperFull
+            Method::Ba
+                | Method::PaperSmall
+                | Method::PaperMedium
+                | Method::PaperFull
+                | Method::Rgbd
+                | Method::Tracker
         )
     }
 }
@@ -90,6 +103,9 @@ pub struct SolveOptions {
     pub nominal_intrinsics: Option<Intrinsics>,
     /// Nominal hand-eye (only a fallback; the closed form initialises).
     pub nominal_hand_eye: Option<Pose>,
+    /// Kinematics to start from instead of the model's nominal table (e.g. from a
+    /// laser-tracker calibration); methods that hold kinematics fixed use it as is.
+    pub kinematics: Option<crate::kinematics::Mdh>,
 }
 
 impl Default for SolveOptions {
@@ -104,6 +120,7 @@ impl Default for SolveOptions {
             free: Vec::new(),
             nominal_intrinsics: None,
             nominal_hand_eye: None,
+            kinematics: None,
         }
     }
 }
@@ -218,13 +235,49 @@ pub fn solve(
     }
     if matches!(
         method,
-        Method::PaperSmall | Method::PaperMedium | Method::PaperFull
+        Method::PaperSmall | Method::PaperMedium | Method::PaperFull | Method::Rgbd
     ) {
         return super::paper::solve_paper(problem, method, opts, progress);
     }
+    if method == Method::Tracker {
+        if problem.tracker.is_empty() {
+            return Err(SolveError::Unsupported(
+                "method 'tracker' needs laser-tracker measurements (tracker.csv in the dataset)"
+                    .into(),
+            ));
+        }
+        let ts = super::tracker::calibrate_from_tracker(
+            &problem.model.nominal,
+            &problem.tracker,
+            &opts.lm,
+            opts.identifiability_tolerance,
+        )
+        .map_err(|e| SolveError::Unsupported(e.to_string()))?;
+        let with_kinematics = SolveOptions {
+            kinematics: Some(ts.mdh.clone()),
+            ..opts.clone()
+        };
+        let mut sol = solve(problem, Method::HandEye, &with_kinematics, progress)?;
+        sol.method = Method::Tracker;
+        for p in &mut sol.layout.params {
+            if matches!(p.id, super::state::ParamId::Kin(..)) {
+                p.fixed_reason = Some(format!(
+                    "from the laser-tracker calibration ({} measurements, RMS {:.3} mm)",
+                    sol.problem.tracker.len(),
+                    ts.rms_mm
+                ));
+            }
+        }
+        sol.unidentifiable.extend(ts.unidentifiable);
+        return Ok(sol);
+    }
     let t0 = Instant::now();
-    let (mut state, skipped) =
-        initialize(&mut problem, opts.nominal_intrinsics, opts.nominal_hand_eye)?;
+    let (mut state, skipped) = initialize(
+        &mut problem,
+        opts.nominal_intrinsics,
+        opts.nominal_hand_eye,
+        opts.kinematics.as_ref(),
+    )?;
     let init_ms = t0.elapsed().as_secs_f64() * 1e3;
     let t1 = Instant::now();
     let train = problem.train();

@@ -14,7 +14,7 @@ pub struct Loaded {
 }
 
 /// Reads a dataset, its robot model and the corners of every capture.
-pub fn load_problem(path: &Path) -> anyhow::Result<Loaded> {
+pub fn load_problem(path: &Path, with_depth: bool) -> anyhow::Result<Loaded> {
     let (dataset, dir) = Dataset::load(path).map_err(|e| {
         hint(
             e,
@@ -47,7 +47,38 @@ pub fn load_problem(path: &Path) -> anyhow::Result<Loaded> {
             }
         }
     }
-    let (problem, mut skipped) = Problem::from_dataset(&dataset, model, corners);
+    let (mut problem, mut skipped) = Problem::from_dataset(&dataset, model, corners);
+    if with_depth {
+        for ob in &mut problem.observations {
+            let Some(rel) = dataset
+                .captures
+                .iter()
+                .find(|c| c.id == ob.id)
+                .and_then(|c| c.depth.clone())
+            else {
+                continue;
+            };
+            let p = dir.join(&rel);
+            match image::open(&p) {
+                Ok(img) => ob.depth = Some(std::sync::Arc::new(img.into_luma16())),
+                Err(e) => skipped.push(Skipped {
+                    id: ob.id.clone(),
+                    reason: format!("depth image {rel}: {e}"),
+                }),
+            }
+        }
+    }
+    let tracker = dir.join("tracker.csv");
+    if tracker.exists() {
+        let text = std::fs::read_to_string(&tracker)?;
+        problem.tracker =
+            armcal::calib::parse_tracker_csv(&text, problem.model.joints()).map_err(|e| {
+                hint(
+                    anyhow::anyhow!(e),
+                    "tracker.csv rows are q1..qn,x_mm,y_mm,z_mm",
+                )
+            })?;
+    }
     // Report unreadable images rather than "no board".
     for m in missing {
         if let Some(s) = skipped.iter_mut().find(|s| s.id == m.id) {

@@ -34,7 +34,7 @@ pub fn run(a: EvaluateArgs) -> anyhow::Result<()> {
             "the file must be armcal-calibration/1 JSON",
         )
     })?;
-    let loaded = load_problem(&a.dataset)?;
+    let loaded = load_problem(&a.dataset, false)?;
     let problem = &loaded.problem;
     if cal.robot != problem.model.name {
         return Err(hint(

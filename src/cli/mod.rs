@@ -4,6 +4,8 @@
 mod common;
 mod detect;
 mod evaluate;
+mod fake_ur;
+mod robot;
 mod sim;
 mod solve;
 
@@ -23,6 +25,13 @@ enum Command {
     /// Simulation tools (ground-truth datasets).
     #[command(subcommand)]
     Sim(sim::SimCommand),
+    /// Read or move the configured robot (default: the simulated cell).
+    #[command(subcommand)]
+    Robot(robot::RobotCommand),
+    /// Run a fake UR controller on 127.0.0.1 until Ctrl-C.
+    FakeUr(fake_ur::FakeUrArgs),
+    /// Find chessboard corners in images.
+    Detect(detect::DetectArgs),
     /// Calibrate from a dataset and write calibration.json.
     Solve(solve::SolveArgs),
     /// Evaluate a calibration on a dataset's test split (and against truth.json).
@@ -59,6 +68,9 @@ pub fn run() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Sim(c) => sim::run(c),
+        Command::Detect(a) => detect::run(a),
+        Command::Robot(c) => robot::run(c),
+        Command::FakeUr(a) => fake_ur::run(a),
         Command::Solve(a) => solve::run(a),
         Command::Evaluate(a) => evaluate::run(a),
     };

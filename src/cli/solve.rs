@@ -70,7 +70,7 @@ pub fn run(a: SolveArgs) -> anyhow::Result<()> {
             ));
         }
     };
-    let loaded = load_problem(&a.dataset)?;
+    let loaded = load_problem(&a.dataset, method == Method::Rgbd)?;
     let opts = SolveOptions {
         loss,
         fix: a.fix.clone(),

@@ -40,7 +40,7 @@ pub fn corner_problem(
                 joints: Some(q),
                 flange_pose: None,
                 corners,
-                depth_points: None,
+                depth: None,
                 reversed: false,
             });
         }
@@ -52,6 +52,7 @@ pub fn corner_problem(
         observations,
         placements: world.boards.len(),
         object_points: world.board.object_points(),
+        tracker: Vec::new(),
     };
     Ok((world, problem))
 }

@@ -30,10 +30,12 @@
 //! ```
 
 pub mod camera;
+pub mod conformance;
 pub mod decode;
 pub mod realsense;
 pub mod replay;
 pub mod robot;
+pub mod sim;
 pub mod ur;
 
 pub use camera::{Camera, CameraError, CameraInfo, DepthImage, Frame, PixelFormat};

@@ -1,6 +1,6 @@
 //! `armcal sim dataset`: a simulated session written in the dataset format.
 
-use super::render::{RenderOptions, render_board, render_depth};
+use super::render::{DepthModel, RenderOptions, render_board, render_depth};
 use super::world::{World, WorldError, WorldOptions};
 use crate::dataset::{
     Capture, DATASET_FORMAT, Dataset, DatasetError, Split, StagedDir, TrackerTruth, Truth,
@@ -71,11 +71,6 @@ pub enum SimError {
     #[error("{0}")]
     Options(String),
 }
-
-/// Depth sensor sub-pixel disparity accuracy (D435 data sheet), pixels.
-const DEPTH_SUBPIXEL: f64 = 0.08;
-/// D435 stereo baseline, metres.
-const DEPTH_BASELINE: f64 = 0.05;
 
 fn png<P: image::PixelWithColorType, C: std::ops::Deref<Target = [P::Subpixel]>>(
     img: &image::ImageBuffer<P, C>,
@@ -151,8 +146,7 @@ pub fn write_dataset(
                     world.image,
                     &world.board,
                     &t_cam_board,
-                    DEPTH_SUBPIXEL,
-                    DEPTH_BASELINE,
+                    &DepthModel::default(),
                     &mut img_rng,
                 );
                 staged.write(&name, &png(&d, &name)?)?;

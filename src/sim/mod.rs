@@ -10,5 +10,5 @@ mod render;
 mod world;
 
 pub use export::{SimDatasetOptions, write_dataset};
-pub use render::{RenderOptions, render_board, render_depth};
+pub use render::{DepthModel, RenderOptions, render_board, render_depth};
 pub use world::{World, WorldError, WorldOptions};

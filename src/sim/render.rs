@@ -268,15 +268,44 @@ fn gaussian_blur(src: &[f32], w: usize, h: usize, sigma: f64) -> Vec<f32> {
     out
 }
 
+/// Stereo depth sensor model: RMS error `z² · subpixel / (focal · baseline)`.
+#[derive(Debug, Clone, Copy)]
+pub struct DepthModel {
+    /// Disparity accuracy, pixels (D435: 0.08).
+    pub subpixel: f64,
+    /// Focal length of the depth imager, pixels (D435 at 1280x720: about 640).
+    pub focal_px: f64,
+    /// Stereo baseline, metres (D435: 0.05).
+    pub baseline_m: f64,
+}
+
+impl Default for DepthModel {
+    fn default() -> Self {
+        Self {
+            subpixel: 0.08,
+            focal_px: 640.0,
+            baseline_m: 0.05,
+        }
+    }
+}
+
+impl DepthModel {
+    /// RMS depth error at depth `z` (metres).
+    pub fn sigma(&self, z: f64) -> f64 {
+        z * z * self.subpixel / (self.focal_px * self.baseline_m)
+    }
+}
+
 /// Renders an aligned depth image (16-bit, millimetres, 0 = no data) of the board and
-/// its margin with the D435's error model: noise RMS `z² · subpixel / (f · baseline)`.
+/// its margin. Each pixel gets independent noise of the model's RMS at its depth, and
+/// the whole image a common offset of the same RMS at the board's depth: real stereo
+/// errors are spatially correlated, and a purely independent model would average away.
 pub fn render_depth(
     k: &Intrinsics,
     size: ImageSize,
     board: &BoardSpec,
     t_cam_board: &Pose,
-    subpixel: f64,
-    baseline_m: f64,
+    model: &DepthModel,
     rng: &mut impl Rng,
 ) -> ImageBuffer<Luma<u16>, Vec<u16>> {
     let opts = RenderOptions::default();
@@ -290,6 +319,10 @@ pub fn render_depth(
     let normal = r.matrix().column(2).into_owned();
     let plane_d = normal.dot(&t_cam_board.translation.vector);
     let mut img = ImageBuffer::new(size.width, size.height);
+    let z_board = t_cam_board.translation.vector.z.max(0.0);
+    let bias = Normal::new(0.0, model.sigma(z_board))
+        .map(|d| d.sample(rng))
+        .unwrap_or(0.0);
     for (col, row, p) in img.enumerate_pixels_mut() {
         let Ok(n) = k.undistort_point(col as f64, row as f64) else {
             continue;
@@ -305,10 +338,11 @@ pub fn render_depth(
             continue;
         }
         let z = plane_d / denom; // depth along the optical axis, metres
-        let sigma = z * z * subpixel / (k.fx * baseline_m);
-        let noisy = z + Normal::new(0.0, sigma)
-            .map(|d| d.sample(rng))
-            .unwrap_or(0.0);
+        let noisy = z
+            + bias
+            + Normal::new(0.0, model.sigma(z))
+                .map(|d| d.sample(rng))
+                .unwrap_or(0.0);
         *p = Luma([(noisy * 1e3).round().clamp(0.0, 65535.0) as u16]);
     }
     img
@@ -382,8 +416,7 @@ mod tests {
             },
             &board,
             &t,
-            0.08,
-            0.05,
+            &DepthModel::default(),
             &mut rand_chacha::ChaCha8Rng::seed_from_u64(0),
         );
         let v = d.get_pixel(320, 240)[0] as f64;

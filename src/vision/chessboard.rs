@@ -1,6 +1,7 @@
 //! Public chessboard detection API: input checks, image preparation, corner order.
 //!
-//! Corner order (reproduces OpenCV `findChessboardCorners` on the 13 OpenCV sample photos):
+//! Corner order (reproduces OpenCV `findChessboardCorners` on the 13 OpenCV sample photos and
+//! on their mirrored and 180-degree-rotated copies, checked with opencv-python 5.1):
 //! corners are listed row by row, `cols` corners per row. Of the lattice orders with `cols`
 //! corners per row, the one chosen has
 //! 1. positive handedness in the image (x right, y down): `cross(P[0][cols-1] - P[0][0],
@@ -43,7 +44,9 @@ pub struct DetectOptions {
     pub max_pixels: u64,
     /// At most this many strongest corner candidates are considered (bounds the search).
     pub max_candidates: usize,
-    /// Candidates need a ChESS response above this (grey levels x 16 at the working scale).
+    /// Candidates need a ChESS response above this at the working scale. An ideal X-junction
+    /// of contrast C grey levels responds about 8 C, so the default 32 ignores junctions of
+    /// less than ~4 grey levels (sensor noise, JPEG blocks).
     pub min_response: f32,
     /// Minimum contrast (grey levels, 0-255) between a square's centre and its corners.
     pub min_cell_contrast: f32,
@@ -54,10 +57,17 @@ pub struct DetectOptions {
     pub time_budget_ms: f64,
     /// Run sub-pixel refinement on the detected corners.
     pub refine: bool,
-    /// Per-corner refinement half window = this fraction of the distance (full-resolution
-    /// pixels) to the nearest neighbouring corner, clamped to
-    /// [`subpix_min_half_window`](Self::subpix_min_half_window)..=[`subpix_max_half_window`](Self::subpix_max_half_window).
+    /// Per-corner refinement half window = this fraction of the perpendicular distance
+    /// (full-resolution pixels) from the corner to the nearest parallel grid line through a
+    /// neighbouring corner, clamped to `subpix_min_half_window..=subpix_max_half_window`.
+    /// Small windows avoid the edges of neighbouring squares and lens curvature on small or
+    /// foreshortened squares (where OpenCV's fixed 11 px window slides along edges).
     pub subpix_window_fraction: f64,
+    /// A second refinement with this (larger) fraction is run where it gives a larger window,
+    /// and per corner the result with the lower uncertainty ([`Detection::quality`]) is kept:
+    /// large windows average noise and blur better, small ones are safer on real photos.
+    /// 0 disables the second pass.
+    pub subpix_window_fraction_large: f64,
     /// Smallest refinement half window (pixels).
     pub subpix_min_half_window: usize,
     /// Largest refinement half window (pixels).
@@ -69,6 +79,11 @@ pub struct DetectOptions {
     pub subpix_max_iterations: usize,
     /// Refinement stops when a step is smaller than this (pixels).
     pub subpix_epsilon_px: f64,
+    /// Minimum-quality gate: when refinement is on and any corner's
+    /// [`Detection::quality`] exceeds this (pixels), the board is reported not found.
+    /// Default `f64::INFINITY` (off; a failed refinement then keeps the unrefined corner).
+    /// The OpenCV sample photos measure 0.15..0.25 px; 0.5 is a safe gate for such images.
+    pub max_corner_quality_px: f64,
 }
 
 impl Default for DetectOptions {
@@ -77,17 +92,19 @@ impl Default for DetectOptions {
             detect_max_dim: 1024,
             max_pixels: 100_000_000,
             max_candidates: 4000,
-            min_response: 0.0,
+            min_response: 32.0,
             min_cell_contrast: 8.0,
             min_relative_response: 0.1,
             time_budget_ms: 500.0,
             refine: true,
             subpix_window_fraction: 0.35,
+            subpix_window_fraction_large: 0.6,
             subpix_min_half_window: 2,
             subpix_max_half_window: 11,
             subpix_presmooth_passes: 2,
             subpix_max_iterations: 30,
             subpix_epsilon_px: 1e-3,
+            max_corner_quality_px: f64::INFINITY,
         }
     }
 }
@@ -101,10 +118,13 @@ pub struct Detection {
     /// coordinates), row by row, `cols` per row, in OpenCV's order (see module docs).
     /// Empty when not found.
     pub corners: Vec<[f64; 2]>,
-    /// Per-corner sub-pixel fit residual in pixels: gradient-weighted RMS distance of the
-    /// refinement window's edge lines from the corner (0 for an ideal corner; typically
-    /// < 0.5 on sharp images; `f64::INFINITY` when refinement failed and the unrefined
-    /// position was kept, or when refinement is disabled). Same length as `corners`.
+    /// Per-corner sub-pixel quality: Förstner's standard-deviation estimate of the refined
+    /// position in pixels, `sqrt(trace(e / (n - 2) * A^-1))` from the gradient-orthogonality
+    /// fit (`A` = weighted gradient structure tensor, `e` = weighted squared residuals, `n` =
+    /// sum of weights). Lower is better. It over-estimates the true error (edge blur counts
+    /// as residual): 0.15..0.25 px on the OpenCV sample photos whose corners are good to a few
+    /// hundredths of a pixel; use it to rank corners or gate outliers, not as an error bar.
+    /// `f64::INFINITY` when refinement failed (input position kept) or is disabled.
     pub quality: Vec<f64>,
     /// True when `cols` and `rows` are both odd or both even: then the board looks the same
     /// after a 180-degree turn and the order may start at either end.
@@ -115,18 +135,37 @@ pub struct Detection {
 
 fn check_options(o: &DetectOptions) -> Result<(), VisionError> {
     let bad = |field: &'static str, value: String, reason: &'static str| {
-        Err(VisionError::InvalidOption { field, value, reason })
+        Err(VisionError::InvalidOption {
+            field,
+            value,
+            reason,
+        })
     };
     if !(64..=16384).contains(&o.detect_max_dim) {
-        return bad("detect_max_dim", o.detect_max_dim.to_string(), "must be in 64..=16384");
+        return bad(
+            "detect_max_dim",
+            o.detect_max_dim.to_string(),
+            "must be in 64..=16384",
+        );
     }
     if o.max_candidates < 4 {
-        return bad("max_candidates", o.max_candidates.to_string(), "must be at least 4");
+        return bad(
+            "max_candidates",
+            o.max_candidates.to_string(),
+            "must be at least 4",
+        );
     }
     if !o.time_budget_ms.is_finite() || o.time_budget_ms < 0.0 {
-        return bad("time_budget_ms", o.time_budget_ms.to_string(), "must be finite and >= 0");
+        return bad(
+            "time_budget_ms",
+            o.time_budget_ms.to_string(),
+            "must be finite and >= 0",
+        );
     }
-    if !o.min_cell_contrast.is_finite() || !o.min_response.is_finite() || !o.min_relative_response.is_finite() {
+    if !o.min_cell_contrast.is_finite()
+        || !o.min_response.is_finite()
+        || !o.min_relative_response.is_finite()
+    {
         return bad("min_*", "non-finite".into(), "thresholds must be finite");
     }
     if !(o.subpix_window_fraction.is_finite() && o.subpix_window_fraction > 0.0) {
@@ -136,18 +175,43 @@ fn check_options(o: &DetectOptions) -> Result<(), VisionError> {
             "must be finite and > 0",
         );
     }
-    if o.subpix_min_half_window == 0 || o.subpix_max_half_window > 64 || o.subpix_min_half_window > o.subpix_max_half_window {
+    if !(o.subpix_window_fraction_large.is_finite() && o.subpix_window_fraction_large >= 0.0) {
+        return bad(
+            "subpix_window_fraction_large",
+            o.subpix_window_fraction_large.to_string(),
+            "must be finite and >= 0 (0 disables)",
+        );
+    }
+    if o.subpix_min_half_window == 0
+        || o.subpix_max_half_window > 64
+        || o.subpix_min_half_window > o.subpix_max_half_window
+    {
         return bad(
             "subpix_min_half_window/subpix_max_half_window",
             format!("{}/{}", o.subpix_min_half_window, o.subpix_max_half_window),
             "need 1 <= min <= max <= 64",
         );
     }
+    if o.max_corner_quality_px.is_nan() || o.max_corner_quality_px <= 0.0 {
+        return bad(
+            "max_corner_quality_px",
+            o.max_corner_quality_px.to_string(),
+            "must be > 0 (f64::INFINITY disables the gate)",
+        );
+    }
     if o.subpix_presmooth_passes > 8 {
-        return bad("subpix_presmooth_passes", o.subpix_presmooth_passes.to_string(), "must be in 0..=8");
+        return bad(
+            "subpix_presmooth_passes",
+            o.subpix_presmooth_passes.to_string(),
+            "must be in 0..=8",
+        );
     }
     if !(o.subpix_epsilon_px.is_finite() && o.subpix_epsilon_px >= 0.0) {
-        return bad("subpix_epsilon_px", o.subpix_epsilon_px.to_string(), "must be finite and >= 0");
+        return bad(
+            "subpix_epsilon_px",
+            o.subpix_epsilon_px.to_string(),
+            "must be finite and >= 0",
+        );
     }
     Ok(())
 }
@@ -193,17 +257,23 @@ pub fn decode_image(bytes: &[u8], max_pixels: u64) -> Result<DynamicImage, Visio
     let reader = || {
         image::ImageReader::new(std::io::Cursor::new(bytes))
             .with_guessed_format()
-            .map_err(|e| VisionError::Decode { message: e.to_string() })
+            .map_err(|e| VisionError::Decode {
+                message: e.to_string(),
+            })
     };
     let (w, h) = reader()?
         .into_dimensions()
-        .map_err(|e| VisionError::Decode { message: e.to_string() })?;
+        .map_err(|e| VisionError::Decode {
+            message: e.to_string(),
+        })?;
     check_dims(w as u64, h as u64, max_pixels)?;
     let mut r = reader()?;
     let mut limits = image::Limits::default();
     limits.max_alloc = Some(max_pixels.saturating_mul(16).max(1 << 20));
     r.limits(limits);
-    r.decode().map_err(|e| VisionError::Decode { message: e.to_string() })
+    r.decode().map_err(|e| VisionError::Decode {
+        message: e.to_string(),
+    })
 }
 
 /// Converts any image to 8-bit grey. 8-bit colour uses the Rec. 709 luma weights of the
@@ -213,7 +283,9 @@ pub fn decode_image(bytes: &[u8], max_pixels: u64) -> Result<DynamicImage, Visio
 pub fn dynamic_to_gray(img: &DynamicImage) -> GrayImage {
     match img {
         DynamicImage::ImageLuma8(g) => g.clone(),
-        DynamicImage::ImageLumaA8(_) | DynamicImage::ImageRgb8(_) | DynamicImage::ImageRgba8(_) => img.to_luma8(),
+        DynamicImage::ImageLumaA8(_) | DynamicImage::ImageRgb8(_) | DynamicImage::ImageRgba8(_) => {
+            img.to_luma8()
+        }
         _ => {
             let f = img.to_luma32f();
             let (w, h) = f.dimensions();
@@ -261,11 +333,12 @@ pub fn detect_chessboard_dynamic(
 /// Returns `Ok` with `found == false` when no complete board is visible (also for images too
 /// small to hold one), and an error only for unusable input (empty or too large image, bad
 /// board size, invalid options). Corners are in input pixels, OpenCV order (module docs).
-pub fn detect_chessboard(img: &GrayImage, size: BoardSize, opts: &DetectOptions) -> Result<Detection, VisionError> {
+pub fn detect_chessboard(
+    img: &GrayImage,
+    size: BoardSize,
+    opts: &DetectOptions,
+) -> Result<Detection, VisionError> {
     let t0 = Instant::now();
-    let tdbg = std::env::var("VT").is_ok();
-    let mut tl = Instant::now();
-    let mut lap = |n: &str| { if tdbg { eprintln!("{n}: {:.2}ms", tl.elapsed().as_secs_f64()*1e3); } tl = Instant::now(); };
     let (w, h) = (img.width() as usize, img.height() as usize);
     check_dims(w as u64, h as u64, opts.max_pixels)?;
     check_size(size)?;
@@ -278,53 +351,88 @@ pub fn detect_chessboard(img: &GrayImage, size: BoardSize, opts: &DetectOptions)
         symmetric_180,
         elapsed_ms: t0.elapsed().as_secs_f64() * 1e3,
     };
-    let full: Vec<f32> = img.as_raw().iter().map(|&v| v as f32).collect();
-    if full.len() != w * h {
+    let Some(raw) = img.as_raw().get(..w * h) else {
         return Ok(not_found(t0));
-    }
-    lap("f32");
-    let s = w.max(h).div_ceil(opts.detect_max_dim).max(1);
-    let (work, ww, wh) = if s == 1 {
-        (blur121(&full, w, h), w, h)
-    } else {
-        let (d, dw, dh) = downscale(&full, w, h, s);
-        (blur121(&d, dw, dh), dw, dh)
     };
+    let s = w.max(h).div_ceil(opts.detect_max_dim).max(1);
+    let (d, ww, wh) = downscale(raw, w, h, s);
     if ww < 24 || wh < 24 {
         return Ok(not_found(t0));
     }
-    lap("prep");
+    let work = blur121(&d, ww, wh);
     let resp = chess_response(&work, ww, wh);
-    lap("resp");
     let cands = candidates(&resp, ww, wh, opts.min_response, opts.max_candidates);
-    lap("cands");
     let params = GridParams {
         min_contrast: opts.min_cell_contrast,
         rel_response: opts.min_relative_response,
-        deadline: t0 + Duration::from_secs_f64(opts.time_budget_ms / 1e3),
+        deadline: t0 + budget(opts.time_budget_ms),
     };
     let Some(grid) = find_grid(&cands, &work, ww, wh, (size.cols, size.rows), &params) else {
         return Ok(not_found(t0));
     };
-    lap("grid");
-    let to_full = |c: &Candidate| [(c.x as f64 + 0.5) * s as f64 - 0.5, (c.y as f64 + 0.5) * s as f64 - 0.5];
-    let ordered = order_grid(&grid, size, |i| to_full(&cands[i]), &full, w, h);
+    let to_full = |c: &Candidate| {
+        [
+            (c.x as f64 + 0.5) * s as f64 - 0.5,
+            (c.y as f64 + 0.5) * s as f64 - 0.5,
+        ]
+    };
+    let ordered = order_grid(
+        &grid,
+        size,
+        |i| [cands[i].x as f64, cands[i].y as f64],
+        &work,
+        ww,
+        wh,
+    );
     let Some(ordered) = ordered else {
         return Ok(not_found(t0));
     };
     let mut corners: Vec<[f64; 2]> = ordered.idx.iter().map(|&i| to_full(&cands[i])).collect();
     let quality = if opts.refine {
-        let halves = adaptive_halves(&corners, size, opts);
-        let mut sm = full.clone();
-        for _ in 0..opts.subpix_presmooth_passes {
-            sm = blur121(&sm, w, h);
+        let halves = adaptive_halves(&corners, size, opts.subpix_window_fraction, opts);
+        let start = corners.clone();
+        let mut quality = refine_many(
+            img,
+            &mut corners,
+            &halves,
+            opts.subpix_presmooth_passes,
+            opts.subpix_max_iterations,
+            opts.subpix_epsilon_px,
+        );
+        if opts.subpix_window_fraction_large > 0.0 {
+            // Second, larger window where it differs; keep the lower uncertainty per corner.
+            let large = adaptive_halves(&start, size, opts.subpix_window_fraction_large, opts);
+            let idx: Vec<usize> = (0..corners.len())
+                .filter(|&i| large[i] > halves[i])
+                .collect();
+            let mut c2: Vec<[f64; 2]> = idx.iter().map(|&i| start[i]).collect();
+            let h2: Vec<usize> = idx.iter().map(|&i| large[i]).collect();
+            let q2 = refine_many(
+                img,
+                &mut c2,
+                &h2,
+                opts.subpix_presmooth_passes,
+                opts.subpix_max_iterations,
+                opts.subpix_epsilon_px,
+            );
+            for (k, &i) in idx.iter().enumerate() {
+                if q2[k] < quality[i] {
+                    corners[i] = c2[k];
+                    quality[i] = q2[k];
+                }
+            }
         }
-        let full = sm;
-        refine_many(&full, w, h, &mut corners, &halves, opts.subpix_max_iterations, opts.subpix_epsilon_px)
+        quality
     } else {
         vec![f64::INFINITY; corners.len()]
     };
-    lap("refine");
+    if opts.refine
+        && quality
+            .iter()
+            .any(|q| q.is_nan() || *q > opts.max_corner_quality_px)
+    {
+        return Ok(not_found(t0));
+    }
     Ok(Detection {
         found: true,
         corners,
@@ -334,10 +442,19 @@ pub fn detect_chessboard(img: &GrayImage, size: BoardSize, opts: &DetectOptions)
     })
 }
 
+/// The time budget as a duration, capped at one day (no overflow for huge values).
+fn budget(ms: f64) -> Duration {
+    const DAY: Duration = Duration::from_secs(86_400);
+    Duration::try_from_secs_f64(ms / 1e3)
+        .unwrap_or(DAY)
+        .min(DAY)
+}
+
 /// Refines corner positions in place by gradient orthogonality (see [`super::subpix`]);
 /// usable on its own, e.g. on corners from another detector. Coordinates are pixels of
-/// `img` with pixel centres at integers. Returns the per-corner residual in pixels
-/// (`f64::INFINITY` where refinement failed and the input position was kept).
+/// `img` with pixel centres at integers. Returns the per-corner quality in pixels (see
+/// [`Detection::quality`]; `f64::INFINITY` where refinement failed and the input position
+/// was kept).
 pub fn refine_corners_subpixel(
     img: &GrayImage,
     corners: &mut [[f64; 2]],
@@ -359,24 +476,70 @@ pub fn refine_corners_subpixel(
             reason: "must be finite and >= 0",
         });
     }
-    let full: Vec<f32> = img.as_raw().iter().map(|&v| v as f32).collect();
+    if opts.presmooth_passes > 8 {
+        return Err(VisionError::InvalidOption {
+            field: "presmooth_passes",
+            value: opts.presmooth_passes.to_string(),
+            reason: "must be in 0..=8",
+        });
+    }
     let halves = vec![opts.half_window; corners.len()];
-    Ok(refine_many(&full, w, h, corners, &halves, opts.max_iterations, opts.epsilon_px))
+    Ok(refine_many(
+        img,
+        corners,
+        &halves,
+        opts.presmooth_passes,
+        opts.max_iterations,
+        opts.epsilon_px,
+    ))
 }
 
+/// Refines each corner on a local patch of `img`, smoothed by `passes` [1 2 1] blurs.
 fn refine_many(
-    full: &[f32],
-    w: usize,
-    h: usize,
+    img: &GrayImage,
     corners: &mut [[f64; 2]],
     halves: &[usize],
+    passes: usize,
     iters: usize,
     eps: f64,
 ) -> Vec<f64> {
+    let (w, h) = (img.width() as i64, img.height() as i64);
+    let raw = img.as_raw();
     let res: Vec<([f64; 2], f64)> = corners
         .par_iter()
         .zip(halves.par_iter())
-        .map(|(c, &hw)| refine_one(full, w, h, *c, hw, iters, eps))
+        .map(|(c, &hw)| {
+            if !(c[0].is_finite() && c[1].is_finite()) || w == 0 || h == 0 {
+                return (*c, f64::INFINITY);
+            }
+            let r = (2 * hw + 4 + passes) as i64;
+            let cx = (c[0].round() as i64).clamp(0, w - 1);
+            let cy = (c[1].round() as i64).clamp(0, h - 1);
+            let (x0, y0) = (cx - r, cy - r);
+            let n = (2 * r + 1) as usize;
+            let mut patch = vec![0.0f32; n * n];
+            let inside = x0 >= 0 && y0 >= 0 && x0 + n as i64 <= w && y0 + n as i64 <= h;
+            for (py, prow) in patch.chunks_exact_mut(n).enumerate() {
+                let yy = (y0 + py as i64).clamp(0, h - 1) as usize;
+                if inside {
+                    let src = &raw[yy * w as usize + x0 as usize..][..n];
+                    for (d, &v) in prow.iter_mut().zip(src) {
+                        *d = v as f32;
+                    }
+                } else {
+                    for (px, d) in prow.iter_mut().enumerate() {
+                        let xx = (x0 + px as i64).clamp(0, w - 1) as usize;
+                        *d = raw[yy * w as usize + xx] as f32;
+                    }
+                }
+            }
+            for _ in 0..passes {
+                patch = blur121_seq(&patch, n, n);
+            }
+            let local = [c[0] - x0 as f64, c[1] - y0 as f64];
+            let (q, res) = refine_one(&patch, n, n, local, hw, iters, eps);
+            ([q[0] + x0 as f64, q[1] + y0 as f64], res)
+        })
         .collect();
     for (c, r) in corners.iter_mut().zip(&res) {
         *c = r.0;
@@ -384,28 +547,49 @@ fn refine_many(
     res.into_iter().map(|r| r.1).collect()
 }
 
-/// Half window per corner from the distance to its nearest lattice neighbour.
-fn adaptive_halves(corners: &[[f64; 2]], size: BoardSize, o: &DetectOptions) -> Vec<usize> {
-    let d = |a: [f64; 2], b: [f64; 2]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+/// Half window per corner: `fraction` x the perpendicular distance to the nearest parallel
+/// grid line through a neighbouring corner, clamped to the option range.
+fn adaptive_halves(
+    corners: &[[f64; 2]],
+    size: BoardSize,
+    fraction: f64,
+    o: &DetectOptions,
+) -> Vec<usize> {
+    let at = |r: usize, c: usize| corners[r * size.cols + c];
+    let sub = |a: [f64; 2], b: [f64; 2]| [a[0] - b[0], a[1] - b[1]];
+    let norm = |v: [f64; 2]| (v[0] * v[0] + v[1] * v[1]).sqrt();
     let mut out = Vec::with_capacity(corners.len());
     for r in 0..size.rows {
         for c in 0..size.cols {
-            let p = corners[r * size.cols + c];
-            let mut m = f64::INFINITY;
+            let p = at(r, c);
+            let mut dcs = Vec::with_capacity(2);
+            let mut drs = Vec::with_capacity(2);
             if c > 0 {
-                m = m.min(d(p, corners[r * size.cols + c - 1]));
+                dcs.push(sub(at(r, c - 1), p));
             }
             if c + 1 < size.cols {
-                m = m.min(d(p, corners[r * size.cols + c + 1]));
+                dcs.push(sub(at(r, c + 1), p));
             }
             if r > 0 {
-                m = m.min(d(p, corners[(r - 1) * size.cols + c]));
+                drs.push(sub(at(r - 1, c), p));
             }
             if r + 1 < size.rows {
-                m = m.min(d(p, corners[(r + 1) * size.cols + c]));
+                drs.push(sub(at(r + 1, c), p));
             }
-            let hw = (o.subpix_window_fraction * m).floor();
-            let hw = if hw.is_finite() { hw as usize } else { o.subpix_max_half_window };
+            // Perpendicular distance from the corner to the neighbouring parallel grid lines.
+            let mut m = f64::INFINITY;
+            for dc in &dcs {
+                for dr in &drs {
+                    let cr = (dc[0] * dr[1] - dc[1] * dr[0]).abs();
+                    m = m.min(cr / norm(*dc)).min(cr / norm(*dr));
+                }
+            }
+            let hw = (fraction * m).floor();
+            let hw = if hw.is_finite() {
+                hw as usize
+            } else {
+                o.subpix_max_half_window
+            };
             out.push(hw.clamp(o.subpix_min_half_window, o.subpix_max_half_window));
         }
     }
@@ -417,7 +601,7 @@ fn order_grid(
     g: &Grid,
     size: BoardSize,
     pos: impl Fn(usize) -> [f64; 2],
-    full: &[f32],
+    work: &[f32],
     w: usize,
     h: usize,
 ) -> Option<Grid> {
@@ -445,9 +629,14 @@ fn order_grid(
         if a[0] * b[1] - a[1] * b[0] <= 0.0 {
             continue;
         }
-        let q = [pos(o.idx[0]), pos(o.idx[1]), pos(o.idx[o.cols + 1]), pos(o.idx[o.cols])];
+        let q = [
+            pos(o.idx[0]),
+            pos(o.idx[1]),
+            pos(o.idx[o.cols + 1]),
+            pos(o.idx[o.cols]),
+        ];
         let qf = q.map(|p| [p[0] as f32, p[1] as f32]);
-        let dark = cell_sign(full, w, h, qf) < 0.0;
+        let dark = cell_sign(work, w, h, qf) < 0.0;
         let key = p00[0] + p00[1];
         let better = match &best {
             None => true,
@@ -460,31 +649,69 @@ fn order_grid(
     best.map(|b| b.2)
 }
 
-/// Separable [1 2 1] / 4 blur with edge replication.
+/// Horizontal [1 2 1] / 4 pass over one row with edge replication.
+#[inline]
+fn blur_row(s: &[f32], out: &mut [f32]) {
+    let w = s.len();
+    if w == 1 {
+        out[0] = s[0];
+        return;
+    }
+    out[0] = 0.75 * s[0] + 0.25 * s[1];
+    out[w - 1] = 0.75 * s[w - 1] + 0.25 * s[w - 2];
+    for (o, t) in out[1..w - 1].iter_mut().zip(s.windows(3)) {
+        *o = 0.25 * (t[0] + t[2]) + 0.5 * t[1];
+    }
+}
+
+/// Vertical [1 2 1] / 4 pass for output row `y` with edge replication.
+#[inline]
+fn blur_col(tmp: &[f32], w: usize, h: usize, y: usize, out: &mut [f32]) {
+    let u = &tmp[y.saturating_sub(1) * w..][..w];
+    let c = &tmp[y * w..][..w];
+    let d = &tmp[(y + 1).min(h - 1) * w..][..w];
+    for (((o, a), b), e) in out.iter_mut().zip(u).zip(c).zip(d) {
+        *o = 0.25 * (a + e) + 0.5 * b;
+    }
+}
+
+/// Separable [1 2 1] / 4 blur with edge replication (rows in parallel).
 fn blur121(src: &[f32], w: usize, h: usize) -> Vec<f32> {
+    if w == 0 || h == 0 || src.len() != w * h {
+        return src.to_vec();
+    }
     let mut tmp = vec![0.0f32; w * h];
-    tmp.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        let s = &src[y * w..(y + 1) * w];
-        for x in 0..w {
-            let l = s[x.saturating_sub(1)];
-            let r = s[(x + 1).min(w - 1)];
-            row[x] = 0.25 * (l + r) + 0.5 * s[x];
-        }
-    });
+    tmp.par_chunks_mut(w)
+        .zip(src.par_chunks(w))
+        .for_each(|(row, s)| blur_row(s, row));
     let mut out = vec![0.0f32; w * h];
-    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        let u = &tmp[y.saturating_sub(1) * w..][..w];
-        let c = &tmp[y * w..][..w];
-        let d = &tmp[(y + 1).min(h - 1) * w..][..w];
-        for x in 0..w {
-            row[x] = 0.25 * (u[x] + d[x]) + 0.5 * c[x];
-        }
-    });
+    out.par_chunks_mut(w)
+        .enumerate()
+        .for_each(|(y, row)| blur_col(&tmp, w, h, y, row));
     out
 }
 
-/// Box downscale by integer factor `s` (partial blocks at the right/bottom are dropped).
-fn downscale(src: &[f32], w: usize, h: usize, s: usize) -> (Vec<f32>, usize, usize) {
+/// Sequential [1 2 1] / 4 blur for small patches (edge replication).
+fn blur121_seq(src: &[f32], w: usize, h: usize) -> Vec<f32> {
+    if w == 0 || h == 0 || src.len() != w * h {
+        return src.to_vec();
+    }
+    let mut tmp = vec![0.0f32; w * h];
+    for (row, s) in tmp.chunks_exact_mut(w).zip(src.chunks_exact(w)) {
+        blur_row(s, row);
+    }
+    let mut out = vec![0.0f32; w * h];
+    for (y, row) in out.chunks_exact_mut(w).enumerate() {
+        blur_col(&tmp, w, h, y, row);
+    }
+    out
+}
+
+/// Box downscale by integer factor `s` to f32 (partial blocks at the right/bottom are dropped).
+fn downscale(src: &[u8], w: usize, h: usize, s: usize) -> (Vec<f32>, usize, usize) {
+    if s <= 1 {
+        return (src.iter().map(|&v| v as f32).collect(), w, h);
+    }
     let dw = w / s;
     let dh = h / s;
     let mut out = vec![0.0f32; dw * dh];
@@ -493,13 +720,21 @@ fn downscale(src: &[f32], w: usize, h: usize, s: usize) -> (Vec<f32>, usize, usi
     }
     let inv = 1.0 / (s * s) as f32;
     out.par_chunks_mut(dw).enumerate().for_each(|(y, row)| {
-        for (x, o) in row.iter_mut().enumerate() {
-            let mut acc = 0.0;
-            for yy in y * s..(y + 1) * s {
-                let r = &src[yy * w + x * s..yy * w + (x + 1) * s];
-                acc += r.iter().sum::<f32>();
+        let mut acc = vec![0u32; dw];
+        for yy in y * s..(y + 1) * s {
+            let r = &src[yy * w..yy * w + dw * s];
+            if s == 2 {
+                for (a, c) in acc.iter_mut().zip(r.chunks_exact(2)) {
+                    *a += c[0] as u32 + c[1] as u32;
+                }
+            } else {
+                for (a, c) in acc.iter_mut().zip(r.chunks_exact(s)) {
+                    *a += c.iter().map(|&v| v as u32).sum::<u32>();
+                }
             }
-            *o = acc * inv;
+        }
+        for (o, a) in row.iter_mut().zip(&acc) {
+            *o = *a as f32 * inv;
         }
     });
     (out, dw, dh)

@@ -1,7 +1,8 @@
 //! Grid growing: from corner candidates to a complete `rows x cols` lattice.
 //!
-//! Algorithm: seeds are tried strongest first. A seed `s` and two of its nearest candidates
-//! `s + u`, `s + v` (non-collinear) hypothesise a 3x3 patch whose other six corners must be
+//! Algorithm: seeds are tried strongest first. A seed `s` and two of its six nearest
+//! candidates of similar response (0.2x..5x the seed's) `s + u`, `s + v` (non-collinear,
+//! lengths within 3x) hypothesise a 3x3 patch whose other six corners must be
 //! candidates near their parallelogram predictions; the four cells must alternate dark/light
 //! (cell centre minus the mean of its four corners changes sign from cell to cell, by at least
 //! `min_contrast`). The patch then grows one full row or column at a time on any of its four
@@ -83,7 +84,12 @@ impl Buckets {
             let by = ((p.y / cell).max(0.0) as usize).min(ny - 1);
             lists[by * nx + bx].push(i);
         }
-        Self { cell, nx, ny, lists }
+        Self {
+            cell,
+            nx,
+            ny,
+            lists,
+        }
     }
 
     /// Calls `f(i, d2)` for every candidate within `r` of `(x, y)`.
@@ -110,7 +116,15 @@ impl Buckets {
         }
     }
 
-    fn nearest(&self, c: &[Candidate], x: f32, y: f32, r: f32, skip: &[bool], min_resp: f32) -> Option<usize> {
+    fn nearest(
+        &self,
+        c: &[Candidate],
+        x: f32,
+        y: f32,
+        r: f32,
+        skip: &[bool],
+        min_resp: f32,
+    ) -> Option<usize> {
         let mut best: Option<(usize, f32)> = None;
         self.within(c, x, y, r, |i, d2| {
             if !skip[i] && c[i].response >= min_resp && best.is_none_or(|(_, b)| d2 < b) {
@@ -139,6 +153,8 @@ struct Ctx<'a> {
     h: usize,
     b: Buckets,
     p: &'a GridParams,
+    /// All-false skip mask for seed look-ups (allocated once).
+    none: Vec<bool>,
 }
 
 /// Signed darkness measure of the cell with corners a, b, c, d (any cyclic order):
@@ -183,7 +199,7 @@ impl Ctx<'_> {
         for r in 0..g.rows - 1 {
             for c in 0..g.cols - 1 {
                 let d = self.cell(g, r, c);
-                let d = if (r + c) % 2 == 0 { d } else { -d };
+                let d = if (r + c).is_multiple_of(2) { d } else { -d };
                 if d.abs() < self.p.min_contrast {
                     return None;
                 }
@@ -199,7 +215,7 @@ impl Ctx<'_> {
         Some((s0, mags[mags.len() / 2]))
     }
 
-    fn seed(&self, s: usize, used: &[bool]) -> Option<Grid> {
+    fn seed(&self, s: usize) -> Option<Grid> {
         let sp = self.pos(s);
         let mut r = 24.0f32;
         let maxr = (self.w.min(self.h) as f32) * 0.5;
@@ -219,9 +235,6 @@ impl Ctx<'_> {
         }
         nb.sort_by(|a, b| a.1.total_cmp(&b.1));
         nb.truncate(6);
-        if dbg_pt(sp) { eprintln!("seed {s} {:?} r={} nb={:?}", sp, self.c[s].response, nb.iter().map(|&(i,_)| (self.c[i].x as i32, self.c[i].y as i32)).collect::<Vec<_>>()); }
-        let _ = used;
-        let none = vec![false; self.c.len()];
         for i in 0..nb.len() {
             for j in i + 1..nb.len() {
                 let a = self.pos(nb[i].0);
@@ -248,7 +261,10 @@ impl Ctx<'_> {
                     let slot = [0usize, 1, 2, 3, 6, 8][k];
                     let px = sp[0] + cu * u[0] + cv * v[0];
                     let py = sp[1] + cu * u[1] + cv * v[1];
-                    match self.b.nearest(self.c, px, py, rad, &none, 0.2 * self.c[s].response) {
+                    match self
+                        .b
+                        .nearest(self.c, px, py, rad, &self.none, 0.2 * self.c[s].response)
+                    {
                         Some(n) if !idx.contains(&n) => idx[slot] = n,
                         _ => {
                             ok = false;
@@ -264,7 +280,6 @@ impl Ctx<'_> {
                     cols: 3,
                     idx: idx.to_vec(),
                 };
-                if dbg_pt(sp) { eprintln!("  3x3 ok at {:?} u={u:?} v={v:?} cells={:?}", sp, (0..4).map(|k| self.cell(&g, k/2, k%2)).collect::<Vec<_>>()); }
                 if self.check_cells(&g).is_some() {
                     return Some(g);
                 }
@@ -274,7 +289,14 @@ impl Ctx<'_> {
     }
 
     /// Tries to add one row below the grid.
-    fn extend_bottom(&self, g: &Grid, in_grid: &mut [bool], sign: f32, med_d: f32, med_r: f32) -> Option<Grid> {
+    fn extend_bottom(
+        &self,
+        g: &Grid,
+        in_grid: &mut [bool],
+        sign: f32,
+        med_d: f32,
+        med_r: f32,
+    ) -> Option<Grid> {
         let rows = g.rows;
         let mut new_row = Vec::with_capacity(g.cols);
         for c in 0..g.cols {
@@ -287,7 +309,14 @@ impl Ctx<'_> {
                 [2.0 * a[0] - b[0], 2.0 * a[1] - b[1]]
             };
             let sp = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
-            let n = self.b.nearest(self.c, pred[0], pred[1], 0.35 * sp, in_grid, self.p.rel_response * med_r)?;
+            let n = self.b.nearest(
+                self.c,
+                pred[0],
+                pred[1],
+                0.35 * sp,
+                in_grid,
+                self.p.rel_response * med_r,
+            )?;
             if new_row.contains(&n) {
                 return None;
             }
@@ -303,7 +332,11 @@ impl Ctx<'_> {
         let min_d = self.p.min_contrast.max(0.2 * med_d);
         for c in 0..g.cols - 1 {
             let d = self.cell(&ng, rows - 1, c);
-            let d = if (rows - 1 + c) % 2 == 0 { d } else { -d };
+            let d = if (rows - 1 + c).is_multiple_of(2) {
+                d
+            } else {
+                -d
+            };
             if d.signum() != sign || d.abs() < min_d {
                 return None;
             }
@@ -314,13 +347,17 @@ impl Ctx<'_> {
         Some(ng)
     }
 
-    fn grow(&self, mut g: Grid, target: (usize, usize)) -> Option<Grid> {
+    /// Grows `g` as far as it goes. Returns the grid and whether it is consistent and within
+    /// the target size (false: it outgrew the target or its cells stopped alternating).
+    fn grow(&self, mut g: Grid, target: (usize, usize)) -> (Grid, bool) {
         let (tc, tr) = target;
         let mut in_grid = vec![false; self.c.len()];
         for &i in &g.idx {
             in_grid[i] = true;
         }
-        self.check_cells(&g)?;
+        if self.check_cells(&g).is_none() {
+            return (g, false);
+        }
         loop {
             let mut progress = false;
             for side in 0..4 {
@@ -334,7 +371,9 @@ impl Ctx<'_> {
                     2 => g.transposed(),
                     _ => g.transposed().flipped_rows(),
                 };
-                let (s_t, md_t) = self.check_cells(&t)?;
+                let Some((s_t, md_t)) = self.check_cells(&t) else {
+                    return (g, false);
+                };
                 if let Some(e) = self.extend_bottom(&t, &mut in_grid, s_t, md_t, med_r) {
                     g = match side {
                         0 => e,
@@ -345,7 +384,7 @@ impl Ctx<'_> {
                     progress = true;
                     let fits = (g.rows <= tr && g.cols <= tc) || (g.rows <= tc && g.cols <= tr);
                     if !fits {
-                        return None;
+                        return (g, false);
                     }
                 }
             }
@@ -353,14 +392,8 @@ impl Ctx<'_> {
                 break;
             }
         }
-        Some(g)
+        (g, true)
     }
-}
-
-fn dbg_pt(p: [f32; 2]) -> bool {
-    let Ok(v) = std::env::var("VPT") else { return false };
-    let xy: Vec<f32> = v.split(',').filter_map(|t| t.parse().ok()).collect();
-    xy.len() == 2 && (p[0] - xy[0]).abs() < 3.0 && (p[1] - xy[1]).abs() < 3.0
 }
 
 /// Fourth point of a projectively equally spaced sequence a, b, c (by the cross ratio).
@@ -411,6 +444,7 @@ pub fn find_grid(
         h,
         b: Buckets::new(c, w, h, 16.0),
         p,
+        none: vec![false; c.len()],
     };
     let mut used = vec![false; c.len()];
     for s in 0..c.len() {
@@ -420,24 +454,56 @@ pub fn find_grid(
         if Instant::now() > p.deadline {
             return None;
         }
-        let Some(seed) = ctx.seed(s, &used) else {
+        let Some(seed) = ctx.seed(s) else {
             continue;
         };
         for &i in &seed.idx {
             used[i] = true;
         }
-        let dbg = std::env::var("VDBG").is_ok();
-        let gr = ctx.grow(seed, target);
-        if dbg { eprintln!("seed {s} at {:.1},{:.1} -> {:?}", c[s].x, c[s].y, gr.as_ref().map(|g| (g.rows, g.cols))); }
-        if let Some(g) = gr {
-            for &i in &g.idx {
-                used[i] = true;
-            }
-            let (tc, tr) = target;
-            if (g.rows == tr && g.cols == tc) || (g.rows == tc && g.cols == tr) {
-                return Some(g);
-            }
+        let (g, complete) = ctx.grow(seed, target);
+        for &i in &g.idx {
+            used[i] = true;
+        }
+        let (tc, tr) = target;
+        if complete && ((g.rows == tr && g.cols == tc) || (g.rows == tc && g.cols == tr)) {
+            return Some(g);
         }
     }
     None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The cross-ratio prediction is exact for projectively equally spaced points.
+    #[test]
+    fn projective_prediction_is_exact() {
+        // 1D homography k -> (2k + 1) / (0.15k + 1) along a slanted line.
+        let f = |k: f32| {
+            let t = (40.0 * k) / (0.15 * k + 1.0);
+            [10.0 + 0.8 * t, 20.0 + 0.6 * t]
+        };
+        let p = predict_projective(f(0.0), f(1.0), f(2.0));
+        let e = f(3.0);
+        assert!(
+            (p[0] - e[0]).abs() < 1e-3 && (p[1] - e[1]).abs() < 1e-3,
+            "{p:?} vs {e:?}"
+        );
+        // Degenerate input falls back to linear extrapolation.
+        let q = predict_projective([0.0, 0.0], [0.0, 0.0], [0.0, 0.0]);
+        assert_eq!(q, [0.0, 0.0]);
+    }
+
+    #[test]
+    fn grid_symmetries() {
+        let g = Grid {
+            rows: 2,
+            cols: 3,
+            idx: vec![0, 1, 2, 3, 4, 5],
+        };
+        assert_eq!(g.transposed().idx, vec![0, 3, 1, 4, 2, 5]);
+        assert_eq!(g.flipped_rows().idx, vec![3, 4, 5, 0, 1, 2]);
+        assert_eq!(g.flipped_cols().idx, vec![2, 1, 0, 5, 4, 3]);
+    }
 }

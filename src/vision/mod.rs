@@ -4,7 +4,8 @@
 //! most [`DetectOptions::detect_max_dim`] -> [1 2 1] blur -> ChESS X-junction response and
 //! 5x5 non-maximum suppression ([`saddle`]) -> grid growing on the expected `cols x rows`
 //! lattice with alternating-cell checks ([`grid`]) -> OpenCV corner order -> gradient-
-//! orthogonality sub-pixel refinement at full resolution ([`subpix`]).
+//! orthogonality sub-pixel refinement at full resolution ([`subpix`]) with two windows sized
+//! from the local grid spacing, keeping per corner the result of lower Förstner uncertainty.
 //!
 //! Frames and units: all corner coordinates are pixels of the input image, x to the right,
 //! y down, pixel centres at integer coordinates (OpenCV's convention; the top-left pixel
@@ -21,8 +22,8 @@ pub mod saddle;
 pub mod subpix;
 
 pub use chessboard::{
-    BoardSize, DetectOptions, Detection, decode_image, detect_chessboard, detect_chessboard_dynamic,
-    dynamic_to_gray, refine_corners_subpixel,
+    BoardSize, DetectOptions, Detection, decode_image, detect_chessboard,
+    detect_chessboard_dynamic, dynamic_to_gray, refine_corners_subpixel,
 };
 pub use error::VisionError;
 pub use subpix::SubpixOptions;

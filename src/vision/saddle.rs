@@ -54,43 +54,74 @@ pub fn chess_response(img: &[f32], w: usize, h: usize) -> Vec<f32> {
     if w <= 2 * m || h <= 2 * m {
         return out;
     }
-    let offs: Vec<isize> = RING
-        .iter()
-        .map(|&(dx, dy)| dy as isize * w as isize + dx as isize)
-        .collect();
+    let len = w - 2 * m;
     out.par_chunks_mut(w)
         .enumerate()
         .skip(m)
         .take(h - 2 * m)
         .for_each(|(y, row)| {
-            let base = y * w;
-            let mut s = [0.0f32; 16];
-            for (x, o) in row.iter_mut().enumerate().take(w - m).skip(m) {
-                let c = (base + x) as isize;
-                for (k, off) in offs.iter().enumerate() {
-                    s[k] = img[(c + off) as usize];
-                }
-                let mut sr = 0.0;
-                for n in 0..4 {
-                    sr += ((s[n] + s[n + 8]) - (s[n + 4] + s[n + 12])).abs();
-                }
-                let mut dr = 0.0;
-                let mut ring_sum = 0.0;
+            // Row slices such that ring sample k of pixel (m + i, y) is rs[k][i].
+            let rs: [&[f32]; 16] = RING.map(|(dx, dy)| {
+                let start =
+                    ((y as isize + dy as isize) * w as isize + dx as isize + m as isize) as usize;
+                &img[start..start + len]
+            });
+            let c0 = y * w + m;
+            let cen = &img[c0..c0 + len];
+            let left = &img[c0 - 1..c0 - 1 + len];
+            let right = &img[c0 + 1..c0 + 1 + len];
+            let up = &img[c0 - w..c0 - w + len];
+            let down = &img[c0 + w..c0 + w + len];
+            let orow = &mut row[m..m + len];
+            // Element-wise over chunks of pixels so the loops vectorise.
+            const C: usize = 64;
+            let mut start = 0;
+            while start < len {
+                let n_px = C.min(len - start);
+                let r = start..start + n_px;
+                let mut pair = [[0.0f32; C]; 8];
+                let mut dr = [0.0f32; C];
+                let mut ring = [0.0f32; C];
                 for n in 0..8 {
-                    dr += (s[n] - s[n + 8]).abs();
-                    ring_sum += s[n] + s[n + 8];
+                    let p = &rs[n][r.clone()];
+                    let q = &rs[n + 8][r.clone()];
+                    let pr = &mut pair[n][..n_px];
+                    for i in 0..n_px {
+                        let a = p[i] + q[i];
+                        pr[i] = a;
+                        dr[i] += (p[i] - q[i]).abs();
+                        ring[i] += a;
+                    }
                 }
-                let ci = c as usize;
-                let local = (img[ci] * 4.0 + img[ci - 1] + img[ci + 1] + img[ci - w] + img[ci + w]) / 8.0;
-                let mr = (ring_sum / 16.0 - local).abs();
-                *o = sr - dr - 16.0 * mr;
+                let mut sr = [0.0f32; C];
+                for n in 0..4 {
+                    let (a, b) = (&pair[n][..n_px], &pair[n + 4][..n_px]);
+                    for i in 0..n_px {
+                        sr[i] += (a[i] - b[i]).abs();
+                    }
+                }
+                let (cen, left, right) = (&cen[r.clone()], &left[r.clone()], &right[r.clone()]);
+                let (up, down) = (&up[r.clone()], &down[r.clone()]);
+                let o = &mut orow[r];
+                for i in 0..n_px {
+                    let local = (cen[i] * 4.0 + left[i] + right[i] + up[i] + down[i]) * 0.125;
+                    let mr = (ring[i] * (1.0 / 16.0) - local).abs();
+                    o[i] = sr[i] - dr[i] - 16.0 * mr;
+                }
+                start += n_px;
             }
         });
     out
 }
 
 /// Strict 5x5 local maxima of `resp` above `min_response`, strongest first, at most `max_n`.
-pub fn candidates(resp: &[f32], w: usize, h: usize, min_response: f32, max_n: usize) -> Vec<Candidate> {
+pub fn candidates(
+    resp: &[f32],
+    w: usize,
+    h: usize,
+    min_response: f32,
+    max_n: usize,
+) -> Vec<Candidate> {
     let m = RING_RADIUS + 1;
     if w <= 2 * m + 4 || h <= 2 * m + 4 {
         return Vec::new();
@@ -121,7 +152,9 @@ pub fn candidates(resp: &[f32], w: usize, h: usize, min_response: f32, max_n: us
                 if !is_max {
                     continue;
                 }
-                let at = |dx: i32, dy: i32| resp[(y as i32 + dy) as usize * w + (x as i32 + dx) as usize];
+                let at = |dx: i32, dy: i32| {
+                    resp[(y as i32 + dy) as usize * w + (x as i32 + dx) as usize]
+                };
                 let ox = quad_peak(at(-1, 0), r, at(1, 0));
                 let oy = quad_peak(at(0, -1), r, at(0, 1));
                 v.push(Candidate {
@@ -146,4 +179,39 @@ fn quad_peak(a: f32, b: f32, c: f32) -> f32 {
         return 0.0;
     }
     (0.5 * (a - c) / d).clamp(-0.5, 0.5)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An ideal X-junction gives the strongest response at the junction, an edge none.
+    #[test]
+    fn x_junction_peaks_at_centre() {
+        let (w, h) = (41usize, 41usize);
+        // Junction at (20.3, 20.6), edges at 30 and 120 degrees. (Sharp axis-aligned edges
+        // through pixel boundaries need the pre-blur the detector applies.)
+        let (c30, s30) = (30f32.to_radians().cos(), 30f32.to_radians().sin());
+        let img: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f32 - 20.3, (i / w) as f32 - 20.6);
+                let (u, v) = (c30 * x + s30 * y, -s30 * x + c30 * y);
+                if (u > 0.0) == (v > 0.0) { 200.0 } else { 20.0 }
+            })
+            .collect();
+        let r = chess_response(&img, w, h);
+        let c = candidates(&r, w, h, 0.0, 10);
+        assert!(!c.is_empty());
+        assert!(
+            (c[0].x - 20.3).abs() <= 1.0 && (c[0].y - 20.6).abs() <= 1.0,
+            "{:?}",
+            c[0]
+        );
+        // A straight edge has no positive response.
+        let edge: Vec<f32> = (0..w * h)
+            .map(|i| if i % w > 20 { 200.0 } else { 20.0 })
+            .collect();
+        let re = chess_response(&edge, w, h);
+        assert!(re.iter().all(|&v| v <= 0.0));
+    }
 }

@@ -23,6 +23,9 @@ pub struct SubpixOptions {
     pub max_iterations: usize,
     /// Stop when an iteration moves the corner by less than this (pixels).
     pub epsilon_px: f64,
+    /// Passes of a [1 2 1] blur applied to a local patch before refinement (2 passes is about
+    /// a Gaussian of sigma 1 px); reduces the bias from aliased edges and noise. Range 0..=8.
+    pub presmooth_passes: usize,
 }
 
 impl Default for SubpixOptions {
@@ -31,6 +34,7 @@ impl Default for SubpixOptions {
             half_window: 5,
             max_iterations: 30,
             epsilon_px: 1e-3,
+            presmooth_passes: 2,
         }
     }
 }
@@ -57,7 +61,7 @@ pub(crate) fn bilinear(img: &[f32], w: usize, h: usize, x: f64, y: f64) -> f32 {
     top + (bot - top) * fy
 }
 
-/// Refine one corner; returns (refined position, residual in px).
+/// Refine one corner; returns (refined position, Förstner std estimate in px).
 pub(crate) fn refine_one(
     img: &[f32],
     w: usize,
@@ -73,12 +77,26 @@ pub(crate) fn refine_one(
     let hw = half as i64;
     let side = (2 * half + 3) as i64;
     let inv_h2 = 1.0 / (half as f64 * half as f64);
+    let n = 2 * half + 1;
+    // Separable Gaussian weights exp(-(dx^2 + dy^2) / h^2).
+    let w1: Vec<f64> = (0..n)
+        .map(|i| {
+            let d = i as f64 - half as f64;
+            (-d * d * inv_h2).exp()
+        })
+        .collect();
+    let mut wts = vec![0.0f64; n * n];
+    for (py, row) in wts.chunks_exact_mut(n).enumerate() {
+        for (px, v) in row.iter_mut().enumerate() {
+            *v = w1[py] * w1[px];
+        }
+    }
     let mut patch = vec![0.0f32; (side * side) as usize];
     let mut q = start;
     let mut converged_sys = false;
     for _ in 0..max_iter.max(1) {
         sample_patch(img, w, h, q, hw, side, &mut patch);
-        let Some((a, b, c, bb1, bb2)) = accumulate(&patch, hw, side, inv_h2) else {
+        let Some((a, b, c, bb1, bb2)) = accumulate(&patch, hw, side, &wts) else {
             return (start, f64::INFINITY);
         };
         let det = a * c - b * b;
@@ -102,31 +120,68 @@ pub(crate) fn refine_one(
         return (start, f64::INFINITY);
     }
     sample_patch(img, w, h, q, hw, side, &mut patch);
-    (q, residual(&patch, hw, side, inv_h2))
+    (q, residual(&patch, hw, side, &wts))
 }
 
-fn sample_patch(img: &[f32], w: usize, h: usize, q: [f64; 2], hw: i64, side: i64, patch: &mut [f32]) {
-    let r = hw + 1;
+fn sample_patch(
+    img: &[f32],
+    w: usize,
+    h: usize,
+    q: [f64; 2],
+    hw: i64,
+    side: i64,
+    patch: &mut [f32],
+) {
+    // All samples share the same sub-pixel phase, so the bilinear weights are constant.
+    let r = (hw + 1) as f64;
+    let x0 = q[0] - r;
+    let y0 = q[1] - r;
+    let bx = x0.floor();
+    let by = y0.floor();
+    let fx = (x0 - bx) as f32;
+    let fy = (y0 - by) as f32;
+    let (bx, by) = (bx as i64, by as i64);
+    let (wi, hi) = (w as i64, h as i64);
+    let inside = bx >= 0 && by >= 0 && bx + side < wi && by + side < hi;
+    let (w00, w10, w01, w11) = (
+        (1.0 - fx) * (1.0 - fy),
+        fx * (1.0 - fy),
+        (1.0 - fx) * fy,
+        fx * fy,
+    );
     for iy in 0..side {
-        let y = q[1] + (iy - r) as f64;
         for ix in 0..side {
-            let x = q[0] + (ix - r) as f64;
-            patch[(iy * side + ix) as usize] = bilinear(img, w, h, x, y);
+            let v = if inside {
+                let k = ((by + iy) * wi + bx + ix) as usize;
+                img[k] * w00 + img[k + 1] * w10 + img[k + w] * w01 + img[k + w + 1] * w11
+            } else {
+                let xa = (bx + ix).clamp(0, wi - 1) as usize;
+                let xb = (bx + ix + 1).clamp(0, wi - 1) as usize;
+                let ya = (by + iy).clamp(0, hi - 1) as usize;
+                let yb = (by + iy + 1).clamp(0, hi - 1) as usize;
+                img[ya * w + xa] * w00
+                    + img[ya * w + xb] * w10
+                    + img[yb * w + xa] * w01
+                    + img[yb * w + xb] * w11
+            };
+            patch[(iy * side + ix) as usize] = v;
         }
     }
 }
 
 type Sums = (f64, f64, f64, f64, f64);
 
-fn accumulate(patch: &[f32], hw: i64, side: i64, inv_h2: f64) -> Option<Sums> {
+fn accumulate(patch: &[f32], hw: i64, side: i64, wts: &[f64]) -> Option<Sums> {
     let (mut a, mut b, mut c, mut bb1, mut bb2) = (0.0, 0.0, 0.0, 0.0, 0.0);
     for py in -hw..=hw {
         let iy = py + hw + 1;
         for px in -hw..=hw {
             let ix = px + hw + 1;
-            let wgt = (-((px * px + py * py) as f64) * inv_h2).exp();
-            let gx = (patch[(iy * side + ix + 1) as usize] - patch[(iy * side + ix - 1) as usize]) as f64;
-            let gy = (patch[((iy + 1) * side + ix) as usize] - patch[((iy - 1) * side + ix) as usize]) as f64;
+            let wgt = wts[((py + hw) * (2 * hw + 1) + px + hw) as usize];
+            let gx = (patch[(iy * side + ix + 1) as usize] - patch[(iy * side + ix - 1) as usize])
+                as f64;
+            let gy = (patch[((iy + 1) * side + ix) as usize]
+                - patch[((iy - 1) * side + ix) as usize]) as f64;
             let gxx = gx * gx * wgt;
             let gxy = gx * gy * wgt;
             let gyy = gy * gy * wgt;
@@ -143,21 +198,33 @@ fn accumulate(patch: &[f32], hw: i64, side: i64, inv_h2: f64) -> Option<Sums> {
     Some((a, b, c, bb1, bb2))
 }
 
-/// Gradient-weighted RMS distance (px) of the window's edge lines from the corner.
-fn residual(patch: &[f32], hw: i64, side: i64, inv_h2: f64) -> f64 {
-    let mut num = 0.0;
-    let mut den = 0.0;
+/// Förstner uncertainty of the corner at the patch centre (px): with the weighted squared
+/// residuals `e = sum w (g . (p - q))^2`, `A = sum w g g^T` and `n = sum w`, the covariance
+/// is `e / (n - 2) * A^-1`; returns `sqrt(trace)`.
+fn residual(patch: &[f32], hw: i64, side: i64, wts: &[f64]) -> f64 {
+    let (mut e, mut n) = (0.0, 0.0);
+    let (mut a, mut b, mut c) = (0.0, 0.0, 0.0);
     for py in -hw..=hw {
         let iy = py + hw + 1;
         for px in -hw..=hw {
             let ix = px + hw + 1;
-            let wgt = (-((px * px + py * py) as f64) * inv_h2).exp();
-            let gx = (patch[(iy * side + ix + 1) as usize] - patch[(iy * side + ix - 1) as usize]) as f64;
-            let gy = (patch[((iy + 1) * side + ix) as usize] - patch[((iy - 1) * side + ix) as usize]) as f64;
+            let wgt = wts[((py + hw) * (2 * hw + 1) + px + hw) as usize];
+            let gx = (patch[(iy * side + ix + 1) as usize] - patch[(iy * side + ix - 1) as usize])
+                as f64;
+            let gy = (patch[((iy + 1) * side + ix) as usize]
+                - patch[((iy - 1) * side + ix) as usize]) as f64;
             let d = gx * px as f64 + gy * py as f64;
-            num += wgt * d * d;
-            den += wgt * (gx * gx + gy * gy);
+            e += wgt * d * d;
+            n += wgt;
+            a += wgt * gx * gx;
+            b += wgt * gx * gy;
+            c += wgt * gy * gy;
         }
     }
-    if den <= 0.0 { f64::INFINITY } else { (num / den).sqrt() }
+    let det = a * c - b * b;
+    if n <= 2.0 || det <= 0.0 || !det.is_finite() {
+        return f64::INFINITY;
+    }
+    // trace(A^-1) = (a + c) / det
+    (e / (n - 2.0) * (a + c) / det).sqrt()
 }

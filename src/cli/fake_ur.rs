@@ -1,0 +1,139 @@
+//! `armcal fake-ur`: a fake UR controller on 127.0.0.1 (RTDE, URScript, dashboard) that
+//! drives the nominal kinematics of a robot model, for trying the UR driver, the CLI
+//! and the daemon without an arm.
+//!
+//! It runs until the process is ended: Ctrl-C (the default SIGINT action ends the
+//! process and the OS closes the sockets), `--seconds N`, or, with `--stdin`, when
+//! standard input closes (for scripts that pipe into it).
+
+use super::hint;
+use armcal::geometry::pose_to_rows;
+use armcal::hardware::ur::{FakeUr, FakeUrConfig};
+use armcal::kinematics::{RobotModel, fk};
+use clap::Args;
+use std::time::Duration;
+
+#[derive(Args, Debug)]
+pub struct FakeUrArgs {
+    /// RTDE port to listen on (0 = any free port).
+    #[arg(long, default_value_t = 30004)]
+    rtde_port: u16,
+    /// Secondary-interface (URScript) port (0 = any free port).
+    #[arg(long, default_value_t = 30002)]
+    script_port: u16,
+    /// Dashboard-server port (0 = any free port).
+    #[arg(long, default_value_t = 29999)]
+    dashboard_port: u16,
+    /// Robot model whose nominal kinematics give the TCP pose (a 6-joint model).
+    #[arg(long, default_value = "ur5e")]
+    robot: String,
+    /// Stop after this many seconds instead of running until Ctrl-C.
+    #[arg(long)]
+    seconds: Option<f64>,
+    /// Stop when standard input reaches end of file.
+    #[arg(long)]
+    stdin: bool,
+    /// Print the bound ports as one JSON line.
+    #[arg(long)]
+    json: bool,
+}
+
+/// `Ur5e` -> `UR5`: what a controller answers to the dashboard's `get robot model`.
+fn dashboard_model(name: &str) -> String {
+    let up = name.to_ascii_uppercase();
+    up.strip_suffix('E').unwrap_or(&up).to_string()
+}
+
+pub fn run(a: FakeUrArgs) -> anyhow::Result<()> {
+    if let Some(s) = a.seconds
+        && !(s.is_finite() && s >= 0.0)
+    {
+        return Err(hint(
+            anyhow::anyhow!("--seconds {s} must be a non-negative number"),
+            "pass e.g. --seconds 60, or leave it out to run until Ctrl-C",
+        ));
+    }
+    let model = RobotModel::load(&a.robot)
+        .map_err(|e| hint(e, "pass --robot ur5e or ur10e (or a 6-joint model file)"))?;
+    let n = model.joints();
+    let Ok(home) = <[f64; 6]>::try_from(model.home.as_slice()) else {
+        return Err(hint(
+            anyhow::anyhow!("the fake UR drives 6 joints; model {} has {n}", model.name),
+            "pass --robot ur5e or ur10e",
+        ));
+    };
+    let nominal = model.nominal.clone();
+    let identity = [
+        [1.0, 0.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0, 0.0],
+        [0.0, 0.0, 1.0, 0.0],
+        [0.0, 0.0, 0.0, 1.0],
+    ];
+    let kinematics = Box::new(move |q: &[f64]| {
+        fk(&nominal, q)
+            .map(|p| pose_to_rows(&p))
+            .unwrap_or(identity)
+    });
+    let mut cfg = FakeUrConfig::new(home, kinematics);
+    cfg.rtde_port = a.rtde_port;
+    cfg.script_port = a.script_port;
+    cfg.dashboard_port = a.dashboard_port;
+    cfg.robot_model = dashboard_model(&model.name);
+    let fake = FakeUr::start(cfg).map_err(|e| {
+        hint(
+            e,
+            "another program (or fake-ur) holds the port: pass other ports, or 0 for free ones",
+        )
+    })?;
+    if a.json {
+        let v = serde_json::json!({
+            "robot": model.name, "host": "127.0.0.1", "rtde_port": fake.rtde_port(),
+            "script_port": fake.script_port(), "dashboard_port": fake.dashboard_port(),
+        });
+        println!("{v}");
+    } else {
+        println!(
+            "fake UR ({}, nominal kinematics) on 127.0.0.1: rtde_port {} script_port {} dashboard_port {}",
+            model.name,
+            fake.rtde_port(),
+            fake.script_port(),
+            fake.dashboard_port()
+        );
+        println!(
+            "use [robot] kind = \"ur\", host = \"127.0.0.1\" and these ports in armcal.toml; Ctrl-C stops it"
+        );
+    }
+    use std::io::Write;
+    let _ = std::io::stdout().flush();
+    if a.stdin {
+        let stdin = std::thread::spawn(|| {
+            let mut sink = Vec::new();
+            let _ = std::io::Read::read_to_end(&mut std::io::stdin(), &mut sink);
+        });
+        let deadline = a.seconds.map(Duration::from_secs_f64);
+        let t0 = std::time::Instant::now();
+        while !stdin.is_finished() && deadline.is_none_or(|d| t0.elapsed() < d) {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    } else if let Some(s) = a.seconds {
+        std::thread::sleep(Duration::from_secs_f64(s));
+    } else {
+        loop {
+            std::thread::sleep(Duration::from_secs(3600));
+        }
+    }
+    drop(fake);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dashboard_model_names() {
+        assert_eq!(dashboard_model("ur5e"), "UR5");
+        assert_eq!(dashboard_model("ur10e"), "UR10");
+        assert_eq!(dashboard_model("ur5"), "UR5");
+    }
+}

@@ -1,0 +1,791 @@
+//! `armcal.toml`: which robot and camera the CLI and daemon drive, where data goes and
+//! where the server listens. `config/armcal.example.toml` documents every key.
+//!
+//! No file means the defaults: a simulated cell (simulated Panda and wrist camera),
+//! data in `armcal-data`, the server on `127.0.0.1:8080`. Unknown keys are errors, and
+//! every value is checked by [`ArmcalConfig::validate`], whose errors name the key.
+//! Relative paths in a file (`camera.path`, `data.dir`) are relative to the file's
+//! directory.
+//!
+//! ```
+//! use armcal::config::{ArmcalConfig, RobotKind};
+//! let text = r#"
+//! [robot]
+//! kind = "ur"
+//! host = "192.0.2.10"
+//! [camera]
+//! kind = "replay"
+//! path = "captures"
+//! "#;
+//! let cfg = ArmcalConfig::from_toml_str(text, "inline").unwrap();
+//! assert_eq!(cfg.robot.kind, RobotKind::Ur);
+//! assert_eq!(cfg.robot.model_name(), "ur5e");
+//! assert_eq!(cfg.robot.rtde_port, 30004);
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::hardware::replay::{EndBehaviour, ReplayCamera};
+use crate::hardware::sim::{SimCell, SimCellError, SimOptions};
+use crate::hardware::ur::{UrConfig, UrRobot};
+use crate::hardware::{Camera, CameraError, MotionLimits, Robot, RobotError};
+use crate::kinematics::RobotModel;
+use crate::sim::WorldOptions;
+
+/// The whole configuration file.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ArmcalConfig {
+    /// `[robot]`.
+    pub robot: RobotSection,
+    /// `[camera]`.
+    pub camera: CameraSection,
+    /// `[sim]`: the simulated cell (used when a kind is `"sim"`).
+    pub sim: SimSection,
+    /// `[data]`.
+    pub data: DataSection,
+    /// `[server]`.
+    pub server: ServerSection,
+}
+
+/// Which robot driver.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RobotKind {
+    /// The simulated arm of [`crate::hardware::sim`].
+    #[default]
+    Sim,
+    /// A Universal Robots controller (RTDE + URScript + dashboard).
+    Ur,
+}
+
+/// `[robot]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobotSection {
+    /// `kind`: `"sim"` or `"ur"`.
+    pub kind: RobotKind,
+    /// `model`: robot model name or model file; unset = `"panda"` (sim) / `"ur5e"` (ur).
+    pub model: Option<String>,
+    /// `host`: controller address (required for `"ur"`).
+    pub host: Option<String>,
+    /// `rtde_port`.
+    pub rtde_port: u16,
+    /// `script_port` (secondary interface, URScript).
+    pub script_port: u16,
+    /// `dashboard_port`.
+    pub dashboard_port: u16,
+    /// `speed_fraction`, in (0, 1].
+    pub speed_fraction: f64,
+    /// `acceleration_fraction`, in (0, 1].
+    pub acceleration_fraction: f64,
+    /// `limit_margin`: targets stay this far inside the joint limits, rad.
+    pub limit_margin: f64,
+}
+
+impl Default for RobotSection {
+    fn default() -> Self {
+        let m = MotionLimits::default();
+        RobotSection {
+            kind: RobotKind::Sim,
+            model: None,
+            host: None,
+            rtde_port: crate::hardware::ur::RTDE_PORT,
+            script_port: crate::hardware::ur::SECONDARY_PORT,
+            dashboard_port: crate::hardware::ur::DASHBOARD_PORT,
+            speed_fraction: m.speed_fraction,
+            acceleration_fraction: m.acceleration_fraction,
+            limit_margin: m.limit_margin,
+        }
+    }
+}
+
+impl RobotSection {
+    /// The model name in effect: `model`, or the kind's default.
+    pub fn model_name(&self) -> &str {
+        match (&self.model, self.kind) {
+            (Some(m), _) => m,
+            (None, RobotKind::Sim) => "panda",
+            (None, RobotKind::Ur) => "ur5e",
+        }
+    }
+
+    /// Motion limits of this section (other fields at [`MotionLimits::default`]).
+    pub fn motion_limits(&self) -> MotionLimits {
+        MotionLimits {
+            speed_fraction: self.speed_fraction,
+            acceleration_fraction: self.acceleration_fraction,
+            limit_margin: self.limit_margin,
+            ..MotionLimits::default()
+        }
+    }
+}
+
+/// Which camera.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CameraKind {
+    /// The simulated wrist camera (needs `robot.kind = "sim"`).
+    #[default]
+    Sim,
+    /// Replay a directory of images (`path`).
+    Replay,
+    /// A V4L2 device (`path`, e.g. `/dev/video4`); not supported in this build.
+    V4l2,
+}
+
+impl CameraKind {
+    fn name(self) -> &'static str {
+        match self {
+            CameraKind::Sim => "sim",
+            CameraKind::Replay => "replay",
+            CameraKind::V4l2 => "v4l2",
+        }
+    }
+}
+
+/// `[camera]`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraSection {
+    /// `kind`: `"sim"`, `"replay"` or `"v4l2"`.
+    pub kind: CameraKind,
+    /// `path`: image directory (replay) or device node (v4l2).
+    pub path: Option<PathBuf>,
+}
+
+/// `[sim]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimSection {
+    /// `seed`: the same seed gives the same world as `armcal sim dataset --seed`.
+    pub seed: u64,
+    /// `time_scale`: wall-clock seconds per simulated second (1 = real time, 0 = instant).
+    pub time_scale: f64,
+    /// `placements`: board placements around the robot.
+    pub placements: usize,
+}
+
+impl Default for SimSection {
+    fn default() -> Self {
+        SimSection {
+            seed: 0,
+            time_scale: 1.0,
+            placements: 6,
+        }
+    }
+}
+
+/// `[data]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DataSection {
+    /// `dir`: where sessions and calibrations are stored.
+    pub dir: PathBuf,
+}
+
+impl Default for DataSection {
+    fn default() -> Self {
+        DataSection {
+            dir: PathBuf::from("armcal-data"),
+        }
+    }
+}
+
+/// `[server]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServerSection {
+    /// `listen`: `address:port` of the HTTP server.
+    pub listen: String,
+}
+
+impl Default for ServerSection {
+    fn default() -> Self {
+        ServerSection {
+            listen: "127.0.0.1:8080".into(),
+        }
+    }
+}
+
+/// Errors reading or checking a configuration.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config file {path}: {reason}")]
+    Read {
+        /// File.
+        path: String,
+        /// OS error.
+        reason: String,
+    },
+    /// Not valid TOML, an unknown key, or a value of the wrong type.
+    #[error("config {origin}, line {line}{}: {message}", .key.as_ref().map(|k| format!(", key {k}")).unwrap_or_default())]
+    Parse {
+        /// File name (or what the text came from).
+        origin: String,
+        /// 1-based line of the problem (0 = unknown).
+        line: usize,
+        /// Dotted key at that line, e.g. `robot.rtde_port`, when it can be told.
+        key: Option<String>,
+        /// What the parser said.
+        message: String,
+    },
+    /// A value is out of range or inconsistent with another.
+    #[error("config key {key} = {value}: {reason}")]
+    Invalid {
+        /// Dotted key, e.g. `robot.speed_fraction`.
+        key: &'static str,
+        /// The value found.
+        value: String,
+        /// What is wrong and what to do.
+        reason: String,
+    },
+}
+
+impl ArmcalConfig {
+    /// Parse and validate TOML text; `origin` names it in errors.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let cfg: ArmcalConfig = toml::from_str(text).map_err(|e| {
+            let (line, key) = match e.span() {
+                Some(span) => locate(text, span.start),
+                None => (0, None),
+            };
+            ConfigError::Parse {
+                origin: origin.into(),
+                line,
+                key,
+                message: e.message().trim().replace('\n', " "),
+            }
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Read, parse and validate a file; relative `camera.path` and `data.dir` become
+    /// relative to the file's directory.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
+            path: path.display().to_string(),
+            reason: e.to_string(),
+        })?;
+        let mut cfg = Self::from_toml_str(&text, &path.display().to_string())?;
+        if let Some(dir) = path.parent() {
+            if let Some(p) = &cfg.camera.path
+                && p.is_relative()
+            {
+                cfg.camera.path = Some(dir.join(p));
+            }
+            if cfg.data.dir.is_relative() {
+                cfg.data.dir = dir.join(&cfg.data.dir);
+            }
+        }
+        Ok(cfg)
+    }
+
+    /// [`ArmcalConfig::load`] of `path`, or the defaults (a simulated cell) for None.
+    pub fn load_or_default(path: Option<&Path>) -> Result<Self, ConfigError> {
+        match path {
+            Some(p) => Self::load(p),
+            None => Ok(Self::default()),
+        }
+    }
+
+    /// Check every value; the error names the first bad key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let invalid = |key: &'static str, value: &dyn std::fmt::Debug, reason: &str| {
+            Err(ConfigError::Invalid {
+                key,
+                value: format!("{value:?}"),
+                reason: reason.into(),
+            })
+        };
+        let r = &self.robot;
+        for (key, v) in [
+            ("robot.speed_fraction", r.speed_fraction),
+            ("robot.acceleration_fraction", r.acceleration_fraction),
+        ] {
+            if !(v > 0.0 && v <= 1.0) {
+                return invalid(key, &v, "must be in (0, 1], e.g. 0.2");
+            }
+        }
+        if !(r.limit_margin.is_finite() && r.limit_margin >= 0.0 && r.limit_margin < 0.5) {
+            return invalid(
+                "robot.limit_margin",
+                &r.limit_margin,
+                "must be in [0, 0.5) rad, e.g. 0.05",
+            );
+        }
+        for (key, p) in [
+            ("robot.rtde_port", r.rtde_port),
+            ("robot.script_port", r.script_port),
+            ("robot.dashboard_port", r.dashboard_port),
+        ] {
+            if p == 0 {
+                return invalid(key, &p, "must be a TCP port in 1..=65535");
+            }
+        }
+        if let Some(m) = &r.model
+            && m.trim().is_empty()
+        {
+            return invalid(
+                "robot.model",
+                m,
+                "must not be empty; remove it for the default",
+            );
+        }
+        match r.kind {
+            RobotKind::Sim => {
+                if let Err(e) = RobotModel::load(r.model_name()) {
+                    return invalid("robot.model", &r.model_name(), &e.to_string());
+                }
+            }
+            RobotKind::Ur => {
+                let host = r.host.as_deref().unwrap_or("").trim();
+                if host.is_empty() {
+                    return invalid(
+                        "robot.host",
+                        &r.host,
+                        "is required with robot.kind = \"ur\": set it to the controller's address",
+                    );
+                }
+                if !r.model_name().to_ascii_lowercase().starts_with("ur") {
+                    return invalid(
+                        "robot.model",
+                        &r.model_name(),
+                        "with robot.kind = \"ur\" the model must be a UR arm (ur3e, ur5e, ur10e, ...)",
+                    );
+                }
+            }
+        }
+        let c = &self.camera;
+        match c.kind {
+            CameraKind::Sim if r.kind != RobotKind::Sim => {
+                return invalid(
+                    "camera.kind",
+                    &c.kind.name(),
+                    "the simulated camera sees the simulated arm's world: use robot.kind = \"sim\", or a replay/v4l2 camera",
+                );
+            }
+            CameraKind::Replay | CameraKind::V4l2 if c.path.is_none() => {
+                return invalid(
+                    "camera.path",
+                    &c.path,
+                    "is required for this camera kind: an image directory (replay) or device node (v4l2)",
+                );
+            }
+            _ => {}
+        }
+        let s = &self.sim;
+        if !(s.time_scale.is_finite() && s.time_scale >= 0.0) {
+            return invalid(
+                "sim.time_scale",
+                &s.time_scale,
+                "must be >= 0 (1 = real time, 0 = instant)",
+            );
+        }
+        if s.placements == 0 {
+            return invalid("sim.placements", &s.placements, "must be at least 1");
+        }
+        if self.data.dir.as_os_str().is_empty() {
+            return invalid("data.dir", &self.data.dir, "must not be empty");
+        }
+        if self.server.listen.parse::<std::net::SocketAddr>().is_err() {
+            return invalid(
+                "server.listen",
+                &self.server.listen,
+                "must be address:port, e.g. \"127.0.0.1:8080\"",
+            );
+        }
+        Ok(())
+    }
+
+    /// Options of the simulated cell this configuration describes.
+    pub fn sim_options(&self) -> SimOptions {
+        SimOptions {
+            time_scale: self.sim.time_scale,
+            seed: self.sim.seed,
+            ..SimOptions::default()
+        }
+    }
+
+    /// World options of the simulated cell this configuration describes.
+    pub fn world_options(&self) -> WorldOptions {
+        WorldOptions {
+            robot: self.robot.model_name().to_string(),
+            placements: self.sim.placements,
+            ..WorldOptions::default()
+        }
+    }
+
+    /// UR driver configuration (ports, host, model) of `[robot]`.
+    pub fn ur_config(&self) -> UrConfig {
+        let r = &self.robot;
+        let mut c = UrConfig::new(r.host.clone().unwrap_or_default(), r.model_name());
+        c.rtde_port = r.rtde_port;
+        c.script_port = r.script_port;
+        c.dashboard_port = r.dashboard_port;
+        c
+    }
+}
+
+/// 1-based line of byte `offset` in `text`, and the dotted key there (table header
+/// above plus the key on that line) when it can be told.
+fn locate(text: &str, offset: usize) -> (usize, Option<String>) {
+    let offset = offset.min(text.len());
+    let before = text.get(..offset).unwrap_or("");
+    let line_no = before.matches('\n').count() + 1;
+    let line = text.lines().nth(line_no - 1).unwrap_or("").trim();
+    let mut table: Option<String> = None;
+    for l in before.lines() {
+        let l = l.trim();
+        if l.starts_with('[') && !l.starts_with("[[") {
+            table = l
+                .trim_start_matches('[')
+                .split(']')
+                .next()
+                .map(|t| t.trim().to_string());
+        }
+    }
+    let key = line
+        .split_once('=')
+        .map(|(k, _)| k.trim().trim_matches('"').to_string())
+        .filter(|k| !k.is_empty() && !k.starts_with('['));
+    let dotted = match (table, key) {
+        (Some(t), Some(k)) => Some(format!("{t}.{k}")),
+        (None, Some(k)) => Some(k),
+        (Some(t), None) if line.starts_with('[') => Some(t),
+        _ => None,
+    };
+    (line_no, dotted)
+}
+
+/// Errors opening the configured hardware.
+#[derive(Debug, thiserror::Error)]
+pub enum OpenError {
+    /// The configuration itself is wrong.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The robot could not be reached or set up.
+    #[error("robot ({kind} at {host}): {source}")]
+    Robot {
+        /// `robot.kind`.
+        kind: &'static str,
+        /// Address tried.
+        host: String,
+        /// Driver error.
+        source: RobotError,
+    },
+    /// The camera could not be opened.
+    #[error("camera ({kind}): {source}")]
+    Camera {
+        /// `camera.kind`.
+        kind: &'static str,
+        /// Camera error.
+        source: CameraError,
+    },
+    /// The simulated cell could not be made.
+    #[error(transparent)]
+    Sim(#[from] SimCellError),
+    /// A configured device this build cannot drive.
+    #[error("{key} = {value:?} is not supported in this build: {reason}")]
+    Unsupported {
+        /// Dotted key.
+        key: &'static str,
+        /// Its value.
+        value: String,
+        /// What to use instead.
+        reason: String,
+    },
+}
+
+/// The configured robot and camera, sharing one simulated cell where both are simulated.
+pub struct Cell {
+    /// The arm.
+    pub robot: Box<dyn Robot>,
+    /// The camera.
+    pub camera: Box<dyn Camera>,
+    /// The simulated cell behind them, if any (faults, ground truth).
+    pub sim: Option<SimCell>,
+}
+
+impl std::fmt::Debug for Cell {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Cell")
+            .field("robot", &self.robot.model())
+            .field("camera", &self.camera.info())
+            .field("sim", &self.sim)
+            .finish()
+    }
+}
+
+/// The simulated cell of a configuration (world from `[sim]` and `robot.model`).
+pub fn open_sim(cfg: &ArmcalConfig) -> Result<SimCell, OpenError> {
+    cfg.validate()?;
+    Ok(SimCell::from_world_options(
+        &cfg.world_options(),
+        cfg.sim.seed,
+        cfg.sim_options(),
+    )?)
+}
+
+/// The configured robot alone (a simulated one gets a cell of its own).
+pub fn open_robot(cfg: &ArmcalConfig) -> Result<Box<dyn Robot>, OpenError> {
+    cfg.validate()?;
+    match cfg.robot.kind {
+        RobotKind::Sim => Ok(Box::new(open_sim(cfg)?.robot())),
+        RobotKind::Ur => {
+            let uc = cfg.ur_config();
+            let host = uc.host.clone();
+            UrRobot::connect(uc)
+                .map(|r| Box::new(r) as Box<dyn Robot>)
+                .map_err(|source| OpenError::Robot {
+                    kind: "ur",
+                    host,
+                    source,
+                })
+        }
+    }
+}
+
+/// The configured camera; a simulated camera needs the simulated cell it looks into.
+pub fn open_camera(
+    cfg: &ArmcalConfig,
+    sim: Option<&SimCell>,
+) -> Result<Box<dyn Camera>, OpenError> {
+    cfg.validate()?;
+    let c = &cfg.camera;
+    match c.kind {
+        CameraKind::Sim => match sim {
+            Some(cell) => Ok(Box::new(cell.camera())),
+            None => Err(OpenError::Config(ConfigError::Invalid {
+                key: "camera.kind",
+                value: "\"sim\"".into(),
+                reason: "the simulated camera needs the simulated cell: open both with open_cell".into(),
+            })),
+        },
+        CameraKind::Replay => {
+            let path = c.path.clone().unwrap_or_default();
+            ReplayCamera::open(&path, EndBehaviour::Stop)
+                .map(|r| Box::new(r) as Box<dyn Camera>)
+                .map_err(|source| OpenError::Camera {
+                    kind: "replay",
+                    source,
+                })
+        }
+        CameraKind::V4l2 => Err(OpenError::Unsupported {
+            key: "camera.kind",
+            value: "v4l2".into(),
+            reason: "V4L2 capture is not implemented yet; use kind = \"replay\" with recorded images or kind = \"sim\"".into(),
+        }),
+    }
+}
+
+/// The configured robot and camera, one simulated cell shared between them.
+pub fn open_cell(cfg: &ArmcalConfig) -> Result<Cell, OpenError> {
+    cfg.validate()?;
+    let sim = match cfg.robot.kind {
+        RobotKind::Sim => Some(open_sim(cfg)?),
+        RobotKind::Ur => None,
+    };
+    let robot: Box<dyn Robot> = match &sim {
+        Some(cell) => Box::new(cell.robot()),
+        None => open_robot(cfg)?,
+    };
+    let camera = open_camera(cfg, sim.as_ref())?;
+    Ok(Cell { robot, camera, sim })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<ArmcalConfig, ConfigError> {
+        ArmcalConfig::from_toml_str(text, "test.toml")
+    }
+
+    #[test]
+    fn defaults_are_a_simulated_cell() {
+        let d = ArmcalConfig::default();
+        assert_eq!(parse("").unwrap(), d);
+        assert_eq!(d.robot.kind, RobotKind::Sim);
+        assert_eq!(d.robot.model_name(), "panda");
+        assert_eq!(d.camera.kind, CameraKind::Sim);
+        assert_eq!(
+            (
+                d.robot.rtde_port,
+                d.robot.script_port,
+                d.robot.dashboard_port
+            ),
+            (30004, 30002, 29999)
+        );
+        assert_eq!(d.data.dir, PathBuf::from("armcal-data"));
+        assert_eq!(d.server.listen, "127.0.0.1:8080");
+        d.validate().unwrap();
+        assert_eq!(ArmcalConfig::load_or_default(None).unwrap(), d);
+    }
+
+    #[test]
+    fn example_file_parses_and_documents_every_key() {
+        let text = include_str!("../../config/armcal.example.toml");
+        let cfg = parse(text).unwrap();
+        assert_eq!(
+            cfg,
+            ArmcalConfig::default(),
+            "the example shows the defaults"
+        );
+        // Every key of the serialised defaults appears in the example (commented or not).
+        let defaults = toml::to_string(&ArmcalConfig {
+            robot: RobotSection {
+                model: Some("panda".into()),
+                host: Some("h".into()),
+                ..Default::default()
+            },
+            camera: CameraSection {
+                path: Some("p".into()),
+                ..Default::default()
+            },
+            ..Default::default()
+        })
+        .unwrap();
+        for line in defaults.lines() {
+            if let Some((k, _)) = line.split_once(" = ") {
+                assert!(
+                    text.lines().any(|l| l
+                        .trim_start_matches(['#', ' '])
+                        .starts_with(&format!("{k} ="))),
+                    "example lacks key {k}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn valid_ur_config() {
+        let cfg = parse(
+            "[robot]\nkind = \"ur\"\nhost = \"192.0.2.10\"\nrtde_port = 40004\nspeed_fraction = 0.1\n\
+             [camera]\nkind = \"replay\"\npath = \"shots\"\n[server]\nlisten = \"0.0.0.0:9000\"\n",
+        )
+        .unwrap();
+        assert_eq!(cfg.robot.kind, RobotKind::Ur);
+        assert_eq!(cfg.robot.model_name(), "ur5e");
+        let uc = cfg.ur_config();
+        assert_eq!(
+            (uc.host.as_str(), uc.rtde_port, uc.script_port),
+            ("192.0.2.10", 40004, 30002)
+        );
+        assert_eq!(cfg.robot.motion_limits().speed_fraction, 0.1);
+        assert_eq!(cfg.camera.path, Some(PathBuf::from("shots")));
+    }
+
+    #[test]
+    fn unknown_key_is_named_with_its_table_and_line() {
+        let e = parse("[robot]\nkind = \"sim\"\nspeed = 0.5\n").unwrap_err();
+        match &e {
+            ConfigError::Parse {
+                line, key, message, ..
+            } => {
+                assert_eq!(*line, 3);
+                assert_eq!(key.as_deref(), Some("robot.speed"));
+                assert!(
+                    message.contains("unknown field") && message.contains("speed_fraction"),
+                    "{message}"
+                );
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(e.to_string().contains("key robot.speed"), "{e}");
+        let e = parse("[robots]\nkind = \"sim\"\n").unwrap_err();
+        assert!(e.to_string().contains("robots"), "{e}");
+    }
+
+    #[test]
+    fn bad_values_are_named() {
+        let cases = [
+            ("[robot]\nrtde_port = \"x\"\n", "robot.rtde_port"),
+            ("[robot]\nkind = \"kuka\"\n", "robot.kind"),
+            ("[robot]\nspeed_fraction = 1.5\n", "robot.speed_fraction"),
+            (
+                "[robot]\nacceleration_fraction = 0.0\n",
+                "robot.acceleration_fraction",
+            ),
+            ("[robot]\nlimit_margin = -0.1\n", "robot.limit_margin"),
+            ("[robot]\nmodel = \"kuka-kr6\"\n", "robot.model"),
+            (
+                "[robot]\nkind = \"ur\"\n[camera]\nkind = \"replay\"\npath = \"x\"\n",
+                "robot.host",
+            ),
+            (
+                "[robot]\nkind = \"ur\"\nhost = \"h\"\nmodel = \"panda\"\n[camera]\nkind = \"replay\"\npath = \"x\"\n",
+                "robot.model",
+            ),
+            ("[robot]\nkind = \"ur\"\nhost = \"h\"\n", "camera.kind"),
+            ("[camera]\nkind = \"replay\"\n", "camera.path"),
+            ("[robot]\ndashboard_port = 0\n", "robot.dashboard_port"),
+            ("[robot]\nrtde_port = 70000\n", "robot.rtde_port"),
+            ("[server]\nlisten = \"localhost\"\n", "server.listen"),
+            ("[sim]\ntime_scale = -1.0\n", "sim.time_scale"),
+            ("[data]\ndir = \"\"\n", "data.dir"),
+        ];
+        for (text, key) in cases {
+            let e = parse(text).unwrap_err();
+            let named = match &e {
+                ConfigError::Invalid { key: k, .. } => *k == key,
+                ConfigError::Parse { key: Some(k), .. } => k == key,
+                _ => false,
+            };
+            assert!(named, "{text:?}: expected key {key}, got {e:?}");
+            assert!(e.to_string().contains(key), "{e}");
+        }
+    }
+
+    #[test]
+    fn load_resolves_relative_paths_and_reports_missing_files() {
+        let dir = std::env::temp_dir().join(format!("armcal-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("armcal.toml");
+        std::fs::write(
+            &file,
+            "[camera]\nkind = \"replay\"\npath = \"shots\"\n[data]\ndir = \"/abs\"\n",
+        )
+        .unwrap();
+        let cfg = ArmcalConfig::load(&file).unwrap();
+        assert_eq!(cfg.camera.path, Some(dir.join("shots")));
+        assert_eq!(cfg.data.dir, PathBuf::from("/abs"));
+        let e = ArmcalConfig::load(&dir.join("missing.toml")).unwrap_err();
+        assert!(matches!(e, ConfigError::Read { .. }), "{e:?}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn open_builds_sim_and_refuses_v4l2() {
+        let cfg = parse("[sim]\ntime_scale = 0.0\nplacements = 2\n").unwrap();
+        let cell = open_cell(&cfg).unwrap();
+        assert_eq!(cell.robot.model(), "panda");
+        assert!(cell.sim.is_some());
+        assert_eq!(cell.camera.info().width, 1920);
+        let robot = open_robot(&cfg).unwrap();
+        assert_eq!(robot.joint_state().unwrap().positions.len(), 7);
+        let v = parse("[camera]\nkind = \"v4l2\"\npath = \"/dev/video4\"\n").unwrap();
+        let Err(e) = open_camera(&v, None) else {
+            panic!("v4l2 opened")
+        };
+        assert!(e.to_string().contains("not supported in this build"), "{e}");
+        let r = parse("[robot]\nkind = \"ur\"\nhost = \"127.0.0.1\"\nrtde_port = 1\n[camera]\nkind = \"replay\"\npath = \"x\"\n").unwrap();
+        let Err(e) = open_robot(&r) else {
+            panic!("connected to port 1")
+        };
+        assert!(
+            matches!(
+                e,
+                OpenError::Robot {
+                    source: RobotError::Disconnected { .. },
+                    ..
+                }
+            ),
+            "{e:?}"
+        );
+    }
+}

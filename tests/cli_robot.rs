@@ -1,0 +1,163 @@
+//! `armcal robot status|move` and `armcal fake-ur` end to end through the binary.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+
+fn armcal(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_armcal"))
+        .args(args)
+        .env_remove("ARMCAL_CONFIG")
+        .output()
+        .expect("run armcal")
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+#[test]
+fn status_and_move_on_the_default_simulated_cell() {
+    let out = armcal(&["robot", "status", "--json"]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["robot"], "panda");
+    assert_eq!(v["kind"], "sim");
+    assert_eq!(v["status"]["safety"], "Normal");
+    assert_eq!(v["joints"]["positions"].as_array().unwrap().len(), 7);
+
+    let out = armcal(&[
+        "robot",
+        "move",
+        "--joints",
+        "0.1,-0.785,0,-2.356,0,1.571,0.785",
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(
+        text(&out.stdout).starts_with("moved panda to [0.1000, -0.7850"),
+        "{}",
+        text(&out.stdout)
+    );
+}
+
+#[test]
+fn bad_moves_and_configs_fail_with_one_line_and_a_hint() {
+    let out = armcal(&[
+        "robot",
+        "move",
+        "--joints",
+        "9,-0.785,0,-2.356,0,1.571,0.785",
+    ]);
+    assert!(!out.status.success());
+    let err = text(&out.stderr);
+    assert!(
+        err.starts_with("error: joint 0 target 9 rad is outside"),
+        "{err}"
+    );
+    assert!(
+        err.contains("hint: choose joints inside the limits"),
+        "{err}"
+    );
+    assert_eq!(err.lines().count(), 2, "{err}");
+
+    let out = armcal(&["robot", "move", "--joints", "0,0"]);
+    assert!(text(&out.stderr).contains("target has 2 joints but the robot has 7"));
+
+    let dir = std::env::temp_dir().join(format!("armcal-cli-robot-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let cfg = dir.join("bad.toml");
+    std::fs::write(&cfg, "[robot]\nspeed = 0.5\n").unwrap();
+    let out = armcal(&["robot", "status", "--config", cfg.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = text(&out.stderr);
+    assert!(
+        err.contains("key robot.speed") && err.contains("unknown field"),
+        "{err}"
+    );
+    assert!(err.contains("hint: fix the key named above"), "{err}");
+
+    std::fs::write(&cfg, "[camera]\nkind = \"v4l2\"\npath = \"/dev/video4\"\n").unwrap();
+    let out = armcal(&["robot", "status", "--config", cfg.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "robot status needs no camera: {}",
+        text(&out.stderr)
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Ends the child process if the test fails before it exits by itself.
+struct KillOnDrop(std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+#[test]
+fn fake_ur_serves_the_ur_driver() {
+    let child = Command::new(env!("CARGO_BIN_EXE_armcal"))
+        .args([
+            "fake-ur",
+            "--rtde-port",
+            "0",
+            "--script-port",
+            "0",
+            "--dashboard-port",
+            "0",
+            "--json",
+            "--stdin",
+            "--seconds",
+            "60",
+        ])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("start fake-ur");
+    let mut child = KillOnDrop(child);
+    let mut line = String::new();
+    BufReader::new(child.0.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let ports: serde_json::Value = serde_json::from_str(&line).expect("port line");
+    let dir = std::env::temp_dir().join(format!("armcal-cli-fake-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let cfg = dir.join("armcal.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[robot]\nkind = \"ur\"\nhost = \"127.0.0.1\"\nrtde_port = {}\nscript_port = {}\n\
+             dashboard_port = {}\nspeed_fraction = 0.5\nacceleration_fraction = 1.0\n\
+             [camera]\nkind = \"replay\"\npath = \"unused\"\n",
+            ports["rtde_port"], ports["script_port"], ports["dashboard_port"]
+        ),
+    )
+    .unwrap();
+    let c = cfg.to_str().unwrap();
+    let out = armcal(&["robot", "status", "--config", c, "--json"]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["robot"], "ur5e");
+    assert_eq!(v["kind"], "ur");
+    assert_eq!(v["status"]["remote_control"], true);
+    let out = armcal(&[
+        "robot",
+        "move",
+        "--config",
+        c,
+        "--joints",
+        "0.1,-1.571,1.571,-1.571,-1.571,0",
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    drop(child.0.stdin.take()); // EOF on stdin ends fake-ur
+    let status = child.0.wait().unwrap();
+    assert!(status.success());
+    let out = armcal(&["robot", "status", "--config", c]);
+    let err = text(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("hint: check robot.host"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

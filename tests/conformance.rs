@@ -1,0 +1,138 @@
+//! The hardware conformance suite (`armcal::hardware::conformance`) run against every
+//! implementation: the UR client on the fake controller (loopback, random ports), the
+//! replay camera, and the simulated cell.
+
+use std::path::Path;
+use std::time::Duration;
+
+use armcal::hardware::JointLimits;
+use armcal::hardware::conformance::{self, FaultHooks, MidMoveFault};
+use armcal::hardware::replay::{EndBehaviour, ReplayCamera};
+use armcal::hardware::sim::{SimCell, SimFault, SimOptions};
+use armcal::hardware::ur::fake::Kinematics;
+use armcal::hardware::ur::{FakeUr, FakeUrConfig, FakeUrHandle, Fault, UrConfig, UrRobot};
+use armcal::sim::WorldOptions;
+
+const Q0: [f64; 6] = [0.0, -1.2, 1.0, -0.5, 0.3, 0.1];
+
+/// Toy forward kinematics: position from the first three joints, rotation about z by q5.
+fn toy_fk() -> Kinematics {
+    Box::new(|q: &[f64]| {
+        let (s, c) = q[5].sin_cos();
+        [
+            [c, -s, 0.0, 0.1 * q[0]],
+            [s, c, 0.0, 0.1 * q[1]],
+            [0.0, 0.0, 1.0, 0.1 * q[2]],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    })
+}
+
+fn fake() -> FakeUrHandle {
+    FakeUr::start(FakeUrConfig::new(Q0, toy_fk())).expect("start fake UR")
+}
+
+fn connect(fake: &FakeUrHandle) -> UrRobot {
+    let mut c = UrConfig::new("127.0.0.1", "ur5e");
+    c.rtde_port = fake.rtde_port();
+    c.script_port = fake.script_port();
+    c.dashboard_port = fake.dashboard_port();
+    c.stream_timeout = Duration::from_millis(400);
+    c.stop_deceleration = 20.0;
+    UrRobot::connect(c).expect("connect to fake UR")
+}
+
+#[test]
+fn ur_on_fake_basic() {
+    let f = fake();
+    conformance::robot_basic(&connect(&f), &JointLimits::ur_e_series()).unwrap();
+}
+
+#[test]
+fn ur_on_fake_rejects_out_of_limits() {
+    let f = fake();
+    conformance::robot_rejects_out_of_limits(&connect(&f), &JointLimits::ur_e_series()).unwrap();
+    assert!(f.programs().is_empty(), "nothing may reach the controller");
+}
+
+#[test]
+fn ur_on_fake_stop_from_other_thread() {
+    let f = fake();
+    conformance::robot_stop_from_other_thread(&connect(&f), &JointLimits::ur_e_series()).unwrap();
+}
+
+#[test]
+fn ur_on_fake_faults_mid_move() {
+    for (fault, kind) in [
+        (Fault::ProtectiveStop, MidMoveFault::ProtectiveStop),
+        (Fault::DropConnection, MidMoveFault::Disconnect),
+        (Fault::StallStream, MidMoveFault::StalledStream),
+    ] {
+        let f = fake();
+        let robot = connect(&f);
+        let hooks = FaultHooks {
+            arm: &|| f.inject_mid_move(fault),
+            arm_still: &|| !f.arm_state().moving,
+            clear: &|| f.clear_faults(),
+        };
+        conformance::robot_fault_mid_move(&robot, &JointLimits::ur_e_series(), kind, &hooks)
+            .unwrap_or_else(|e| panic!("{fault:?}: {e}"));
+    }
+}
+
+#[test]
+fn replay_camera_fresh_frames() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/hardware/replay_small");
+    let cam = ReplayCamera::open(dir, EndBehaviour::Loop).unwrap();
+    conformance::camera_fresh_frames(&cam, 5).unwrap();
+}
+
+fn sim(scale: f64) -> SimCell {
+    let world = WorldOptions {
+        placements: 2,
+        image: armcal::dataset::ImageSize {
+            width: 320,
+            height: 180,
+        },
+        ..Default::default()
+    };
+    let opts = SimOptions {
+        time_scale: scale,
+        stream_timeout: Duration::from_millis(200),
+        depth: true,
+        ..SimOptions::default()
+    };
+    SimCell::from_world_options(&world, 11, opts).unwrap()
+}
+
+#[test]
+fn sim_cell_conformance() {
+    for scale in [0.0, 0.05] {
+        let c = sim(scale);
+        let lim = c.joint_limits();
+        conformance::robot_basic(&c.robot(), &lim).unwrap();
+        conformance::robot_rejects_out_of_limits(&c.robot(), &lim).unwrap();
+        conformance::camera_fresh_frames(&c.camera(), 3).unwrap();
+    }
+    let c = sim(0.5);
+    conformance::robot_stop_from_other_thread(&c.robot(), &c.joint_limits()).unwrap();
+}
+
+#[test]
+fn sim_cell_faults_mid_move() {
+    for (fault, kind) in [
+        (SimFault::ProtectiveStop, MidMoveFault::ProtectiveStop),
+        (SimFault::Disconnect, MidMoveFault::Disconnect),
+        (SimFault::StallStream, MidMoveFault::StalledStream),
+    ] {
+        let c = sim(0.1);
+        let f = c.faults();
+        let hooks = FaultHooks {
+            arm: &|| f.inject_mid_move(fault),
+            arm_still: &|| !f.arm_state().moving,
+            clear: &|| f.clear(),
+        };
+        conformance::robot_fault_mid_move(&c.robot(), &c.joint_limits(), kind, &hooks)
+            .unwrap_or_else(|e| panic!("{fault:?}: {e}"));
+    }
+}

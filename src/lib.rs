@@ -23,4 +23,5 @@ pub mod geometry;
 pub mod hardware;
 pub mod kinematics;
 pub mod sim;
+pub mod store;
 pub mod vision;

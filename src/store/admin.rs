@@ -1,0 +1,635 @@
+//! Audit log, API tokens, schedules and jobs.
+//!
+//! Tokens: [`Store::add_token`] returns the secret once; only its SHA-256 is stored.
+//! Verification hashes the presented token and looks the hash up. The lookup's timing
+//! can reveal at most something about the *hash* of a guess, which does not help
+//! forge a token (that would need a SHA-256 preimage of a 256-bit random value), so a
+//! constant-time comparison is not needed on top of it.
+
+use super::error::{StoreError, db};
+use super::images::sha256_hex;
+use super::sessions::{parse_json, to_json};
+use super::types::*;
+use super::{Store, now_ms};
+use rand::RngCore;
+
+/// Prefix of every token (lets secret scanners recognise leaked ones).
+pub const TOKEN_PREFIX: &str = "armcal_";
+
+/// How stale a token's `last_used_at_ms` may get before verification rewrites it.
+const LAST_USED_RESOLUTION_MS: i64 = 60_000;
+
+#[derive(sqlx::FromRow)]
+struct AuditRow {
+    id: i64,
+    at_ms: i64,
+    actor: String,
+    action: String,
+    target: Option<String>,
+    detail_json: String,
+}
+
+#[derive(sqlx::FromRow)]
+struct TokenRow {
+    id: i64,
+    name: String,
+    role: String,
+    created_at_ms: i64,
+    last_used_at_ms: Option<i64>,
+    revoked_at_ms: Option<i64>,
+}
+
+impl TryFrom<TokenRow> for ApiToken {
+    type Error = StoreError;
+    fn try_from(r: TokenRow) -> Result<Self, StoreError> {
+        Ok(ApiToken {
+            id: TokenId(r.id),
+            role: Role::parse(&r.role).ok_or_else(|| StoreError::Corrupt {
+                table: "api_tokens",
+                id: r.id,
+                reason: format!("unknown role '{}'", r.role),
+            })?,
+            name: r.name,
+            created_at_ms: r.created_at_ms,
+            last_used_at_ms: r.last_used_at_ms,
+            revoked_at_ms: r.revoked_at_ms,
+        })
+    }
+}
+
+#[derive(sqlx::FromRow)]
+struct ScheduleRow {
+    id: i64,
+    name: String,
+    kind: String,
+    cron: String,
+    parameters_json: String,
+    enabled: bool,
+    last_run_at_ms: Option<i64>,
+    last_result: Option<String>,
+    last_detail_json: Option<String>,
+}
+
+impl TryFrom<ScheduleRow> for Schedule {
+    type Error = StoreError;
+    fn try_from(r: ScheduleRow) -> Result<Self, StoreError> {
+        let bad = |reason: String| StoreError::Corrupt {
+            table: "schedules",
+            id: r.id,
+            reason,
+        };
+        Ok(Schedule {
+            id: ScheduleId(r.id),
+            kind: ScheduleKind::parse(&r.kind)
+                .ok_or_else(|| bad(format!("unknown kind '{}'", r.kind)))?,
+            last_result: match &r.last_result {
+                None => None,
+                Some(t) => {
+                    Some(RunResult::parse(t).ok_or_else(|| bad(format!("unknown result '{t}'")))?)
+                }
+            },
+            parameters: parse_json(&r.parameters_json, "schedules", r.id)?,
+            last_detail: r
+                .last_detail_json
+                .as_deref()
+                .map(|t| parse_json(t, "schedules", r.id))
+                .transpose()?,
+            name: r.name,
+            cron: r.cron,
+            enabled: r.enabled,
+            last_run_at_ms: r.last_run_at_ms,
+        })
+    }
+}
+
+#[derive(sqlx::FromRow)]
+struct JobRow {
+    id: i64,
+    kind: String,
+    schedule_id: Option<i64>,
+    status: String,
+    payload_json: String,
+    result_json: Option<String>,
+    error: Option<String>,
+    created_at_ms: i64,
+    started_at_ms: Option<i64>,
+    finished_at_ms: Option<i64>,
+}
+
+impl TryFrom<JobRow> for Job {
+    type Error = StoreError;
+    fn try_from(r: JobRow) -> Result<Self, StoreError> {
+        Ok(Job {
+            id: JobId(r.id),
+            status: SolveStatus::parse(&r.status).ok_or_else(|| StoreError::Corrupt {
+                table: "jobs",
+                id: r.id,
+                reason: format!("unknown status '{}'", r.status),
+            })?,
+            payload: parse_json(&r.payload_json, "jobs", r.id)?,
+            result: r
+                .result_json
+                .as_deref()
+                .map(|t| parse_json(t, "jobs", r.id))
+                .transpose()?,
+            kind: r.kind,
+            schedule: r.schedule_id.map(ScheduleId),
+            error: r.error,
+            created_at_ms: r.created_at_ms,
+            started_at_ms: r.started_at_ms,
+            finished_at_ms: r.finished_at_ms,
+        })
+    }
+}
+
+impl Store {
+    /// Appends to the audit log.
+    pub async fn audit(
+        &self,
+        actor: &str,
+        action: &str,
+        target: Option<&str>,
+        detail: serde_json::Value,
+    ) -> Result<AuditId, StoreError> {
+        if actor.is_empty() || action.is_empty() {
+            return Err(StoreError::invalid(
+                "audit entry",
+                "actor and action must not be empty",
+            ));
+        }
+        let id = sqlx::query(
+            "INSERT INTO audit_log (at_ms, actor, action, target, detail_json) VALUES (?, ?, ?, ?, ?)",
+        )
+        .bind(now_ms())
+        .bind(actor)
+        .bind(action)
+        .bind(target)
+        .bind(to_json(&detail)?)
+        .execute(&self.pool)
+        .await
+        .map_err(db("writing the audit log"))?
+        .last_insert_rowid();
+        Ok(AuditId(id))
+    }
+
+    /// Audit entries, newest first: at most `limit`, with ids below `before` if given
+    /// (pass the last id of a page to get the next).
+    pub async fn list_audit(
+        &self,
+        limit: u32,
+        before: Option<AuditId>,
+    ) -> Result<Vec<AuditEntry>, StoreError> {
+        let rows: Vec<AuditRow> = sqlx::query_as(
+            "SELECT id, at_ms, actor, action, target, detail_json FROM audit_log
+             WHERE ?1 IS NULL OR id < ?1 ORDER BY id DESC LIMIT ?2",
+        )
+        .bind(before.map(|b| b.0))
+        .bind(i64::from(limit))
+        .fetch_all(&self.pool)
+        .await
+        .map_err(db("reading the audit log"))?;
+        rows.into_iter()
+            .map(|r| {
+                Ok(AuditEntry {
+                    id: AuditId(r.id),
+                    at_ms: r.at_ms,
+                    detail: parse_json(&r.detail_json, "audit_log", r.id)?,
+                    actor: r.actor,
+                    action: r.action,
+                    target: r.target,
+                })
+            })
+            .collect()
+    }
+
+    /// Creates a token; returns its record and the secret, which is not stored and
+    /// cannot be shown again.
+    pub async fn add_token(
+        &self,
+        name: &str,
+        role: Role,
+    ) -> Result<(ApiToken, String), StoreError> {
+        if name.trim().is_empty() {
+            return Err(StoreError::invalid("new token", "name must not be empty"));
+        }
+        let mut bytes = [0u8; 32];
+        rand::rng().fill_bytes(&mut bytes);
+        let secret = format!("{TOKEN_PREFIX}{}", hex::encode(bytes));
+        let result = sqlx::query(
+            "INSERT INTO api_tokens (name, role, token_sha256, created_at_ms) VALUES (?, ?, ?, ?)",
+        )
+        .bind(name)
+        .bind(role.as_str())
+        .bind(sha256_hex(secret.as_bytes()))
+        .bind(now_ms())
+        .execute(&self.pool)
+        .await;
+        let id = match result {
+            Ok(r) => r.last_insert_rowid(),
+            Err(sqlx::Error::Database(e)) if e.is_unique_violation() => {
+                return Err(StoreError::conflict(
+                    format!("creating token '{name}'"),
+                    "a token with this name exists; choose another name or revoke the old token",
+                ));
+            }
+            Err(e) => return Err(db("creating a token")(e)),
+        };
+        let token = self.get_token(TokenId(id)).await?;
+        Ok((token, secret))
+    }
+
+    /// A token's record by id.
+    pub async fn get_token(&self, id: TokenId) -> Result<ApiToken, StoreError> {
+        sqlx::query_as::<_, TokenRow>(
+            "SELECT id, name, role, created_at_ms, last_used_at_ms, revoked_at_ms FROM api_tokens WHERE id = ?",
+        )
+        .bind(id.0)
+        .fetch_optional(&self.pool)
+        .await
+        .map_err(db("reading a token"))?
+        .ok_or_else(|| StoreError::not_found("token", id))?
+        .try_into()
+    }
+
+    /// All tokens (without secrets), by id.
+    pub async fn list_tokens(&self) -> Result<Vec<ApiToken>, StoreError> {
+        sqlx::query_as::<_, TokenRow>(
+            "SELECT id, name, role, created_at_ms, last_used_at_ms, revoked_at_ms FROM api_tokens ORDER BY id",
+        )
+        .fetch_all(&self.pool)
+        .await
+        .map_err(db("listing tokens"))?
+        .into_iter()
+        .map(ApiToken::try_from)
+        .collect()
+    }
+
+    /// The token a presented secret belongs to, if it is known and not revoked; marks
+    /// it used.
+    pub async fn verify_token(&self, secret: &str) -> Result<Option<ApiToken>, StoreError> {
+        if !secret.starts_with(TOKEN_PREFIX) {
+            return Ok(None);
+        }
+        let hash = sha256_hex(secret.as_bytes());
+        let row: Option<TokenRow> = sqlx::query_as(
+            "SELECT id, name, role, created_at_ms, last_used_at_ms, revoked_at_ms
+             FROM api_tokens WHERE token_sha256 = ? AND revoked_at_ms IS NULL",
+        )
+        .bind(&hash)
+        .fetch_optional(&self.pool)
+        .await
+        .map_err(db("verifying a token"))?;
+        let Some(mut token) = row.map(ApiToken::try_from).transpose()? else {
+            return Ok(None);
+        };
+        // Every API request verifies a token: write `last_used` at most once a
+        // minute so that reads do not queue behind the single writer.
+        let now = now_ms();
+        if token
+            .last_used_at_ms
+            .is_none_or(|t| now - t >= LAST_USED_RESOLUTION_MS)
+        {
+            sqlx::query("UPDATE api_tokens SET last_used_at_ms = ? WHERE id = ?")
+                .bind(now)
+                .bind(token.id.0)
+                .execute(&self.pool)
+                .await
+                .map_err(db("marking a token used"))?;
+            token.last_used_at_ms = Some(now);
+        }
+        Ok(Some(token))
+    }
+
+    /// Revokes a token (it stays listed, verification fails from now on).
+    pub async fn revoke_token(&self, id: TokenId) -> Result<(), StoreError> {
+        let n = sqlx::query(
+            "UPDATE api_tokens SET revoked_at_ms = COALESCE(revoked_at_ms, ?) WHERE id = ?",
+        )
+        .bind(now_ms())
+        .bind(id.0)
+        .execute(&self.pool)
+        .await
+        .map_err(db("revoking a token"))?
+        .rows_affected();
+        if n == 0 {
+            return Err(StoreError::not_found("token", id));
+        }
+        Ok(())
+    }
+
+    /// Adds a schedule.
+    pub async fn add_schedule(&self, s: NewSchedule) -> Result<ScheduleId, StoreError> {
+        let what = format!("adding schedule '{}'", s.name);
+        if s.cron.split_whitespace().count() < 5 {
+            return Err(StoreError::invalid(
+                what,
+                format!(
+                    "'{}' is not a cron expression: give at least 5 fields (minute hour day month weekday)",
+                    s.cron
+                ),
+            ));
+        }
+        let now = now_ms();
+        let id = sqlx::query(
+            "INSERT INTO schedules (name, kind, cron, parameters_json, enabled, created_at_ms, updated_at_ms)
+             VALUES (?, ?, ?, ?, ?, ?, ?)",
+        )
+        .bind(&s.name)
+        .bind(s.kind.as_str())
+        .bind(s.cron.trim())
+        .bind(to_json(&s.parameters)?)
+        .bind(s.enabled)
+        .bind(now)
+        .bind(now)
+        .execute(&self.pool)
+        .await
+        .map_err(db("adding a schedule (names must be unique)"))?
+        .last_insert_rowid();
+        Ok(ScheduleId(id))
+    }
+
+    /// All schedules, by id.
+    pub async fn list_schedules(&self) -> Result<Vec<Schedule>, StoreError> {
+        sqlx::query_as::<_, ScheduleRow>(
+            "SELECT id, name, kind, cron, parameters_json, enabled, last_run_at_ms, last_result, last_detail_json
+             FROM schedules ORDER BY id",
+        )
+        .fetch_all(&self.pool)
+        .await
+        .map_err(db("listing schedules"))?
+        .into_iter()
+        .map(Schedule::try_from)
+        .collect()
+    }
+
+    /// Enables or disables a schedule.
+    pub async fn set_schedule_enabled(
+        &self,
+        id: ScheduleId,
+        enabled: bool,
+    ) -> Result<(), StoreError> {
+        let n = sqlx::query("UPDATE schedules SET enabled = ?, updated_at_ms = ? WHERE id = ?")
+            .bind(enabled)
+            .bind(now_ms())
+            .bind(id.0)
+            .execute(&self.pool)
+            .await
+            .map_err(db("changing a schedule"))?
+            .rows_affected();
+        if n == 0 {
+            return Err(StoreError::not_found("schedule", id));
+        }
+        Ok(())
+    }
+
+    /// Records the outcome of a schedule's run.
+    pub async fn record_schedule_run(
+        &self,
+        id: ScheduleId,
+        result: RunResult,
+        detail: serde_json::Value,
+    ) -> Result<(), StoreError> {
+        let now = now_ms();
+        let n = sqlx::query(
+            "UPDATE schedules SET last_run_at_ms = ?, last_result = ?, last_detail_json = ?, updated_at_ms = ?
+             WHERE id = ?",
+        )
+        .bind(now)
+        .bind(result.as_str())
+        .bind(to_json(&detail)?)
+        .bind(now)
+        .bind(id.0)
+        .execute(&self.pool)
+        .await
+        .map_err(db("recording a schedule run"))?
+        .rows_affected();
+        if n == 0 {
+            return Err(StoreError::not_found("schedule", id));
+        }
+        Ok(())
+    }
+
+    /// Queues a job.
+    pub async fn add_job(
+        &self,
+        kind: &str,
+        schedule: Option<ScheduleId>,
+        payload: serde_json::Value,
+    ) -> Result<JobId, StoreError> {
+        let id = sqlx::query(
+            "INSERT INTO jobs (kind, schedule_id, payload_json, created_at_ms) VALUES (?, ?, ?, ?)",
+        )
+        .bind(kind)
+        .bind(schedule.map(|s| s.0))
+        .bind(to_json(&payload)?)
+        .bind(now_ms())
+        .execute(&self.pool)
+        .await
+        .map_err(db("queueing a job"))?
+        .last_insert_rowid();
+        Ok(JobId(id))
+    }
+
+    /// A job by id.
+    pub async fn get_job(&self, id: JobId) -> Result<Job, StoreError> {
+        sqlx::query_as::<_, JobRow>(
+            "SELECT id, kind, schedule_id, status, payload_json, result_json, error, created_at_ms, started_at_ms, finished_at_ms
+             FROM jobs WHERE id = ?",
+        )
+        .bind(id.0)
+        .fetch_optional(&self.pool)
+        .await
+        .map_err(db("reading a job"))?
+        .ok_or_else(|| StoreError::not_found("job", id))?
+        .try_into()
+    }
+
+    /// Moves a job along the solve life cycle ([`SolveStatus::next`]), with its result
+    /// (for `done`) or error (for `failed`).
+    pub async fn set_job_status(
+        &self,
+        id: JobId,
+        to: SolveStatus,
+        result: Option<serde_json::Value>,
+        error: Option<String>,
+    ) -> Result<Job, StoreError> {
+        let job = self.get_job(id).await?;
+        if !job.status.next().contains(&to) {
+            return Err(StoreError::InvalidTransition {
+                what: "job",
+                id: id.0,
+                from: job.status.to_string(),
+                to: to.to_string(),
+                allowed: list_states(job.status.next()),
+            });
+        }
+        let now = now_ms();
+        let (started, finished) = match to {
+            SolveStatus::Running => (Some(now), None),
+            _ => (job.started_at_ms, Some(now)),
+        };
+        let n = sqlx::query(
+            "UPDATE jobs SET status = ?, result_json = ?, error = ?, started_at_ms = ?, finished_at_ms = ?
+             WHERE id = ? AND status = ?",
+        )
+        .bind(to.as_str())
+        .bind(result.as_ref().map(to_json).transpose()?)
+        .bind(error)
+        .bind(started)
+        .bind(finished)
+        .bind(id.0)
+        .bind(job.status.as_str())
+        .execute(&self.pool)
+        .await
+        .map_err(db("changing a job's status"))?
+        .rows_affected();
+        if n == 0 {
+            let now = self.get_job(id).await?;
+            return Err(StoreError::InvalidTransition {
+                what: "job",
+                id: id.0,
+                from: now.status.to_string(),
+                to: to.to_string(),
+                allowed: list_states(now.status.next()),
+            });
+        }
+        self.get_job(id).await
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::test_util::*;
+    use super::*;
+
+    #[tokio::test]
+    async fn audit_log_is_append_only_and_pages() {
+        let (_dir, store) = store().await;
+        for i in 0..5 {
+            store
+                .audit(
+                    "alice",
+                    "session.create",
+                    Some(&format!("session/{i}")),
+                    serde_json::json!({"i": i}),
+                )
+                .await
+                .unwrap();
+        }
+        let page = store.list_audit(2, None).await.unwrap();
+        assert_eq!(page.len(), 2);
+        assert_eq!(page[0].detail["i"], 4);
+        let next = store.list_audit(10, Some(page[1].id)).await.unwrap();
+        assert_eq!(next.len(), 3);
+        assert_eq!(next[0].detail["i"], 2);
+        assert!(
+            sqlx::query("DELETE FROM audit_log")
+                .execute(store.pool())
+                .await
+                .is_err()
+        );
+        assert!(
+            sqlx::query("UPDATE audit_log SET actor = 'mallory'")
+                .execute(store.pool())
+                .await
+                .is_err()
+        );
+    }
+
+    #[tokio::test]
+    async fn tokens_store_only_hashes_and_verify() {
+        let (_dir, store) = store().await;
+        let (tok, secret) = store.add_token("mes", Role::Operator).await.unwrap();
+        assert!(secret.starts_with(TOKEN_PREFIX));
+        let stored: Vec<String> = sqlx::query_scalar("SELECT token_sha256 FROM api_tokens")
+            .fetch_all(store.pool())
+            .await
+            .unwrap();
+        assert_eq!(stored, vec![sha256_hex(secret.as_bytes())]);
+        assert!(!stored[0].contains(&secret[TOKEN_PREFIX.len()..]));
+
+        let v = store.verify_token(&secret).await.unwrap().unwrap();
+        assert_eq!((v.id, v.role), (tok.id, Role::Operator));
+        assert!(v.last_used_at_ms.is_some());
+        assert!(store.verify_token("armcal_00").await.unwrap().is_none());
+        assert!(store.verify_token("").await.unwrap().is_none());
+
+        let err = store.add_token("mes", Role::Admin).await.unwrap_err();
+        assert!(err.to_string().contains("choose another name"), "{err}");
+
+        store.revoke_token(tok.id).await.unwrap();
+        assert!(store.verify_token(&secret).await.unwrap().is_none());
+        assert!(
+            store.list_tokens().await.unwrap()[0]
+                .revoked_at_ms
+                .is_some()
+        );
+    }
+
+    #[tokio::test]
+    async fn schedules_and_jobs() {
+        let (_dir, store) = store().await;
+        let s = store
+            .add_schedule(NewSchedule {
+                name: "nightly".into(),
+                kind: ScheduleKind::DriftCheck,
+                cron: "0 3 * * *".into(),
+                parameters: serde_json::json!({"robot": "cell-a"}),
+                enabled: true,
+            })
+            .await
+            .unwrap();
+        let mut bad = NewSchedule {
+            name: "bad".into(),
+            kind: ScheduleKind::Recalibrate,
+            cron: "soon".into(),
+            parameters: serde_json::json!({}),
+            enabled: true,
+        };
+        assert!(matches!(
+            store.add_schedule(bad.clone()).await,
+            Err(StoreError::Invalid { .. })
+        ));
+        bad.name = "nightly".into();
+        bad.cron = "0 4 * * *".into();
+        assert!(matches!(
+            store.add_schedule(bad).await,
+            Err(StoreError::Conflict { .. })
+        ));
+        store
+            .record_schedule_run(s, RunResult::Ok, serde_json::json!({"mean_3d_mm": 0.5}))
+            .await
+            .unwrap();
+        store.set_schedule_enabled(s, false).await.unwrap();
+        let list = store.list_schedules().await.unwrap();
+        assert_eq!(list.len(), 1);
+        assert_eq!(list[0].last_result, Some(RunResult::Ok));
+        assert!(!list[0].enabled);
+
+        let j = store
+            .add_job("drift-check", Some(s), serde_json::json!({}))
+            .await
+            .unwrap();
+        store
+            .set_job_status(j, SolveStatus::Running, None, None)
+            .await
+            .unwrap();
+        let done = store
+            .set_job_status(
+                j,
+                SolveStatus::Done,
+                Some(serde_json::json!({"ok": true})),
+                None,
+            )
+            .await
+            .unwrap();
+        assert_eq!(done.status, SolveStatus::Done);
+        assert_eq!(done.schedule, Some(s));
+        assert!(matches!(
+            store
+                .set_job_status(j, SolveStatus::Running, None, None)
+                .await,
+            Err(StoreError::InvalidTransition { .. })
+        ));
+    }
+}

@@ -22,6 +22,7 @@ pub mod experiments;
 pub mod geometry;
 pub mod hardware;
 pub mod kinematics;
+pub mod planner;
 pub mod sim;
 pub mod store;
 pub mod vision;

@@ -30,6 +30,8 @@ enum Command {
     Robot(robot::RobotCommand),
     /// Run a fake UR controller on 127.0.0.1 until Ctrl-C.
     FakeUr(fake_ur::FakeUrArgs),
+    /// Plan collision-checked, observability-aware poses around a board.
+    Plan(armcal::planner::cli::PlanArgs),
     /// Find chessboard corners in images.
     Detect(detect::DetectArgs),
     /// Calibrate from a dataset and write calibration.json.
@@ -69,6 +71,7 @@ pub fn run() -> ExitCode {
     let result = match cli.command {
         Command::Sim(c) => sim::run(c),
         Command::Detect(a) => detect::run(a),
+        Command::Plan(a) => armcal::planner::cli::run_cli(a),
         Command::Robot(c) => robot::run(c),
         Command::FakeUr(a) => fake_ur::run(a),
         Command::Solve(a) => solve::run(a),

@@ -136,16 +136,6 @@ pub enum CameraKind {
     V4l2,
 }
 
-impl CameraKind {
-    fn name(self) -> &'static str {
-        match self {
-            CameraKind::Sim => "sim",
-            CameraKind::Replay => "replay",
-            CameraKind::V4l2 => "v4l2",
-        }
-    }
-}
-
 /// `[camera]`.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -362,13 +352,6 @@ impl ArmcalConfig {
         }
         let c = &self.camera;
         match c.kind {
-            CameraKind::Sim if r.kind != RobotKind::Sim => {
-                return invalid(
-                    "camera.kind",
-                    &c.kind.name(),
-                    "the simulated camera sees the simulated arm's world: use robot.kind = \"sim\", or a replay/v4l2 camera",
-                );
-            }
             CameraKind::Replay | CameraKind::V4l2 if c.path.is_none() => {
                 return invalid(
                     "camera.path",
@@ -563,7 +546,7 @@ pub fn open_camera(
             None => Err(OpenError::Config(ConfigError::Invalid {
                 key: "camera.kind",
                 value: "\"sim\"".into(),
-                reason: "the simulated camera needs the simulated cell: open both with open_cell".into(),
+                reason: "the simulated camera sees the simulated arm's world: use robot.kind = \"sim\", or a replay camera".into(),
             })),
         },
         CameraKind::Replay => {
@@ -590,11 +573,13 @@ pub fn open_cell(cfg: &ArmcalConfig) -> Result<Cell, OpenError> {
         RobotKind::Sim => Some(open_sim(cfg)?),
         RobotKind::Ur => None,
     };
+    // Open the camera first: a configuration error there should not wait for a robot
+    // connection attempt.
+    let camera = open_camera(cfg, sim.as_ref())?;
     let robot: Box<dyn Robot> = match &sim {
         Some(cell) => Box::new(cell.robot()),
         None => open_robot(cfg)?,
     };
-    let camera = open_camera(cfg, sim.as_ref())?;
     Ok(Cell { robot, camera, sim })
 }
 
@@ -721,7 +706,6 @@ mod tests {
                 "[robot]\nkind = \"ur\"\nhost = \"h\"\nmodel = \"panda\"\n[camera]\nkind = \"replay\"\npath = \"x\"\n",
                 "robot.model",
             ),
-            ("[robot]\nkind = \"ur\"\nhost = \"h\"\n", "camera.kind"),
             ("[camera]\nkind = \"replay\"\n", "camera.path"),
             ("[robot]\ndashboard_port = 0\n", "robot.dashboard_port"),
             ("[robot]\nrtde_port = 70000\n", "robot.rtde_port"),
@@ -773,6 +757,13 @@ mod tests {
             panic!("v4l2 opened")
         };
         assert!(e.to_string().contains("not supported in this build"), "{e}");
+        // A UR robot with the simulated camera: the robot alone opens, the cell does not.
+        let mixed = parse("[robot]\nkind = \"ur\"\nhost = \"127.0.0.1\"\nrtde_port = 1\n").unwrap();
+        let e = open_cell(&mixed)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(e.contains("camera.kind"), "{e}");
         let r = parse("[robot]\nkind = \"ur\"\nhost = \"127.0.0.1\"\nrtde_port = 1\n[camera]\nkind = \"replay\"\npath = \"x\"\n").unwrap();
         let Err(e) = open_robot(&r) else {
             panic!("connected to port 1")

@@ -103,6 +103,12 @@ impl Calibration {
             "initial_rms_px": sol.rms_px.0,
             "iterations": sol.lm.map(|l| l.iterations),
             "reversed_corner_order": sol.problem.observations.iter().filter(|o| o.reversed).map(|o| o.id.clone()).collect::<Vec<_>>(),
+            // Covariance-predicted RMS error (mm) of a point 0.5 m in front of the camera
+            // carried between any two of the captured arm poses (the workspace sample).
+            "predicted_point_in_camera_rms_mm": super::uncertainty::predicted_point_in_camera_rms_mm(
+                sol,
+                &sol.problem.observations.iter().filter_map(|o| o.joints.clone()).collect::<Vec<_>>(),
+            ),
         });
         Calibration {
             format: CALIBRATION_FORMAT.into(),

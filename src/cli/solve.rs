@@ -195,6 +195,17 @@ fn print_table(sol: &Solution) {
         b.to_degrees(),
         a.to_degrees()
     );
+    let poses: Vec<Vec<f64>> = sol
+        .problem
+        .observations
+        .iter()
+        .filter_map(|o| o.joints.clone())
+        .collect();
+    if let Some(mm) = armcal::calib::predicted_point_in_camera_rms_mm(sol, &poses) {
+        println!(
+            "predicted uncertainty: {mm:.3} mm RMS for a point 0.5 m in front of the camera, between the captured poses"
+        );
+    }
     for c in &sol.correlations {
         println!("  correlation {} ~ {}: {:+.3}", c.a, c.b, c.rho);
     }

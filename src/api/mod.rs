@@ -1,0 +1,81 @@
+//! The HTTP API (axum, under `/api/v1`) and the embedded dashboard (at `/`).
+//!
+//! [`app`] builds the router from an [`AppState`]; [`serve`] runs it on a listener the
+//! caller binds (tests bind `127.0.0.1:0`) until the `shutdown` future resolves, then
+//! ends the event streams and waits for in-flight requests. Every error is an
+//! [`ApiError`]; roles are checked by the [`auth`] extractors. The OpenAPI document is
+//! hand-written from the route table in [`openapi`] (one place lists every route).
+
+pub mod auth;
+pub mod error;
+pub mod openapi;
+mod routes;
+mod web;
+
+pub use error::ApiError;
+
+use crate::service::Service;
+use axum::Router;
+use axum::extract::DefaultBodyLimit;
+use std::future::Future;
+use std::sync::Arc;
+use tokio::sync::watch;
+
+/// Largest request body accepted, bytes (requests are small JSON documents).
+pub const MAX_BODY_BYTES: usize = 64 * 1024;
+
+/// State shared by the handlers.
+#[derive(Clone)]
+pub struct AppState {
+    /// The service.
+    pub service: Service,
+    /// Whether bearer tokens are checked (false only in `--no-auth` dev mode).
+    pub auth: bool,
+    /// Flips to true when the server shuts down (ends SSE streams).
+    shutdown: Arc<watch::Sender<bool>>,
+}
+
+impl AppState {
+    /// State for a service; `auth = false` lets every caller act as admin.
+    pub fn new(service: Service, auth: bool) -> Self {
+        AppState {
+            service,
+            auth,
+            shutdown: Arc::new(watch::channel(false).0),
+        }
+    }
+
+    pub(crate) fn shutdown_signal(&self) -> impl Future<Output = ()> + Send + 'static + use<> {
+        let mut rx = self.shutdown.subscribe();
+        async move {
+            let _ = rx.wait_for(|v| *v).await;
+        }
+    }
+}
+
+/// The router: `/api/v1/...` and the dashboard.
+pub fn app(state: AppState) -> Router {
+    Router::new()
+        .nest("/api/v1", routes::router())
+        .fallback(routes::not_found)
+        .merge(web::router())
+        .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
+        .with_state(state)
+}
+
+/// Serves [`app`] on `listener` until `shutdown` resolves, then ends the event streams
+/// and waits for open requests to finish.
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    state: AppState,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    let flag = state.shutdown.clone();
+    let router = app(state);
+    axum::serve(listener, router)
+        .with_graceful_shutdown(async move {
+            shutdown.await;
+            flag.send_replace(true);
+        })
+        .await
+}

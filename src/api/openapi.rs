@@ -1,0 +1,97 @@
+//! The OpenAPI 3.1 document of `/api/v1`, hand-written from [`ROUTES`] (utoipa was left
+//! out of this first slice: the store's types would each need a schema derive). A
+//! test checks that every route in the table answers, so the two cannot drift far.
+
+use serde_json::{Map, Value, json};
+
+/// One route: method, path (OpenAPI syntax), least role (`none` = public), summary.
+pub struct RouteDoc {
+    /// HTTP method, lowercase.
+    pub method: &'static str,
+    /// Path under the server root.
+    pub path: &'static str,
+    /// Least role, or `none`.
+    pub role: &'static str,
+    /// One line.
+    pub summary: &'static str,
+}
+
+macro_rules! routes {
+    ($(($m:literal, $p:literal, $r:literal, $s:literal)),+ $(,)?) => {
+        /// Every route of the API.
+        pub const ROUTES: &[RouteDoc] = &[$(RouteDoc { method: $m, path: $p, role: $r, summary: $s }),+];
+    };
+}
+
+routes!(
+    ("get", "/api/v1/health", "none", "Liveness and version"),
+    ("get", "/api/v1/openapi.json", "none", "This document"),
+    ("get", "/api/v1/cell", "viewer", "Robot status, camera info, active calibration"),
+    ("get", "/api/v1/sessions", "viewer", "List sessions, newest first"),
+    ("post", "/api/v1/sessions", "operator", "Create a capture session: {placements, poses_per_placement, test_poses, seed, name}"),
+    ("get", "/api/v1/sessions/{id}", "viewer", "A session with its live progress"),
+    ("post", "/api/v1/sessions/{id}/start", "operator", "Start a created session (takes the arm)"),
+    ("post", "/api/v1/sessions/{id}/pause", "operator", "Pause after the current capture"),
+    ("post", "/api/v1/sessions/{id}/resume", "operator", "Resume a paused session"),
+    ("post", "/api/v1/sessions/{id}/abort", "operator", "Abort; stored captures are kept"),
+    ("get", "/api/v1/sessions/{id}/captures", "viewer", "Captures of a session in order"),
+    ("get", "/api/v1/captures/{id}/image", "viewer", "The capture's image (PNG)"),
+    ("post", "/api/v1/solves", "operator", "Queue a solve: {session_id, method}"),
+    ("get", "/api/v1/solves/{id}", "viewer", "A solve with progress and the calibration it stored"),
+    ("get", "/api/v1/calibrations", "viewer", "List calibrations (summaries)"),
+    ("get", "/api/v1/calibrations/{id}", "viewer", "A calibration with its parameter table"),
+    ("post", "/api/v1/calibrations/{id}/activate", "admin", "Make it the robot's active calibration"),
+    ("get", "/api/v1/events", "viewer", "Server-sent events: session, solve, robot"),
+    ("post", "/api/v1/robot/stop", "operator", "Stop the arm now; pauses the running session"),
+);
+
+fn error_schema() -> Value {
+    json!({
+        "type": "object",
+        "required": ["error", "message", "detail"],
+        "properties": {
+            "error": {"type": "string", "description": "stable code: not_found, conflict, invalid_transition, invalid_request, invalid_body, unauthorized, forbidden, internal, ..."},
+            "message": {"type": "string"},
+            "detail": {"type": "object"}
+        }
+    })
+}
+
+/// The document.
+pub fn document() -> Value {
+    let mut paths = Map::new();
+    for r in ROUTES {
+        let mut op = json!({
+            "summary": r.summary,
+            "x-armcal-role": r.role,
+            "responses": {
+                "200": {"description": "OK"},
+                "default": {"description": "Error", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}}
+            }
+        });
+        if r.role != "none" {
+            op["security"] = json!([{"bearer": []}]);
+        }
+        if r.path.contains("{id}") {
+            op["parameters"] = json!([{"name": "id", "in": "path", "required": true, "schema": {"type": "integer"}}]);
+        }
+        if r.method == "post" && (r.path.ends_with("/sessions") || r.path.ends_with("/solves")) {
+            op["requestBody"] = json!({"required": true, "content": {"application/json": {"schema": {"type": "object"}}}});
+        }
+        let entry = paths
+            .entry(r.path.to_string())
+            .or_insert_with(|| Value::Object(Map::new()));
+        if let Some(o) = entry.as_object_mut() {
+            o.insert(r.method.to_string(), op);
+        }
+    }
+    json!({
+        "openapi": "3.1.0",
+        "info": {"title": "armcal", "version": env!("CARGO_PKG_VERSION"), "description": "Robot arm and wrist camera joint calibration daemon"},
+        "paths": paths,
+        "components": {
+            "schemas": {"Error": error_schema()},
+            "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}}
+        }
+    })
+}

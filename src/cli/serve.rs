@@ -1,0 +1,1 @@
+pub fn run(_a: ServeArgs) -> anyhow::Result<()> { Ok(()) } #[derive(clap::Args)] pub struct ServeArgs {}

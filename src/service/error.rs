@@ -1,0 +1,37 @@
+//! [`ServiceError`]: what the service layer fails with. Structured like the store's
+//! errors so the API maps variants to status codes without parsing text.
+
+use crate::store::StoreError;
+
+/// Errors of the service layer.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    /// From the store (not found, conflicts, invalid transitions, database).
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// A request that does not fit the cell or the session.
+    #[error("{what}: {reason}")]
+    Invalid {
+        /// What was checked.
+        what: String,
+        /// What is wrong and what to do.
+        reason: String,
+    },
+    /// A request that conflicts with what is going on (the arm is busy, …).
+    #[error("{what}: {reason}")]
+    Conflict {
+        /// What was asked.
+        what: String,
+        /// Why not now.
+        reason: String,
+    },
+    /// Opening the cell failed.
+    #[error("opening the cell: {0}")]
+    Cell(String),
+    /// A robot command failed.
+    #[error("robot: {0}")]
+    Robot(String),
+    /// Something that should not happen (a task panicked, …).
+    #[error("internal error: {0}")]
+    Internal(String),
+}

@@ -1,0 +1,385 @@
+//! The capture-session runner: for each placement and pose index, plan a pose, move,
+//! settle, grab (retrying once), detect the board, and store the capture under the key
+//! `p{placement}-{index}`. One runner per session, holding the arm (see [`super`]).
+//!
+//! State changes come from the store: at every capture boundary the runner re-reads the
+//! session's state; `paused` waits for a wake-up, `aborted`/`failed`/`done` end it. When
+//! every key is stored or skipped it moves the session to `done`.
+
+use super::{Service, ServiceError, ServiceEvent, SessionProgress};
+use crate::dataset::{BoardSpec, Split};
+use crate::hardware::{Frame, PixelFormat, RobotError};
+use crate::store::{CaptureId, Detection, NewCapture, Session, SessionId, SessionState, StoreError};
+use crate::vision::{BoardSize, DetectOptions, detect_chessboard_dynamic};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::HashSet;
+use tokio::sync::watch;
+
+/// Upper bound of train + test poses per placement a session may ask for.
+pub const MAX_POSES_PER_PLACEMENT: usize = 1000;
+
+/// Draws per pose when a sampled view shows another placement's board.
+const VIEW_DRAWS: usize = 5;
+
+/// What a session captures; stored as the session's `parameters`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SessionPlan {
+    /// Board placements (the first N of the cell).
+    pub placements: usize,
+    /// Training poses per placement.
+    pub poses_per_placement: usize,
+    /// Test poses per placement (indices after the training ones).
+    pub test_poses: usize,
+    /// Seed of the pose sampler.
+    pub seed: u64,
+}
+
+impl SessionPlan {
+    /// Every pose in capture order: (placement, index, split).
+    pub fn poses(&self) -> Vec<(usize, usize, Split)> {
+        let per = self.poses_per_placement + self.test_poses;
+        (0..self.placements)
+            .flat_map(|p| {
+                (0..per).map(move |i| {
+                    let split = if i < self.poses_per_placement {
+                        Split::Train
+                    } else {
+                        Split::Test
+                    };
+                    (p, i, split)
+                })
+            })
+            .collect()
+    }
+
+    /// The capture key of a pose.
+    pub fn key(placement: usize, index: usize) -> String {
+        format!("p{placement}-{index}")
+    }
+
+    /// Seed of the sampler for one pose: the same plan re-plans a pose identically,
+    /// which is what makes a resumed session continue where it stopped.
+    fn pose_seed(&self, placement: usize, index: usize) -> u64 {
+        self.seed
+            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            .wrapping_add((placement as u64) << 32)
+            .wrapping_add(index as u64)
+    }
+}
+
+/// A pose that was not captured, and why.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SkippedPose {
+    /// Capture key.
+    pub key: String,
+    /// Why.
+    pub reason: String,
+}
+
+enum Step {
+    Stored(CaptureId),
+    Skipped(String),
+    /// The session left `running` meanwhile: nothing stored, redo after a resume.
+    Interrupted,
+}
+
+/// Runs a session until it is done, aborted, failed, or the task is cancelled.
+pub(super) async fn run(svc: Service, id: SessionId, mut wake: watch::Receiver<u64>) {
+    if let Err(e) = run_inner(&svc, id, &mut wake).await {
+        let message = e.to_string();
+        eprintln!("armcal: session {id} failed: {message}");
+        let state = match svc
+            .store()
+            .set_session_state(id, SessionState::Failed)
+            .await
+        {
+            Ok(s) => s.state,
+            Err(_) => svc
+                .store()
+                .get_session(id)
+                .await
+                .map(|s| s.state)
+                .unwrap_or(SessionState::Failed),
+        };
+        let _ = svc
+            .store()
+            .audit(
+                "runner",
+                "session.failed",
+                Some(&format!("session/{id}")),
+                serde_json::json!({ "error": message }),
+            )
+            .await;
+        let mut p = super::lock(&svc.inner.progress)
+            .get(&id)
+            .cloned()
+            .unwrap_or_else(|| empty_progress(id));
+        p.state = state;
+        p.current = None;
+        p.message = Some(message);
+        svc.publish(ServiceEvent::Session(p));
+    }
+}
+
+fn empty_progress(id: SessionId) -> SessionProgress {
+    SessionProgress {
+        session: id,
+        state: SessionState::Running,
+        captured: 0,
+        total: 0,
+        skipped: Vec::new(),
+        current: None,
+        last_capture: None,
+        message: None,
+    }
+}
+
+async fn run_inner(
+    svc: &Service,
+    id: SessionId,
+    wake: &mut watch::Receiver<u64>,
+) -> Result<(), ServiceError> {
+    let store = svc.store();
+    let session = store.get_session(id).await?;
+    let plan: SessionPlan =
+        serde_json::from_value(session.parameters.clone()).map_err(|e| ServiceError::Invalid {
+            what: format!("session {id}"),
+            reason: format!("its parameters are not a capture plan ({e})"),
+        })?;
+    let poses = plan.poses();
+    let mut stored: HashSet<String> = store
+        .list_captures(id)
+        .await?
+        .into_iter()
+        .map(|c| c.key)
+        .collect();
+    let mut skipped: HashSet<String> = HashSet::new();
+    let mut progress = SessionProgress {
+        total: poses.len(),
+        captured: stored.len(),
+        ..empty_progress(id)
+    };
+    svc.publish(ServiceEvent::Session(progress.clone()));
+    loop {
+        let state = store.get_session(id).await?.state;
+        progress.state = state;
+        match state {
+            SessionState::Running => {}
+            SessionState::Paused => {
+                progress.current = None;
+                svc.publish(ServiceEvent::Session(progress.clone()));
+                if wake.changed().await.is_err() {
+                    return Ok(());
+                }
+                continue;
+            }
+            SessionState::Created
+            | SessionState::Done
+            | SessionState::Aborted
+            | SessionState::Failed => {
+                progress.current = None;
+                svc.publish(ServiceEvent::Session(progress.clone()));
+                return Ok(());
+            }
+        }
+        let next = poses.iter().find(|(p, i, _)| {
+            let k = SessionPlan::key(*p, *i);
+            !stored.contains(&k) && !skipped.contains(&k)
+        });
+        let Some(&(placement, index, split)) = next else {
+            match store.set_session_state(id, SessionState::Done).await {
+                Ok(s) => {
+                    progress.state = s.state;
+                    progress.current = None;
+                    svc.publish(ServiceEvent::Session(progress.clone()));
+                    return Ok(());
+                }
+                // Paused or aborted just now: the loop handles it.
+                Err(StoreError::InvalidTransition { .. }) => continue,
+                Err(e) => return Err(e.into()),
+            }
+        };
+        let key = SessionPlan::key(placement, index);
+        progress.current = Some(key.clone());
+        svc.publish(ServiceEvent::Session(progress.clone()));
+        match capture_one(svc, &session, &plan, placement, index, split, &key).await? {
+            Step::Stored(c) => {
+                stored.insert(key);
+                progress.captured = stored.len();
+                progress.last_capture = Some(c);
+            }
+            Step::Skipped(reason) => {
+                store
+                    .audit(
+                        "runner",
+                        "capture.skipped",
+                        Some(&format!("session/{id}")),
+                        serde_json::json!({ "key": key, "reason": reason }),
+                    )
+                    .await?;
+                skipped.insert(key.clone());
+                progress.skipped.push(super::SkippedPose { key, reason });
+            }
+            Step::Interrupted => {}
+        }
+        progress.current = None;
+        svc.publish(ServiceEvent::Session(progress.clone()));
+    }
+}
+
+async fn blocking<T: Send + 'static>(
+    f: impl FnOnce() -> T + Send + 'static,
+) -> Result<T, ServiceError> {
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(|e| ServiceError::Internal(format!("a blocking task failed: {e}")))
+}
+
+async fn still_running(svc: &Service, id: SessionId) -> Result<bool, ServiceError> {
+    Ok(svc.store().get_session(id).await?.state == SessionState::Running)
+}
+
+async fn capture_one(
+    svc: &Service,
+    session: &Session,
+    plan: &SessionPlan,
+    placement: usize,
+    index: usize,
+    split: Split,
+    key: &str,
+) -> Result<Step, ServiceError> {
+    let id = session.id;
+    // Plan.
+    let Some(cell) = svc.sim().cloned() else {
+        return Err(ServiceError::Invalid {
+            what: format!("session {id}"),
+            reason: "pose planning for a real robot is not implemented yet; use the simulated cell".into(),
+        });
+    };
+    let seed = plan.pose_seed(placement, index);
+    let planned = blocking(move || {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let camera = cell.camera();
+        let mut last = String::new();
+        for _ in 0..VIEW_DRAWS {
+            match cell.world().sample_view(placement, None, &mut rng) {
+                Ok(q) => match camera.board_in_view(&q) {
+                    Some(b) if b.placement == placement => return Ok(q),
+                    Some(b) => last = format!("the view shows placement {}'s board", b.placement),
+                    None => last = "no board wholly in view".into(),
+                },
+                Err(e) => return Err(e.to_string()),
+            }
+        }
+        Err(format!("no clean view of placement {placement}: {last}"))
+    })
+    .await?;
+    let q = match planned {
+        Ok(q) => q,
+        Err(reason) => return Ok(Step::Skipped(format!("planning: {reason}"))),
+    };
+    // Move.
+    let robot = svc.inner.robot.clone();
+    let limits = svc.inner.motion_limits.clone();
+    if let Err(e) = blocking(move || robot.move_joints(&q, &limits)).await? {
+        if !still_running(svc, id).await? {
+            return Ok(Step::Interrupted);
+        }
+        return match e {
+            RobotError::LimitViolation { .. }
+            | RobotError::InvalidRequest { .. }
+            | RobotError::Rejected { .. } => Ok(Step::Skipped(format!("unreachable: {e}"))),
+            other => Err(ServiceError::Robot(other.to_string())),
+        };
+    }
+    // Settle.
+    tokio::time::sleep(svc.inner.settle).await;
+    // Grab, retrying once.
+    let mut first_error = None;
+    let mut frame = None;
+    for _ in 0..2 {
+        let camera = svc.inner.camera.clone();
+        match blocking(move || camera.grab()).await? {
+            Ok(f) => {
+                frame = Some(f);
+                break;
+            }
+            Err(e) => {
+                if first_error.is_some() {
+                    return Ok(Step::Skipped(format!(
+                        "grab failed twice: {}; then {e}",
+                        first_error.unwrap_or_default()
+                    )));
+                }
+                first_error = Some(e.to_string());
+            }
+        }
+    }
+    let Some(frame) = frame else {
+        return Ok(Step::Skipped("no frame".into()));
+    };
+    // Where the arm is (at rest after the move).
+    let robot = svc.inner.robot.clone();
+    let (joints, flange) = blocking(move || (robot.joint_state(), robot.flange_pose())).await?;
+    let joints = joints.map_err(|e| ServiceError::Robot(e.to_string()))?;
+    let captured_at_ms = Some((frame.unix_seconds() * 1e3) as i64);
+    // Encode and detect.
+    let board = session.board;
+    let (png, detection) = match blocking(move || encode_and_detect(frame, board)).await? {
+        Ok(v) => v,
+        Err(reason) => return Ok(Step::Skipped(reason)),
+    };
+    let capture = NewCapture {
+        key: key.to_string(),
+        placement,
+        split,
+        joints: Some(joints.positions),
+        flange_pose: flange.ok(),
+        image_bytes: png,
+        depth_bytes: None,
+        captured_at_ms,
+        detection: Some(detection),
+    };
+    match svc.store().add_capture(id, capture).await {
+        Ok(c) => Ok(Step::Stored(c)),
+        Err(StoreError::Conflict { .. }) if !still_running(svc, id).await? => {
+            Ok(Step::Interrupted)
+        }
+        Err(e) => Err(e.into()),
+    }
+}
+
+/// PNG bytes of a frame and the board detection on it (`Err`: unusable frame).
+fn encode_and_detect(frame: Frame, board: BoardSpec) -> Result<(Vec<u8>, Detection), String> {
+    let (w, h) = (frame.width, frame.height);
+    let img = match frame.format {
+        PixelFormat::Gray8 => image::GrayImage::from_raw(w, h, frame.data)
+            .map(image::DynamicImage::ImageLuma8),
+        PixelFormat::Rgb8 => {
+            image::RgbImage::from_raw(w, h, frame.data).map(image::DynamicImage::ImageRgb8)
+        }
+        PixelFormat::Mjpeg => image::load_from_memory(&frame.data).ok(),
+        PixelFormat::Yuyv => return Err("YUYV frames are not supported by the runner yet".into()),
+    }
+    .ok_or_else(|| format!("frame {} has the wrong size for {w}x{h}", frame.sequence))?;
+    let mut png = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut png, image::ImageFormat::Png)
+        .map_err(|e| format!("encoding frame {} as PNG: {e}", frame.sequence))?;
+    let size = BoardSize {
+        cols: board.cols,
+        rows: board.rows,
+    };
+    let detection = match detect_chessboard_dynamic(&img, size, &DetectOptions::default()) {
+        Ok(d) => Detection {
+            found: d.found,
+            corners: d.found.then_some(d.corners),
+        },
+        Err(_) => Detection {
+            found: false,
+            corners: None,
+        },
+    };
+    Ok((png.into_inner(), detection))
+}

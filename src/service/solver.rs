@@ -1,0 +1,144 @@
+//! Solve jobs: build the calibration problem from a session's stored captures, solve
+//! on a blocking thread (progress forwarded as events), store the result on the solve
+//! and a new calibration version with its provenance (session and solve).
+
+use super::{Service, ServiceError, ServiceEvent, SolveProgress};
+use crate::calib::{Calibration, Method, Problem, SolveOptions, solve};
+use crate::dataset::{Capture, DATASET_FORMAT, Dataset};
+use crate::kinematics::RobotModel;
+use crate::store::{NewCalibration, SolveId, SolveOutcome, SolveStatus};
+use std::time::{Duration, Instant};
+
+/// Least time between two progress events of one solve.
+const PROGRESS_PERIOD: Duration = Duration::from_millis(100);
+
+pub(super) async fn run(svc: Service, id: SolveId) {
+    if let Err(e) = run_inner(&svc, id).await {
+        let message = e.to_string();
+        let _ = svc
+            .store()
+            .finish_solve(id, SolveOutcome::Failed(message.clone()))
+            .await;
+        svc.publish(ServiceEvent::Solve(SolveProgress {
+            solve: id,
+            status: SolveStatus::Failed,
+            iteration: None,
+            cost: None,
+            calibration: None,
+            error: Some(message),
+        }));
+    }
+}
+
+async fn run_inner(svc: &Service, id: SolveId) -> Result<(), ServiceError> {
+    let store = svc.store();
+    let solve_row = store.start_solve(id).await?;
+    let progress = |status, iteration, cost| {
+        ServiceEvent::Solve(SolveProgress {
+            solve: id,
+            status,
+            iteration,
+            cost,
+            calibration: None,
+            error: None,
+        })
+    };
+    svc.publish(progress(SolveStatus::Running, None, None));
+    let session = store.get_session(solve_row.session).await?;
+    let captures = store.list_captures(session.id).await?;
+    let method = Method::parse(&solve_row.method, None).map_err(|reason| ServiceError::Invalid {
+        what: format!("solve {id}"),
+        reason,
+    })?;
+    let model = RobotModel::load(&session.robot).map_err(|e| ServiceError::Invalid {
+        what: format!("solve {id}"),
+        reason: format!("robot model '{}': {e}", session.robot),
+    })?;
+    let ds = Dataset {
+        format: DATASET_FORMAT.into(),
+        robot: session.robot.clone(),
+        board: session.board,
+        camera: session.camera,
+        captures: captures
+            .iter()
+            .map(|c| Capture {
+                id: c.key.clone(),
+                placement: c.placement,
+                split: c.split,
+                joints: c.joints.clone(),
+                flange_pose: c.flange_pose,
+                image: c.image_path.clone(),
+                depth: None,
+                corners: c
+                    .detection
+                    .as_ref()
+                    .filter(|d| d.found)
+                    .and_then(|d| d.corners.clone()),
+            })
+            .collect(),
+    };
+    store
+        .append_solve_log(
+            id,
+            &format!(
+                "solving {} captures of session {} with {}",
+                captures.len(),
+                session.id,
+                method.name()
+            ),
+        )
+        .await?;
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
+    let job = tokio::task::spawn_blocking(move || {
+        let corners = ds.captures.iter().map(|c| c.corners.clone()).collect();
+        let (problem, mut skipped) = Problem::from_dataset(&ds, model, corners);
+        let mut last = Instant::now();
+        let mut report = |iteration: usize, cost: f64| {
+            if last.elapsed() >= PROGRESS_PERIOD {
+                last = Instant::now();
+                let _ = tx.send((iteration, cost));
+            }
+        };
+        let mut sol = solve(problem, method, &SolveOptions::default(), &mut report)?;
+        skipped.append(&mut sol.skipped);
+        sol.skipped = skipped;
+        Ok::<_, crate::calib::SolveError>(Calibration::from_solution(&sol))
+    });
+    while let Some((iteration, cost)) = rx.recv().await {
+        svc.publish(progress(SolveStatus::Running, Some(iteration), Some(cost)));
+    }
+    let calibration = job
+        .await
+        .map_err(|e| ServiceError::Internal(format!("solve {id} panicked: {e}")))?
+        .map_err(|e| ServiceError::Invalid {
+            what: format!("solve {id}"),
+            reason: e.to_string(),
+        })?;
+    let rms = calibration.residuals.rms_px;
+    let result = serde_json::json!({
+        "rms_px": rms,
+        "captures": captures.len(),
+        "calibration": calibration,
+    });
+    store.finish_solve(id, SolveOutcome::Done(result)).await?;
+    let cal_id = store
+        .add_calibration(NewCalibration {
+            robot: svc.robot_name().to_string(),
+            session: Some(session.id),
+            solve: Some(id),
+            calibration,
+        })
+        .await?;
+    store
+        .append_solve_log(id, &format!("RMS {rms:.3} px; stored calibration {cal_id}"))
+        .await?;
+    svc.publish(ServiceEvent::Solve(SolveProgress {
+        solve: id,
+        status: SolveStatus::Done,
+        iteration: None,
+        cost: None,
+        calibration: Some(cal_id),
+        error: None,
+    }));
+    Ok(())
+}

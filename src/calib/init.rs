@@ -214,22 +214,7 @@ pub fn initialize(
     }
     // Hand-eye from the training captures, pairs within each placement.
     let train = problem.train();
-    let ee: Vec<Pose> = train
-        .iter()
-        .map(|&o| problem.t_base_ee(&state, o))
-        .collect();
-    let cam: Vec<Pose> = train.iter().map(|&o| state.image_poses[o]).collect();
-    let groups: Vec<usize> = train
-        .iter()
-        .map(|&o| problem.observations[o].placement)
-        .collect();
-    state.t_ee_cam = solve_hand_eye_grouped(
-        &ee,
-        &cam,
-        &groups,
-        HandEyeMethod::Park,
-        &HandEyeOptions::default(),
-    )?;
+    state.t_ee_cam = closed_form_hand_eye(problem, &state, HandEyeMethod::Park)?;
     // Board per placement: mean of t_base_ee · t_ee_cam · t_cam_board over its captures.
     for p in 0..problem.placements {
         let estimates: Vec<Pose> = train
@@ -243,6 +228,23 @@ pub fn initialize(
         state.boards[p] = mean_pose(&estimates);
     }
     Ok((state, skipped))
+}
+
+/// Closed-form hand-eye from the training captures' flange poses (under `state`'s
+/// kinematics) and PnP board poses, with motion pairs formed within each placement.
+pub(crate) fn closed_form_hand_eye(
+    problem: &Problem,
+    state: &State,
+    method: HandEyeMethod,
+) -> Result<Pose, crate::geometry::HandEyeError> {
+    let train = problem.train();
+    let ee: Vec<Pose> = train.iter().map(|&o| problem.t_base_ee(state, o)).collect();
+    let cam: Vec<Pose> = train.iter().map(|&o| state.image_poses[o]).collect();
+    let groups: Vec<usize> = train
+        .iter()
+        .map(|&o| problem.observations[o].placement)
+        .collect();
+    solve_hand_eye_grouped(&ee, &cam, &groups, method, &HandEyeOptions::default())
 }
 
 fn retain(problem: &mut Problem, keep: &[bool]) {

@@ -9,7 +9,7 @@ use super::lm::{LmOptions, LmReport, minimize};
 use super::problem::{Loss, Problem, ba_evaluate};
 use super::state::{Blocks, Layout, State};
 use crate::camera_model::Intrinsics;
-use crate::geometry::{HandEyeMethod, HandEyeOptions, Pose, solve_hand_eye_grouped};
+use crate::geometry::{HandEyeMethod, Pose};
 use crate::kinematics::ParamKind;
 use std::time::Instant;
 
@@ -289,18 +289,8 @@ pub fn solve(
     let n_corners = problem.object_points.len();
     let mut mask = vec![vec![true; n_corners]; problem.observations.len()];
     if let Method::HandEyeClosedForm(variant) = method {
-        let ee: Vec<Pose> = train
-            .iter()
-            .map(|&o| problem.t_base_ee(&state, o))
-            .collect();
-        let cam: Vec<Pose> = train.iter().map(|&o| state.image_poses[o]).collect();
-        let groups: Vec<usize> = train
-            .iter()
-            .map(|&o| problem.observations[o].placement)
-            .collect();
-        state.t_ee_cam =
-            solve_hand_eye_grouped(&ee, &cam, &groups, variant, &HandEyeOptions::default())
-                .map_err(InitError::from)?;
+        state.t_ee_cam = super::init::closed_form_hand_eye(&problem, &state, variant)
+            .map_err(InitError::from)?;
         let layout = Layout::new(
             &state.mdh,
             problem.placements,

@@ -6,6 +6,8 @@
 //! * [`decode`] — YUYV and MJPG frame decoding into RGB8.
 //! * [`realsense`] — finding the RealSense D435 colour node in sysfs (no V4L2 capture yet).
 //! * [`ur`] — Universal Robots native client (RTDE, URScript, dashboard) and a fake controller.
+//! * [`sim`] — the simulated cell (the default hardware): robot and camera on the truth world.
+//! * [`conformance`] — one behaviour suite every `Robot`/`Camera` implementation must pass.
 //!
 //! All calls block (std::net and threads, no async runtime); call them from
 //! `spawn_blocking` in async code.

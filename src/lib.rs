@@ -14,6 +14,7 @@
 // `!(x > 0.0)` is the idiom that also rejects NaN; clippy's suggested rewrite would not.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod api;
 pub mod calib;
 pub mod camera_model;
 pub mod config;
@@ -23,6 +24,7 @@ pub mod geometry;
 pub mod hardware;
 pub mod kinematics;
 pub mod planner;
+pub mod service;
 pub mod sim;
 pub mod store;
 pub mod vision;

@@ -104,7 +104,8 @@ impl From<StoreError> for ApiError {
                 ref to,
                 ref allowed,
             } => {
-                let detail = json!({"what": what, "id": id, "from": from, "to": to, "allowed": allowed});
+                let detail =
+                    json!({"what": what, "id": id, "from": from, "to": to, "allowed": allowed});
                 ApiError::new(StatusCode::CONFLICT, "invalid_transition", e.to_string())
                     .with_detail(detail)
             }

@@ -26,23 +26,108 @@ macro_rules! routes {
 routes!(
     ("get", "/api/v1/health", "none", "Liveness and version"),
     ("get", "/api/v1/openapi.json", "none", "This document"),
-    ("get", "/api/v1/cell", "viewer", "Robot status, camera info, active calibration"),
-    ("get", "/api/v1/sessions", "viewer", "List sessions, newest first"),
-    ("post", "/api/v1/sessions", "operator", "Create a capture session: {placements, poses_per_placement, test_poses, seed, name}"),
-    ("get", "/api/v1/sessions/{id}", "viewer", "A session with its live progress"),
-    ("post", "/api/v1/sessions/{id}/start", "operator", "Start a created session (takes the arm)"),
-    ("post", "/api/v1/sessions/{id}/pause", "operator", "Pause after the current capture"),
-    ("post", "/api/v1/sessions/{id}/resume", "operator", "Resume a paused session"),
-    ("post", "/api/v1/sessions/{id}/abort", "operator", "Abort; stored captures are kept"),
-    ("get", "/api/v1/sessions/{id}/captures", "viewer", "Captures of a session in order"),
-    ("get", "/api/v1/captures/{id}/image", "viewer", "The capture's image (PNG)"),
-    ("post", "/api/v1/solves", "operator", "Queue a solve: {session_id, method}"),
-    ("get", "/api/v1/solves/{id}", "viewer", "A solve with progress and the calibration it stored"),
-    ("get", "/api/v1/calibrations", "viewer", "List calibrations (summaries)"),
-    ("get", "/api/v1/calibrations/{id}", "viewer", "A calibration with its parameter table"),
-    ("post", "/api/v1/calibrations/{id}/activate", "admin", "Make it the robot's active calibration"),
-    ("get", "/api/v1/events", "viewer", "Server-sent events: session, solve, robot"),
-    ("post", "/api/v1/robot/stop", "operator", "Stop the arm now; pauses the running session"),
+    (
+        "get",
+        "/api/v1/cell",
+        "viewer",
+        "Robot status, camera info, active calibration"
+    ),
+    (
+        "get",
+        "/api/v1/sessions",
+        "viewer",
+        "List sessions, newest first"
+    ),
+    (
+        "post",
+        "/api/v1/sessions",
+        "operator",
+        "Create a capture session: {placements, poses_per_placement, test_poses, seed, name}"
+    ),
+    (
+        "get",
+        "/api/v1/sessions/{id}",
+        "viewer",
+        "A session with its live progress"
+    ),
+    (
+        "post",
+        "/api/v1/sessions/{id}/start",
+        "operator",
+        "Start a created session (takes the arm)"
+    ),
+    (
+        "post",
+        "/api/v1/sessions/{id}/pause",
+        "operator",
+        "Pause after the current capture"
+    ),
+    (
+        "post",
+        "/api/v1/sessions/{id}/resume",
+        "operator",
+        "Resume a paused session"
+    ),
+    (
+        "post",
+        "/api/v1/sessions/{id}/abort",
+        "operator",
+        "Abort; stored captures are kept"
+    ),
+    (
+        "get",
+        "/api/v1/sessions/{id}/captures",
+        "viewer",
+        "Captures of a session in order"
+    ),
+    (
+        "get",
+        "/api/v1/captures/{id}/image",
+        "viewer",
+        "The capture's image (PNG)"
+    ),
+    (
+        "post",
+        "/api/v1/solves",
+        "operator",
+        "Queue a solve: {session_id, method}"
+    ),
+    (
+        "get",
+        "/api/v1/solves/{id}",
+        "viewer",
+        "A solve with progress and the calibration it stored"
+    ),
+    (
+        "get",
+        "/api/v1/calibrations",
+        "viewer",
+        "List calibrations (summaries)"
+    ),
+    (
+        "get",
+        "/api/v1/calibrations/{id}",
+        "viewer",
+        "A calibration with its parameter table"
+    ),
+    (
+        "post",
+        "/api/v1/calibrations/{id}/activate",
+        "admin",
+        "Make it the robot's active calibration"
+    ),
+    (
+        "get",
+        "/api/v1/events",
+        "viewer",
+        "Server-sent events: session, solve, robot"
+    ),
+    (
+        "post",
+        "/api/v1/robot/stop",
+        "operator",
+        "Stop the arm now; pauses the running session"
+    ),
 );
 
 fn error_schema() -> Value {

@@ -5,7 +5,9 @@ use super::auth::{Admin, Caller, Operator, Viewer};
 use super::{ApiError, AppState};
 use crate::kinematics::RobotModel;
 use crate::service::{CalibrationSummary, ServiceEvent, SessionRequest};
-use crate::store::{CalibrationId, CalibrationRecord, CaptureId, CaptureRecord, SessionId, SolveId};
+use crate::store::{
+    CalibrationId, CalibrationRecord, CaptureId, CaptureRecord, SessionId, SolveId,
+};
 use axum::extract::{FromRequest, FromRequestParts, State};
 use axum::http::{StatusCode, header};
 use axum::response::sse::{Event, KeepAlive, Sse};
@@ -209,7 +211,10 @@ async fn capture_image(
         [
             (header::CONTENT_TYPE, mime.to_string()),
             (header::ETAG, format!("\"{}\"", c.image_sha256)),
-            (header::CACHE_CONTROL, "private, max-age=31536000, immutable".into()),
+            (
+                header::CACHE_CONTROL,
+                "private, max-age=31536000, immutable".into(),
+            ),
         ],
         bytes,
     )
@@ -338,7 +343,10 @@ async fn activate_calibration(
     Ok(Json(json!(CalibrationSummary::from(&c))))
 }
 
-async fn stop_robot(Operator(caller): Operator, State(st): State<AppState>) -> ApiResult<Json<Value>> {
+async fn stop_robot(
+    Operator(caller): Operator,
+    State(st): State<AppState>,
+) -> ApiResult<Json<Value>> {
     let paused = st.service.stop_robot().await?;
     audit(
         &st,
@@ -360,7 +368,11 @@ async fn events(
         .filter_map(|item| async move {
             // A lagging client misses events; it can re-read the resources.
             let ev: ServiceEvent = item.ok()?;
-            Event::default().event(ev.kind()).json_data(&ev).ok().map(Ok)
+            Event::default()
+                .event(ev.kind())
+                .json_data(&ev)
+                .ok()
+                .map(Ok)
         })
         .take_until(st.shutdown_signal());
     Sse::new(stream).keep_alive(KeepAlive::default())

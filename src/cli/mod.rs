@@ -4,8 +4,10 @@
 mod common;
 mod detect;
 mod evaluate;
+mod experiments;
 mod fake_ur;
 mod robot;
+mod serve;
 mod sim;
 mod solve;
 
@@ -25,6 +27,8 @@ enum Command {
     /// Simulation tools (ground-truth datasets).
     #[command(subcommand)]
     Sim(sim::SimCommand),
+    /// Run the daemon: REST API and dashboard (default: the simulated cell).
+    Serve(serve::ServeArgs),
     /// Read or move the configured robot (default: the simulated cell).
     #[command(subcommand)]
     Robot(robot::RobotCommand),
@@ -32,6 +36,8 @@ enum Command {
     FakeUr(fake_ur::FakeUrArgs),
     /// Plan collision-checked, observability-aware poses around a board.
     Plan(armcal::planner::cli::PlanArgs),
+    /// Reproduce the paper's tables on a simulated cell and write a report.
+    Experiments(experiments::ExperimentsArgs),
     /// Find chessboard corners in images.
     Detect(detect::DetectArgs),
     /// Calibrate from a dataset and write calibration.json.
@@ -71,8 +77,10 @@ pub fn run() -> ExitCode {
     let result = match cli.command {
         Command::Sim(c) => sim::run(c),
         Command::Detect(a) => detect::run(a),
+        Command::Experiments(a) => experiments::run(a),
         Command::Plan(a) => armcal::planner::cli::run_cli(a),
         Command::Robot(c) => robot::run(c),
+        Command::Serve(a) => serve::run(a),
         Command::FakeUr(a) => fake_ur::run(a),
         Command::Solve(a) => solve::run(a),
         Command::Evaluate(a) => evaluate::run(a),

@@ -147,3 +147,4 @@ mod tests {
         );
     }
 }
+pub mod report;

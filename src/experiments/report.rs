@@ -1434,7 +1434,7 @@ fn svg_plot(sw: &Sweep) -> String {
         .map(|p| (p.1 - p.2).max(p.1 * 0.5))
         .fold(f64::INFINITY, f64::min);
     let hi = pts.iter().map(|p| p.1 + p.2).fold(0.0, f64::max);
-    let (l0, l1) = if pts.is_empty() || !(lo > 0.0) {
+    let (l0, l1) = if pts.is_empty() || lo.is_nan() || lo <= 0.0 {
         (-2.0, 1.0)
     } else {
         let (a, b) = (lo.log10().floor(), hi.log10().ceil());

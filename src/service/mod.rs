@@ -258,6 +258,9 @@ pub(crate) struct Inner {
     pub(crate) tasks: Mutex<Vec<tokio::task::JoinHandle<()>>>,
 }
 
+/// Ownership of the arm (a guard of [`Inner::motion`]).
+struct Arm(#[allow(dead_code)] tokio::sync::OwnedMutexGuard<()>);
+
 /// Locks a std mutex, ignoring poisoning (the data are plain maps).
 pub(crate) fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
@@ -293,14 +296,11 @@ impl Service {
             .map_err(|e| ServiceError::Internal(format!("opening the cell: {e}")))??;
         let (robot, camera, sim) = cell;
         let robot_name = robot.model().to_string();
-        let board = sim
-            .as_ref()
-            .map(|s| s.world().board)
-            .unwrap_or(BoardSpec {
-                cols: 7,
-                rows: 5,
-                square_mm: 30.0,
-            });
+        let board = sim.as_ref().map(|s| s.world().board).unwrap_or(BoardSpec {
+            cols: 7,
+            rows: 5,
+            square_mm: 30.0,
+        });
         let (events, _) = broadcast::channel(EVENT_BUFFER);
         let service = Service {
             inner: Arc::new(Inner {
@@ -324,7 +324,8 @@ impl Service {
         for s in service.inner.store.list_sessions().await? {
             if s.state == SessionState::Running {
                 eprintln!("armcal: resuming session {} after a restart", s.id);
-                service.spawn_runner(s.id)?;
+                let arm = service.take_arm(s.id)?;
+                service.spawn_runner(s.id, arm);
             }
         }
         Ok(service)
@@ -462,30 +463,20 @@ impl Service {
     pub async fn start_session(&self, id: SessionId) -> Result<Session, ServiceError> {
         let s = self.inner.store.get_session(id).await?;
         if s.state != SessionState::Created {
-            let allowed: Vec<&str> = s.state.next().iter().map(|t| t.as_str()).collect();
-            return Err(ServiceError::Store(crate::store::StoreError::InvalidTransition {
-                what: "session",
-                id: id.0,
-                from: s.state.to_string(),
-                to: format!(
-                    "{} (start); only a created session can be started{}",
-                    SessionState::Running,
-                    if s.state == SessionState::Paused { ", use resume" } else { "" }
-                ),
-                allowed: if allowed.is_empty() {
-                    "none (final state)".into()
-                } else {
-                    allowed.join(", ")
-                },
-            }));
+            let hint = if s.state == SessionState::Paused {
+                "start; a paused session is resumed, not started"
+            } else {
+                "start; only a created session can be started"
+            };
+            return Err(refuse(&s, hint));
         }
-        self.check_motion_free(id)?;
+        let arm = self.take_arm(id)?;
         let s = self
             .inner
             .store
             .set_session_state(id, SessionState::Running)
             .await?;
-        self.spawn_runner(id)?;
+        self.spawn_runner(id, arm);
         Ok(s)
     }
 
@@ -503,19 +494,26 @@ impl Service {
     /// Resumes a paused session (restarting its runner if none is alive).
     pub async fn resume_session(&self, id: SessionId) -> Result<Session, ServiceError> {
         let s = self.inner.store.get_session(id).await?;
-        let alive = lock(&self.inner.runners).contains_key(&id);
-        if s.state == SessionState::Paused && !alive {
-            self.check_motion_free(id)?;
+        if s.state != SessionState::Paused {
+            return Err(refuse(
+                &s,
+                "resume; only a paused session can be resumed (start a created one)",
+            ));
         }
+        let alive = lock(&self.inner.runners).contains_key(&id);
+        let arm = if alive {
+            None
+        } else {
+            Some(self.take_arm(id)?)
+        };
         let s = self
             .inner
             .store
             .set_session_state(id, SessionState::Running)
             .await?;
-        if alive {
-            self.wake(id);
-        } else {
-            self.spawn_runner(id)?;
+        match arm {
+            Some(arm) => self.spawn_runner(id, arm),
+            None => self.wake(id),
         }
         Ok(s)
     }
@@ -650,55 +648,45 @@ impl Service {
         }
     }
 
-    fn check_motion_free(&self, id: SessionId) -> Result<(), ServiceError> {
-        match *lock(&self.inner.owner) {
-            Some(other) if other != id => Err(ServiceError::Conflict {
-                what: format!("starting session {id}"),
-                reason: format!(
-                    "session {other} holds the arm; wait for it to finish or abort it first"
-                ),
-            }),
-            _ => Ok(()),
-        }
-    }
-
     fn wake(&self, id: SessionId) {
         if let Some(tx) = lock(&self.inner.runners).get(&id) {
             tx.send_modify(|n| *n += 1);
         }
     }
 
-    /// Takes the arm for `id` and spawns its runner (no-op if it already runs).
-    fn spawn_runner(&self, id: SessionId) -> Result<(), ServiceError> {
-        let mut runners = lock(&self.inner.runners);
-        if runners.contains_key(&id) {
-            return Ok(());
-        }
-        let guard = self
-            .inner
-            .motion
-            .clone()
-            .try_lock_owned()
-            .map_err(|_| ServiceError::Conflict {
-                what: format!("running session {id}"),
-                reason: match *lock(&self.inner.owner) {
-                    Some(o) => format!("session {o} holds the arm; wait for it or abort it"),
-                    None => "the arm is busy; retry in a moment".into(),
-                },
-            })?;
+    /// Takes the arm for session `id` (the one motion owner); released when the
+    /// runner it is given to ends.
+    fn take_arm(&self, id: SessionId) -> Result<Arm, ServiceError> {
+        let guard =
+            self.inner
+                .motion
+                .clone()
+                .try_lock_owned()
+                .map_err(|_| ServiceError::Conflict {
+                    what: format!("running session {id}"),
+                    reason: match *lock(&self.inner.owner) {
+                        Some(o) => format!(
+                            "session {o} holds the arm; wait for it to finish or abort it first"
+                        ),
+                        None => "the arm is busy; retry in a moment".into(),
+                    },
+                })?;
         *lock(&self.inner.owner) = Some(id);
+        Ok(Arm(guard))
+    }
+
+    /// Spawns the runner of `id`, which owns `arm` until it ends.
+    fn spawn_runner(&self, id: SessionId, arm: Arm) {
         let (tx, rx) = watch::channel(0u64);
-        runners.insert(id, tx);
-        drop(runners);
+        lock(&self.inner.runners).insert(id, tx);
         let svc = self.clone();
         let handle = tokio::spawn(async move {
             runner::run(svc.clone(), id, rx).await;
             lock(&svc.inner.runners).remove(&id);
             *lock(&svc.inner.owner) = None;
-            drop(guard);
+            drop(arm);
         });
         self.track(handle);
-        Ok(())
     }
 
     fn track(&self, handle: tokio::task::JoinHandle<()>) {
@@ -706,6 +694,22 @@ impl Service {
         tasks.retain(|t| !t.is_finished());
         tasks.push(handle);
     }
+}
+
+/// The store's invalid-transition error for an API action that does not apply.
+fn refuse(s: &Session, action: &str) -> ServiceError {
+    let allowed: Vec<&str> = s.state.next().iter().map(|t| t.as_str()).collect();
+    ServiceError::Store(crate::store::StoreError::InvalidTransition {
+        what: "session",
+        id: s.id.0,
+        from: s.state.to_string(),
+        to: format!("{} ({action})", SessionState::Running),
+        allowed: if allowed.is_empty() {
+            "none (final state)".into()
+        } else {
+            allowed.join(", ")
+        },
+    })
 }
 
 type OpenedCell = (Arc<dyn Robot>, Arc<dyn Camera>, Option<SimCell>);

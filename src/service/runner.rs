@@ -9,7 +9,9 @@
 use super::{Service, ServiceError, ServiceEvent, SessionProgress};
 use crate::dataset::{BoardSpec, Split};
 use crate::hardware::{Frame, PixelFormat, RobotError};
-use crate::store::{CaptureId, Detection, NewCapture, Session, SessionId, SessionState, StoreError};
+use crate::store::{
+    CaptureId, Detection, NewCapture, Session, SessionId, SessionState, StoreError,
+};
 use crate::vision::{BoardSize, DetectOptions, detect_chessboard_dynamic};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -255,7 +257,8 @@ async fn capture_one(
     let Some(cell) = svc.sim().cloned() else {
         return Err(ServiceError::Invalid {
             what: format!("session {id}"),
-            reason: "pose planning for a real robot is not implemented yet; use the simulated cell".into(),
+            reason: "pose planning for a real robot is not implemented yet; use the simulated cell"
+                .into(),
         });
     };
     let seed = plan.pose_seed(placement, index);
@@ -344,9 +347,7 @@ async fn capture_one(
     };
     match svc.store().add_capture(id, capture).await {
         Ok(c) => Ok(Step::Stored(c)),
-        Err(StoreError::Conflict { .. }) if !still_running(svc, id).await? => {
-            Ok(Step::Interrupted)
-        }
+        Err(StoreError::Conflict { .. }) if !still_running(svc, id).await? => Ok(Step::Interrupted),
         Err(e) => Err(e.into()),
     }
 }
@@ -355,8 +356,9 @@ async fn capture_one(
 fn encode_and_detect(frame: Frame, board: BoardSpec) -> Result<(Vec<u8>, Detection), String> {
     let (w, h) = (frame.width, frame.height);
     let img = match frame.format {
-        PixelFormat::Gray8 => image::GrayImage::from_raw(w, h, frame.data)
-            .map(image::DynamicImage::ImageLuma8),
+        PixelFormat::Gray8 => {
+            image::GrayImage::from_raw(w, h, frame.data).map(image::DynamicImage::ImageLuma8)
+        }
         PixelFormat::Rgb8 => {
             image::RgbImage::from_raw(w, h, frame.data).map(image::DynamicImage::ImageRgb8)
         }

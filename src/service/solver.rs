@@ -46,10 +46,11 @@ async fn run_inner(svc: &Service, id: SolveId) -> Result<(), ServiceError> {
     svc.publish(progress(SolveStatus::Running, None, None));
     let session = store.get_session(solve_row.session).await?;
     let captures = store.list_captures(session.id).await?;
-    let method = Method::parse(&solve_row.method, None).map_err(|reason| ServiceError::Invalid {
-        what: format!("solve {id}"),
-        reason,
-    })?;
+    let method =
+        Method::parse(&solve_row.method, None).map_err(|reason| ServiceError::Invalid {
+            what: format!("solve {id}"),
+            reason,
+        })?;
     let model = RobotModel::load(&session.robot).map_err(|e| ServiceError::Invalid {
         what: format!("solve {id}"),
         reason: format!("robot model '{}': {e}", session.robot),

@@ -1,0 +1,539 @@
+//! The daemon over real HTTP on a random port, on a small simulated cell with a temp
+//! data directory: a whole session → solve → activate flow, error shapes, the auth
+//! matrix, abort, and resuming a session left running by a crash.
+
+use armcal::api::{self, AppState};
+use armcal::config::ArmcalConfig;
+use armcal::dataset::{ImageSize, Split};
+use armcal::hardware::sim::SimOptions;
+use armcal::service::{Service, ServiceOptions, SessionPlan};
+use armcal::sim::WorldOptions;
+use armcal::store::{NewCapture, NewSession, Role, SessionState, Store};
+use serde_json::{Value, json};
+use std::path::Path;
+use std::time::{Duration, Instant};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+const IMAGE: ImageSize = ImageSize {
+    width: 800,
+    height: 450,
+};
+
+fn options(data: &Path) -> ServiceOptions {
+    let mut cfg = ArmcalConfig::default();
+    cfg.sim.placements = 3;
+    cfg.sim.seed = 7;
+    let mut o = ServiceOptions::new(cfg.clone(), data);
+    o.world = Some(WorldOptions {
+        image: IMAGE,
+        distance: (0.3, 0.7),
+        image_margin: 20.0,
+        ..cfg.world_options()
+    });
+    o.sim = Some(SimOptions {
+        time_scale: 0.002,
+        ..cfg.sim_options()
+    });
+    o.settle = Duration::from_millis(1);
+    o
+}
+
+struct Server {
+    base: String,
+    addr: std::net::SocketAddr,
+    http: reqwest::Client,
+    token: Option<String>,
+    service: Service,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    task: Option<tokio::task::JoinHandle<std::io::Result<()>>>,
+}
+
+impl Server {
+    async fn start(data: &Path, auth: bool) -> Server {
+        let service = Service::start_with(options(data)).await.expect("service");
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .expect("bind");
+        let addr = listener.local_addr().expect("addr");
+        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+        let state = AppState::new(service.clone(), auth);
+        let task = tokio::spawn(api::serve(listener, state, async move {
+            let _ = rx.await;
+        }));
+        Server {
+            base: format!("http://{addr}/api/v1"),
+            addr,
+            http: reqwest::Client::new(),
+            token: None,
+            service,
+            stop: Some(tx),
+            task: Some(task),
+        }
+    }
+
+    fn req(&self, method: reqwest::Method, path: &str) -> reqwest::RequestBuilder {
+        let r = self.http.request(method, format!("{}{path}", self.base));
+        match &self.token {
+            Some(t) => r.bearer_auth(t),
+            None => r,
+        }
+    }
+
+    async fn get(&self, path: &str) -> (u16, Value) {
+        let r = self
+            .req(reqwest::Method::GET, path)
+            .send()
+            .await
+            .expect("GET");
+        let status = r.status().as_u16();
+        (status, r.json().await.unwrap_or(Value::Null))
+    }
+
+    async fn post(&self, path: &str, body: Value) -> (u16, Value) {
+        let r = self
+            .req(reqwest::Method::POST, path)
+            .json(&body)
+            .send()
+            .await
+            .expect("POST");
+        let status = r.status().as_u16();
+        (status, r.json().await.unwrap_or(Value::Null))
+    }
+
+    async fn wait_session(&self, id: i64, pred: impl Fn(&Value) -> bool, what: &str) -> Value {
+        let deadline = Instant::now() + Duration::from_secs(240);
+        loop {
+            let (s, v) = self.get(&format!("/sessions/{id}")).await;
+            assert_eq!(s, 200, "{v}");
+            if pred(&v) {
+                return v;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "timed out waiting for {what}: {v}"
+            );
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
+
+    async fn stop(mut self) {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+        if let Some(t) = self.task.take() {
+            t.await.expect("server task").expect("server");
+        }
+        self.service.shutdown().await;
+    }
+}
+
+fn assert_error(status: u16, body: &Value, want_status: u16, want_code: &str) {
+    assert_eq!(status, want_status, "{body}");
+    assert_eq!(body["error"], want_code, "{body}");
+    assert!(
+        body["message"].as_str().is_some_and(|m| !m.is_empty()),
+        "{body}"
+    );
+    assert!(body["detail"].is_object(), "{body}");
+}
+
+/// Opens `GET /events` on a raw socket and returns it once the headers are in.
+async fn open_events(addr: std::net::SocketAddr) -> tokio::net::TcpStream {
+    let mut s = tokio::net::TcpStream::connect(addr).await.expect("connect");
+    s.write_all(b"GET /api/v1/events HTTP/1.1\r\nHost: test\r\nAccept: text/event-stream\r\n\r\n")
+        .await
+        .expect("write");
+    s
+}
+
+async fn read_until(s: &mut tokio::net::TcpStream, needle: &str) -> String {
+    let mut buf = Vec::new();
+    let mut chunk = [0u8; 4096];
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !String::from_utf8_lossy(&buf).contains(needle) {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let n = tokio::time::timeout(left, s.read(&mut chunk))
+            .await
+            .expect("timed out reading events")
+            .expect("read");
+        assert!(n > 0, "event stream closed");
+        buf.extend_from_slice(&chunk[..n]);
+    }
+    String::from_utf8_lossy(&buf).into_owned()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn whole_session_solve_activate_over_http() {
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(&dir.path().join("data"), false).await;
+
+    let (s, v) = srv.get("/health").await;
+    assert_eq!((s, v["status"].as_str()), (200, Some("ok")));
+    let (s, v) = srv.get("/openapi.json").await;
+    assert_eq!(s, 200);
+    assert!(v["paths"]["/api/v1/sessions/{id}/start"]["post"].is_object());
+    let page = reqwest::get(format!("http://{}/", srv.addr)).await.unwrap();
+    assert_eq!(page.status(), 200);
+    assert!(page.text().await.unwrap().contains("STOP"));
+
+    let (s, cell) = srv.get("/cell").await;
+    assert_eq!(s, 200, "{cell}");
+    assert_eq!(cell["robot"], "panda");
+    assert_eq!(cell["camera"]["width"], IMAGE.width);
+    assert!(cell["active_calibration"].is_null());
+
+    let (s, created) = srv
+        .post(
+            "/sessions",
+            json!({"name": "it", "placements": 3, "poses_per_placement": 6, "test_poses": 1}),
+        )
+        .await;
+    assert_eq!(s, 201, "{created}");
+    assert_eq!(created["state"], "created");
+    let id = created["id"].as_i64().unwrap();
+
+    let mut events = open_events(srv.addr).await;
+    read_until(&mut events, "\r\n\r\n").await;
+    let (s, v) = srv.post(&format!("/sessions/{id}/start"), json!({})).await;
+    assert_eq!(s, 200, "{v}");
+    let text = read_until(&mut events, "event: session").await;
+    assert!(text.contains("\"type\":\"session\""), "{text}");
+
+    let done = srv
+        .wait_session(id, |v| v["state"] != "running", "the session to end")
+        .await;
+    assert_eq!(done["state"], "done", "{done}");
+    assert_eq!(done["progress"]["total"], 21, "{done}");
+
+    let (s, caps) = srv.get(&format!("/sessions/{id}/captures")).await;
+    assert_eq!(s, 200);
+    let caps = caps.as_array().unwrap().clone();
+    let skipped = done["progress"]["skipped"].as_array().unwrap().len();
+    assert_eq!(caps.len() + skipped, 21, "{done}");
+    assert!(caps.len() >= 18, "{} captures, {done}", caps.len());
+    let mut keys: Vec<&str> = caps.iter().map(|c| c["key"].as_str().unwrap()).collect();
+    keys.sort();
+    keys.dedup();
+    assert_eq!(keys.len(), caps.len(), "keys are unique");
+    let found = caps
+        .iter()
+        .filter(|c| c["detection"]["found"] == true)
+        .count();
+    assert!(
+        found * 10 >= caps.len() * 8,
+        "board found in {found}/{}",
+        caps.len()
+    );
+    for c in caps.iter().take(3) {
+        let url = format!("http://{}{}", srv.addr, c["image_url"].as_str().unwrap());
+        let r = reqwest::get(url).await.unwrap();
+        assert_eq!(r.status(), 200);
+        assert_eq!(r.headers()["content-type"], "image/png");
+        let img = image::load_from_memory(&r.bytes().await.unwrap()).expect("decodes");
+        assert_eq!((img.width(), img.height()), (IMAGE.width, IMAGE.height));
+    }
+
+    let (s, solve) = srv
+        .post("/solves", json!({"session_id": id, "method": "ba"}))
+        .await;
+    assert_eq!(s, 202, "{solve}");
+    let solve_id = solve["id"].as_i64().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(240);
+    let solved = loop {
+        let (s, v) = srv.get(&format!("/solves/{solve_id}")).await;
+        assert_eq!(s, 200);
+        if v["status"] != "queued" && v["status"] != "running" && !v["calibration_id"].is_null()
+            || v["status"] == "failed"
+        {
+            break v;
+        }
+        assert!(Instant::now() < deadline, "solve timed out: {v}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    assert_eq!(solved["status"], "done", "{solved}");
+    let cal_id = solved["calibration_id"].as_i64().unwrap();
+    let (s, cal) = srv.get(&format!("/calibrations/{cal_id}")).await;
+    assert_eq!(s, 200);
+    let rms = cal["rms_px"].as_f64().unwrap();
+    assert!(rms < 1.0, "RMS {rms} px");
+    assert_eq!(cal["version"], 1);
+    assert_eq!(cal["session"], id);
+    assert_eq!(cal["solve"], solve_id);
+    assert!(!cal["parameters"].as_array().unwrap().is_empty());
+
+    let (s, v) = srv
+        .post(&format!("/calibrations/{cal_id}/activate"), json!({}))
+        .await;
+    assert_eq!(s, 200, "{v}");
+    assert_eq!(v["active"], true);
+    let (_, cell) = srv.get("/cell").await;
+    assert_eq!(cell["active_calibration"]["id"], cal_id, "{cell}");
+    let (_, list) = srv.get("/calibrations").await;
+    assert_eq!(list.as_array().unwrap().len(), 1);
+
+    drop(events);
+    srv.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn errors_have_the_documented_shape_and_status() {
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(&dir.path().join("data"), false).await;
+
+    let (s, v) = srv.get("/sessions/999").await;
+    assert_error(s, &v, 404, "not_found");
+    let (s, v) = srv.get("/sessions/abc").await;
+    assert_error(s, &v, 422, "invalid_path");
+    let (s, v) = srv.get("/captures/5/image").await;
+    assert_error(s, &v, 404, "not_found");
+    let (s, v) = srv.get("/no/such/route").await;
+    assert_error(s, &v, 404, "no_route");
+
+    let (s, v) = srv.post("/sessions", json!({"placements": "three"})).await;
+    assert_error(s, &v, 422, "invalid_body");
+    let r = srv
+        .req(reqwest::Method::POST, "/sessions")
+        .header("content-type", "application/json")
+        .body("{not json")
+        .send()
+        .await
+        .unwrap();
+    let s = r.status().as_u16();
+    assert_error(s, &r.json().await.unwrap(), 422, "invalid_body");
+    let (s, v) = srv
+        .post(
+            "/sessions",
+            json!({"placements": 99, "poses_per_placement": 3}),
+        )
+        .await;
+    assert_error(s, &v, 422, "invalid_request");
+    let big = "x".repeat(api::MAX_BODY_BYTES + 10);
+    let (s, v) = srv.post("/sessions", json!({"name": big})).await;
+    assert_error(s, &v, 413, "payload_too_large");
+
+    let (s, v) = srv
+        .post(
+            "/sessions",
+            json!({"placements": 1, "poses_per_placement": 2}),
+        )
+        .await;
+    assert_eq!(s, 201, "{v}");
+    let id = v["id"].as_i64().unwrap();
+    let (s, v) = srv.post(&format!("/sessions/{id}/resume"), json!({})).await;
+    assert_error(s, &v, 409, "invalid_transition");
+    assert_eq!(v["detail"]["from"], "created");
+    let (s, v) = srv
+        .post("/solves", json!({"session_id": id, "method": "ba"}))
+        .await;
+    assert_error(s, &v, 409, "conflict");
+    let (s, v) = srv
+        .post("/solves", json!({"session_id": 999, "method": "ba"}))
+        .await;
+    assert_error(s, &v, 404, "not_found");
+    let (s, v) = srv.post(&format!("/sessions/{id}/abort"), json!({})).await;
+    assert_eq!(s, 200, "{v}");
+    let (s, v) = srv
+        .post("/solves", json!({"session_id": id, "method": "magic"}))
+        .await;
+    assert_error(s, &v, 422, "invalid_request");
+    let (s, v) = srv.post(&format!("/sessions/{id}/start"), json!({})).await;
+    assert_error(s, &v, 409, "invalid_transition");
+    let (s, v) = srv.post("/calibrations/42/activate", json!({})).await;
+    assert_error(s, &v, 404, "not_found");
+    srv.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn auth_matrix() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut srv = Server::start(&dir.path().join("data"), true).await;
+    let store = srv.service.store().clone();
+    let (_, viewer) = store.add_token("viewer", Role::Viewer).await.unwrap();
+    let (_, operator) = store.add_token("operator", Role::Operator).await.unwrap();
+    let (_, admin) = store.add_token("admin", Role::Admin).await.unwrap();
+
+    let (s, _) = srv.get("/health").await;
+    assert_eq!(s, 200, "health is public");
+    let (s, v) = srv.get("/cell").await;
+    assert_error(s, &v, 401, "unauthorized");
+    srv.token = Some("armcal_not-a-token".into());
+    let (s, v) = srv.get("/cell").await;
+    assert_error(s, &v, 401, "unauthorized");
+
+    srv.token = Some(viewer);
+    let (s, _) = srv.get("/cell").await;
+    assert_eq!(s, 200);
+    let (s, v) = srv
+        .post(
+            "/sessions",
+            json!({"placements": 1, "poses_per_placement": 2}),
+        )
+        .await;
+    assert_error(s, &v, 403, "forbidden");
+
+    srv.token = Some(operator);
+    let (s, v) = srv
+        .post(
+            "/sessions",
+            json!({"placements": 1, "poses_per_placement": 2}),
+        )
+        .await;
+    assert_eq!(s, 201, "{v}");
+    let id = v["id"].as_i64().unwrap();
+    let (s, v) = srv.post("/calibrations/1/activate", json!({})).await;
+    assert_error(s, &v, 403, "forbidden");
+
+    let op = srv.token.take();
+    srv.token = store
+        .add_token("viewer2", Role::Viewer)
+        .await
+        .ok()
+        .map(|t| t.1);
+    let (s, v) = srv.post(&format!("/sessions/{id}/start"), json!({})).await;
+    assert_error(s, &v, 403, "forbidden");
+    let (s, v) = srv.post("/robot/stop", json!({})).await;
+    assert_error(s, &v, 403, "forbidden");
+    srv.token = op;
+    let (s, v) = srv.post(&format!("/sessions/{id}/abort"), json!({})).await;
+    assert_eq!(s, 200, "{v}");
+
+    srv.token = Some(admin);
+    let (s, v) = srv.post("/calibrations/1/activate", json!({})).await;
+    assert_error(s, &v, 404, "not_found");
+    // Every mutating call above that succeeded is in the audit log under its token.
+    let audit = store.list_audit(100, None).await.unwrap();
+    assert!(
+        audit
+            .iter()
+            .any(|a| a.actor == "operator" && a.action == "session.abort")
+    );
+    srv.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn abort_mid_session_keeps_stored_captures() {
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(&dir.path().join("data"), false).await;
+    let (s, v) = srv
+        .post(
+            "/sessions",
+            json!({"placements": 2, "poses_per_placement": 20}),
+        )
+        .await;
+    assert_eq!(s, 201, "{v}");
+    let id = v["id"].as_i64().unwrap();
+    let (s, _) = srv.post(&format!("/sessions/{id}/start"), json!({})).await;
+    assert_eq!(s, 200);
+    srv.wait_session(
+        id,
+        |v| v["progress"]["captured"].as_u64().unwrap_or(0) >= 3,
+        "three captures",
+    )
+    .await;
+    // A second session cannot take the arm meanwhile.
+    let (_, other) = srv
+        .post(
+            "/sessions",
+            json!({"placements": 1, "poses_per_placement": 2}),
+        )
+        .await;
+    let (s, v) = srv
+        .post(&format!("/sessions/{}/start", other["id"]), json!({}))
+        .await;
+    assert_error(s, &v, 409, "conflict");
+
+    let (s, v) = srv.post(&format!("/sessions/{id}/abort"), json!({})).await;
+    assert_eq!(s, 200, "{v}");
+    assert_eq!(v["state"], "aborted");
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let (_, caps1) = srv.get(&format!("/sessions/{id}/captures")).await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let (_, caps2) = srv.get(&format!("/sessions/{id}/captures")).await;
+    let n = caps1.as_array().unwrap().len();
+    assert!((3..40).contains(&n), "{n} captures");
+    assert_eq!(caps1, caps2, "nothing is added after the abort");
+    for c in caps2.as_array().unwrap() {
+        let url = format!("http://{}{}", srv.addr, c["image_url"].as_str().unwrap());
+        let bytes = reqwest::get(url).await.unwrap().bytes().await.unwrap();
+        image::load_from_memory(&bytes).expect("stored image decodes");
+    }
+    // The arm is free again.
+    let (s, v) = srv
+        .post(&format!("/sessions/{}/start", other["id"]), json!({}))
+        .await;
+    assert_eq!(s, 200, "{v}");
+    let v = srv
+        .wait_session(
+            other["id"].as_i64().unwrap(),
+            |v| v["state"] != "running",
+            "the second session",
+        )
+        .await;
+    assert_eq!(v["state"], "done", "{v}");
+    srv.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_running_session_resumes_after_a_restart_without_repeating_captures() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    // What a crash leaves: a running session with its first capture stored.
+    let plan = SessionPlan {
+        placements: 1,
+        poses_per_placement: 4,
+        test_poses: 0,
+        seed: 3,
+    };
+    let first_sha;
+    let id;
+    {
+        let store = Store::open(&data).await.unwrap();
+        id = store
+            .create_session(NewSession {
+                name: "crashed".into(),
+                robot: "panda".into(),
+                board: WorldOptions::default().board,
+                camera: IMAGE,
+                parameters: serde_json::to_value(&plan).unwrap(),
+            })
+            .await
+            .unwrap();
+        store
+            .set_session_state(id, SessionState::Running)
+            .await
+            .unwrap();
+        let img = image::GrayImage::from_pixel(IMAGE.width, IMAGE.height, image::Luma([90]));
+        let mut png = std::io::Cursor::new(Vec::new());
+        img.write_to(&mut png, image::ImageFormat::Png).unwrap();
+        let c = store
+            .add_capture(
+                id,
+                NewCapture {
+                    key: SessionPlan::key(0, 0),
+                    placement: 0,
+                    split: Split::Train,
+                    joints: Some(vec![0.0; 7]),
+                    flange_pose: None,
+                    image_bytes: png.into_inner(),
+                    depth_bytes: None,
+                    captured_at_ms: None,
+                    detection: None,
+                },
+            )
+            .await
+            .unwrap();
+        first_sha = store.get_capture(c).await.unwrap().image_sha256;
+        store.close().await;
+    }
+    let srv = Server::start(&data, false).await;
+    let v = srv
+        .wait_session(id.0, |v| v["state"] != "running", "the resumed session")
+        .await;
+    assert_eq!(v["state"], "done", "{v}");
+    let (_, caps) = srv.get(&format!("/sessions/{}/captures", id.0)).await;
+    let caps = caps.as_array().unwrap();
+    let keys: Vec<&str> = caps.iter().map(|c| c["key"].as_str().unwrap()).collect();
+    assert_eq!(keys, ["p0-0", "p0-1", "p0-2", "p0-3"], "{v}");
+    assert_eq!(caps[0]["image_sha256"], first_sha.as_str(), "p0-0 was kept");
+    srv.stop().await;
+}

@@ -198,6 +198,8 @@ pub struct ExperimentOptions {
     pub sweeps: SweepOptions,
     /// Whether this is the `--quick` configuration (recorded in the report).
     pub quick: bool,
+    /// Simulated worlds for the planner's observability-vs-random curve (0 = skip).
+    pub planner_trials: usize,
 }
 
 impl Default for ExperimentOptions {
@@ -215,6 +217,7 @@ impl Default for ExperimentOptions {
             sweep_test_poses: 5,
             sweeps: SweepOptions::full(),
             quick: false,
+            planner_trials: 10,
         }
     }
 }
@@ -228,6 +231,7 @@ impl ExperimentOptions {
             sweep_test_poses: 4,
             sweeps: SweepOptions::coarse(),
             quick: true,
+            planner_trials: 2,
             ..Self::default()
         }
     }
@@ -282,6 +286,9 @@ pub enum ExperimentError {
     /// Options out of range.
     #[error("invalid experiment options: {0}")]
     Options(String),
+    /// The planner's curve could not be computed.
+    #[error("planner curve: {0}")]
+    Planner(String),
     /// The main cell could not be simulated for a seed.
     #[error("seed {seed}: simulating the cell failed: {source}")]
     Simulate {
@@ -509,6 +516,9 @@ pub struct ExperimentResults {
     pub sweeps: Vec<Sweep>,
     /// Covariance honesty.
     pub honesty: HonestyResult,
+    /// The planner's curve: true point-in-camera error against the number of poses for
+    /// random and observability-driven selection (issue: pose planner).
+    pub planner_curve: Option<crate::planner::experiment::Curve>,
     /// Things the report does not measure yet.
     pub not_yet: Vec<String>,
     /// The honest reading, one paragraph per item.
@@ -1012,6 +1022,25 @@ pub fn run_experiments(
         .collect();
     let honesty = honesty_summary(honesty_rows);
     let sweeps = run_sweeps(opts, progress);
+    let planner_curve = if opts.planner_trials > 0 {
+        progress("planner: observability-driven vs random pose selection");
+        let curve_opts = crate::planner::experiment::CurveOptions {
+            trials: opts.planner_trials,
+            seed: opts.first_seed,
+            counts: if opts.quick {
+                vec![6, 10, 20]
+            } else {
+                crate::planner::experiment::CurveOptions::default().counts
+            },
+            ..Default::default()
+        };
+        Some(
+            crate::planner::experiment::observability_curve(&curve_opts)
+                .map_err(|e| ExperimentError::Planner(e.to_string()))?,
+        )
+    } else {
+        None
+    };
     let mut results = ExperimentResults {
         armcal_version: env!("CARGO_PKG_VERSION"),
         options: opts.clone(),
@@ -1022,9 +1051,9 @@ pub fn run_experiments(
         tables: tables(),
         sweeps,
         honesty,
+        planner_curve,
         not_yet: vec![
             "Validation move (paper Fig. 7: tool centre 5 cm above the board origin along its normal, distance from the normal line): not yet measured here; a separate issue.".into(),
-            "Planner curve (observability-planned vs random poses, error against the number of images): not yet measured here; a separate issue.".into(),
         ],
         reading: Vec::new(),
     };
@@ -1391,6 +1420,14 @@ pub fn render_markdown(r: &ExperimentResults) -> String {
             .mean_ratio
             .map_or("—".into(), |v| format!("{v:.2}"))
     );
+    if let Some(c) = &r.planner_curve {
+        let _ = writeln!(
+            s,
+            "## Pose planner: observability-driven vs random selection\n\nOne board placement, {} simulated worlds, candidates from one pool; true point-in-camera RMSE (mm) of ba on held-out poses.\n\n```\n{}```\n",
+            c.trials,
+            crate::planner::experiment::format_curve(c)
+        );
+    }
     let _ = writeln!(s, "## Not yet\n");
     for n in &r.not_yet {
         let _ = writeln!(s, "- {n}");
@@ -1611,6 +1648,13 @@ td:first-child,th:first-child{text-align:left}th{background:#f3f3f3}td.paper{bac
             .mean_ratio
             .map_or("—".into(), |v| format!("{v:.2}"))
     );
+    if let Some(c) = &r.planner_curve {
+        let _ = writeln!(
+            s,
+            "<h2>Pose planner: observability-driven vs random selection</h2><pre>{}</pre>",
+            esc(&crate::planner::experiment::format_curve(c))
+        );
+    }
     s.push_str("<h2>Not yet</h2><ul>");
     for n in &r.not_yet {
         let _ = write!(s, "<li>{}</li>", esc(n));
@@ -1674,6 +1718,7 @@ mod tests {
                 poses: vec![3, 5],
             },
             quick: true,
+            planner_trials: 0,
             ..ExperimentOptions::default()
         };
         let r = run_experiments(&opts, &|_| {}).unwrap();

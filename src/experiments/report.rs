@@ -34,10 +34,9 @@ use crate::calib::{
 };
 use crate::dataset::Split;
 use crate::experiments::{corner_problem, honesty, solved_model, true_model};
-use crate::kinematics::fk;
 use crate::sim::{DepthModel, World, WorldError, WorldOptions};
-use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
-use rand::{Rng, SeedableRng};
+use nalgebra::Vector3;
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use rayon::prelude::*;
@@ -594,53 +593,19 @@ fn add_depth(world: &World, problem: &mut Problem, rng: &mut ChaCha8Rng) -> Resu
     Ok(())
 }
 
-/// Simulates `count` laser-tracker measurements of the world's true kinematics (see the
-/// module docs).
+/// Simulated laser-tracker measurements of the world's true kinematics (see
+/// [`World::simulate_tracker`]).
 fn simulate_tracker(
     world: &World,
     count: usize,
     rng: &mut ChaCha8Rng,
 ) -> Result<Vec<TrackerMeasurement>, WorldError> {
-    let yaw = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
-    let t_base_tracker = Isometry3::from_parts(
-        Translation3::new(2.0 * yaw.cos(), 2.0 * yaw.sin(), rng.random_range(0.3..1.0)),
-        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), rng.random_range(-3.0..3.0)),
-    );
-    let t_tracker_base = t_base_tracker.inverse();
-    let marker = Point3::new(
-        rng.random_range(-0.05..0.05),
-        rng.random_range(-0.05..0.05),
-        rng.random_range(0.02..0.08),
-    );
-    let std_normal = Normal::new(0.0, 1.0).map_err(|e| WorldError::Options(e.to_string()))?;
-    let mut out = Vec::with_capacity(count);
-    let mut attempts = 0;
-    while out.len() < count {
-        attempts += 1;
-        if attempts > count * 1000 + 1000 {
-            return Err(WorldError::Options(
-                "could not sample laser-tracker poses above the table".into(),
-            ));
-        }
-        let q: Vec<f64> = world
-            .model
-            .limits
-            .iter()
-            .map(|l| rng.random_range(l.lower + 0.1..l.upper - 0.1))
-            .collect();
-        let t = fk(&world.true_mdh, &q)?;
-        if t.translation.z < world.table_z + 0.2 {
-            continue;
-        }
-        let p = t_tracker_base * (t * marker);
-        let sigma = 0.5 * (15e-6 + 6e-6 * p.coords.norm());
-        let noise = Vector3::from_fn(|_, _| sigma * std_normal.sample(rng));
-        out.push(TrackerMeasurement {
-            joints: q,
-            position: p.coords + noise,
-        });
-    }
-    Ok(out)
+    Ok(world
+        .simulate_tracker(count, rng)?
+        .measurements
+        .into_iter()
+        .map(|(joints, position)| TrackerMeasurement { joints, position })
+        .collect())
 }
 
 /// The main cell of one seed, with depth and tracker measurements.

@@ -6,9 +6,7 @@ use crate::dataset::{
     Capture, DATASET_FORMAT, Dataset, DatasetError, Split, StagedDir, TrackerTruth, Truth,
 };
 use crate::geometry::pose_to_rows;
-use crate::kinematics::fk;
-use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use std::io::Cursor;
@@ -222,60 +220,27 @@ fn write_tracker(
     count: usize,
     rng: &mut ChaCha8Rng,
 ) -> Result<TrackerTruth, SimError> {
-    let yaw = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
-    let t_base_tracker = Isometry3::from_parts(
-        Translation3::new(2.0 * yaw.cos(), 2.0 * yaw.sin(), rng.random_range(0.3..1.0)),
-        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), rng.random_range(-3.0..3.0)),
-    );
-    let t_tracker_base = t_base_tracker.inverse();
-    let marker = Vector3::new(
-        rng.random_range(-0.05..0.05),
-        rng.random_range(-0.05..0.05),
-        rng.random_range(0.02..0.08),
-    );
+    let sim = world.simulate_tracker(count, rng)?;
     let n = world.model.joints();
-    let mut text = String::new();
     let header: Vec<String> = (1..=n)
         .map(|i| format!("q{i}"))
         .chain(["x_mm", "y_mm", "z_mm"].map(String::from))
         .collect();
-    text.push_str(&header.join(","));
+    let mut text = header.join(",");
     text.push('\n');
-    let mut made = 0;
-    let mut attempts = 0;
-    while made < count {
-        attempts += 1;
-        if attempts > count * 1000 {
-            return Err(SimError::Options(
-                "could not sample tracker poses above the table".into(),
-            ));
-        }
-        let q: Vec<f64> = world
-            .model
-            .limits
-            .iter()
-            .map(|l| rng.random_range(l.lower + 0.1..l.upper - 0.1))
-            .collect();
-        let t = fk(&world.true_mdh, &q).map_err(WorldError::from)?;
-        if t.translation.z < world.table_z + 0.2 {
-            continue;
-        }
-        let p_tracker = t_tracker_base * (t * Point3::from(marker));
-        let dist = p_tracker.coords.norm();
-        let sigma = 0.5 * (15e-6 + 6e-6 * dist);
-        let noise = Normal::new(0.0, sigma).map_err(|e| SimError::Options(e.to_string()))?;
+    for (q, p) in &sim.measurements {
         let row: Vec<String> = q
             .iter()
             .map(|v| format!("{v}"))
-            .chain((0..3).map(|i| format!("{}", (p_tracker[i] + noise.sample(rng)) * 1e3)))
+            .chain((0..3).map(|i| format!("{}", p[i] * 1e3)))
             .collect();
         text.push_str(&row.join(","));
         text.push('\n');
-        made += 1;
     }
     staged.write("tracker.csv", text.as_bytes())?;
+    let m = sim.marker_in_ee;
     Ok(TrackerTruth {
-        t_tracker_base: pose_to_rows(&t_tracker_base),
-        marker_in_ee: [marker.x, marker.y, marker.z],
+        t_tracker_base: pose_to_rows(&sim.t_tracker_base),
+        marker_in_ee: [m.x, m.y, m.z],
     })
 }

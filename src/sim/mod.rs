@@ -11,4 +11,4 @@ mod world;
 
 pub use export::{SimDatasetOptions, write_dataset};
 pub use render::{DepthModel, RenderOptions, render_board, render_depth};
-pub use world::{World, WorldError, WorldOptions};
+pub use world::{TrackerSimulation, World, WorldError, WorldOptions};

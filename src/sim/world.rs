@@ -327,6 +327,72 @@ impl World {
     }
 }
 
+/// A simulated laser-tracker session: where the tracker and marker were, and what it
+/// measured.
+#[derive(Debug, Clone)]
+pub struct TrackerSimulation {
+    /// `t_tracker_base` (unknown to solvers).
+    pub t_tracker_base: Pose,
+    /// Marker position in the flange frame, metres (unknown to solvers).
+    pub marker_in_ee: Vector3<f64>,
+    /// Per measurement: joint angles (radians) and the measured marker position in the
+    /// tracker frame (metres).
+    pub measurements: Vec<(Vec<f64>, Vector3<f64>)>,
+}
+
+impl World {
+    /// Simulates an AT960-like laser tracker about 2 m from the base measuring a marker
+    /// on the flange at `count` random configurations above the table, with noise
+    /// ±(15 µm + 6 µm/m) taken as 2σ per axis.
+    pub fn simulate_tracker(
+        &self,
+        count: usize,
+        rng: &mut impl Rng,
+    ) -> Result<TrackerSimulation, WorldError> {
+        let yaw = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
+        let t_base_tracker = Isometry3::from_parts(
+            Translation3::new(2.0 * yaw.cos(), 2.0 * yaw.sin(), rng.random_range(0.3..1.0)),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), rng.random_range(-3.0..3.0)),
+        );
+        let t_tracker_base = t_base_tracker.inverse();
+        let marker = Vector3::new(
+            rng.random_range(-0.05..0.05),
+            rng.random_range(-0.05..0.05),
+            rng.random_range(0.02..0.08),
+        );
+        let std_normal = Normal::new(0.0, 1.0).map_err(|e| WorldError::Options(e.to_string()))?;
+        let mut measurements = Vec::with_capacity(count);
+        let mut attempts = 0;
+        while measurements.len() < count {
+            attempts += 1;
+            if attempts > count * 1000 + 1000 {
+                return Err(WorldError::Options(
+                    "could not sample laser-tracker poses above the table".into(),
+                ));
+            }
+            let q: Vec<f64> = self
+                .model
+                .limits
+                .iter()
+                .map(|l| rng.random_range(l.lower + 0.1..l.upper - 0.1))
+                .collect();
+            let t = fk(&self.true_mdh, &q)?;
+            if t.translation.z < self.table_z + 0.2 {
+                continue;
+            }
+            let p = t_tracker_base * (t * Point3::from(marker));
+            let sigma = 0.5 * (15e-6 + 6e-6 * p.coords.norm());
+            let noise = Vector3::from_fn(|_, _| sigma * std_normal.sample(rng));
+            measurements.push((q, p.coords + noise));
+        }
+        Ok(TrackerSimulation {
+            t_tracker_base,
+            marker_in_ee: marker,
+            measurements,
+        })
+    }
+}
+
 /// Projects board points through a camera, `None` if any is behind it.
 pub(crate) fn project_points(
     k: &Intrinsics,

@@ -714,9 +714,7 @@ pub fn solve_paper(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::calib::Observation;
-    use crate::dataset::Split;
-    use crate::sim::{World, WorldOptions};
+    use crate::sim::WorldOptions;
     use rand::{Rng, SeedableRng};
 
     /// Gradient `Jᵀr` of the paper objective against central differences of the cost,
@@ -728,33 +726,8 @@ mod tests {
             placements: 2,
             ..Default::default()
         };
-        let world = World::new(&opts, &mut rng).unwrap();
-        let mut observations = Vec::new();
-        for p in 0..2 {
-            for k in 0..3 {
-                let q = world.sample_view(p, None, &mut rng).unwrap();
-                let corners = world.project_corners(&q, p).unwrap().unwrap();
-                observations.push(Observation {
-                    id: format!("p{p}-{k}"),
-                    placement: p,
-                    split: Split::Train,
-                    joints: Some(q),
-                    flange_pose: None,
-                    corners,
-                    depth: None,
-                    reversed: false,
-                });
-            }
-        }
-        let problem = Problem {
-            model: world.model.clone(),
-            board: world.board,
-            image: world.image,
-            observations,
-            placements: 2,
-            object_points: world.board.object_points(),
-            tracker: Vec::new(),
-        };
+        // Noise-free corners: the simulator's corner-level session builder.
+        let (world, problem) = crate::experiments::corner_problem(&opts, 4, 3, 0, 0.0).unwrap();
         let train = problem.train();
         let mut state = State {
             mdh: world.true_mdh.clone(),

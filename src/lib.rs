@@ -9,6 +9,7 @@
 //! - [`dataset`]: the `armcal-dataset/1` exchange format and `truth.json` (IO).
 //! - [`calib`]: observations, parameter layout, solvers, identifiability, evaluation.
 //! - [`hardware`]: `Robot` and `Camera` traits, the UR driver and its fake, replay.
+//! - [`planner`]: collision-checked pose planning; [`validation`]: the 5 cm approach move.
 //! - `cli` lives in the binary.
 
 // `!(x > 0.0)` is the idiom that also rejects NaN; clippy's suggested rewrite would not.
@@ -27,4 +28,5 @@ pub mod planner;
 pub mod service;
 pub mod sim;
 pub mod store;
+pub mod validation;
 pub mod vision;

@@ -5,7 +5,13 @@ use crate::calib::{
     CameraArm, Observation, Problem, Solution, predicted_point_in_camera_rms_mm, truth_metrics,
 };
 use crate::dataset::Split;
+use crate::kinematics::fk;
 use crate::sim::{World, WorldError, WorldOptions};
+use crate::validation::{
+    ApproachOffsets, approach_offsets, board_in_camera, camera_measured_offsets, locate_board,
+    plan_approach,
+};
+use nalgebra::{Point3, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -91,6 +97,109 @@ pub fn honesty(world: &World, sol: &Solution) -> Option<(f64, f64)> {
     Some((tm.point_in_camera_mm.rmse, predicted))
 }
 
+/// Tool centre of the simulated cell in the flange frame (Franka Hand's TCP), metres.
+pub const SIM_TOOL_IN_EE: [f64; 3] = [0.0, 0.0, 0.1034];
+
+/// One simulated validation move (paper Fig. 7) at one placement.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ValidationSample {
+    /// Placement approached.
+    pub placement: usize,
+    /// True offsets of the tool centre at the end pose; `None` if the move failed.
+    pub truth: Option<ApproachOffsets>,
+    /// Offsets as the camera sees them at the end pose, where it sees the whole board.
+    pub camera: Option<ApproachOffsets>,
+    /// Why the move could not be made.
+    pub error: Option<String>,
+}
+
+/// The approach validation move at every placement of a simulated cell, planned with
+/// `cal` and executed on the true kinematics: locate the board from one random view
+/// (corners with Gaussian noise `noise_px`), plan a collision-checked move putting the
+/// tool centre `standoff_m` above its origin along the normal, and measure where the
+/// tool centre really ended up relative to the true board.
+pub fn validation_moves(
+    world: &World,
+    cal: &CameraArm,
+    seed: u64,
+    noise_px: f64,
+    standoff_m: f64,
+) -> Vec<ValidationSample> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7a11_da7e_5c30_0001);
+    let noise = Normal::new(0.0, noise_px.max(0.0)).ok();
+    let tool = Vector3::from(SIM_TOOL_IN_EE);
+    let checker = crate::planner::CollisionModel::for_robot(&world.model, None)
+        .ok()
+        .map(|m| {
+            let env = crate::planner::Environment {
+                table_z: Some(world.table_z),
+                boxes: Vec::new(),
+            };
+            crate::planner::Checker::new(m, env, 0.005, 0.005)
+        });
+    let noisy = |c: Vec<[f64; 2]>, rng: &mut ChaCha8Rng| -> Vec<[f64; 2]> {
+        c.into_iter()
+            .map(|p| match &noise {
+                Some(n) => [p[0] + n.sample(rng), p[1] + n.sample(rng)],
+                None => p,
+            })
+            .collect()
+    };
+    (0..world.boards.len())
+        .map(|p| {
+            let mut sample = ValidationSample {
+                placement: p,
+                truth: None,
+                camera: None,
+                error: None,
+            };
+            let run = (|| -> Result<(Option<ApproachOffsets>, ApproachOffsets), String> {
+                let q0 = world
+                    .sample_view(p, None, &mut rng)
+                    .map_err(|e| e.to_string())?;
+                let corners = world
+                    .project_corners(&q0, p)
+                    .map_err(|e| e.to_string())?
+                    .ok_or("the seed view does not show the board")?;
+                let corners = noisy(corners, &mut rng);
+                let board =
+                    locate_board(cal, &world.board, &q0, &corners).map_err(|e| e.to_string())?;
+                let plan = plan_approach(
+                    &world.model,
+                    cal,
+                    &board,
+                    &q0,
+                    &tool,
+                    standoff_m,
+                    checker.as_ref(),
+                )
+                .map_err(|e| e.to_string())?;
+                let t_base_ee = fk(&world.true_mdh, &plan.joints).map_err(|e| e.to_string())?;
+                let reached = t_base_ee * Point3::from(tool);
+                let truth = approach_offsets(&world.boards[p], standoff_m, &reached.coords);
+                let camera = match world.project_corners(&plan.joints, p) {
+                    Ok(Some(c)) => {
+                        let c = noisy(c, &mut rng);
+                        board_in_camera(cal, &world.board, &c)
+                            .ok()
+                            .map(|t| camera_measured_offsets(cal, &t, &tool, standoff_m))
+                    }
+                    _ => None,
+                };
+                Ok((camera, truth))
+            })();
+            match run {
+                Ok((camera, truth)) => {
+                    sample.truth = Some(truth);
+                    sample.camera = camera;
+                }
+                Err(e) => sample.error = Some(e),
+            }
+            sample
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -144,6 +253,37 @@ mod tests {
         assert!(
             he_err > 5.0 * ba_err,
             "hand-eye {he_err} mm vs ba {ba_err} mm"
+        );
+    }
+
+    /// The paper's Fig. 7 in simulation: with the full calibration the tool centre
+    /// lands within 0.5 mm of the board's normal line at every placement; with
+    /// hand-eye calibration on nominal kinematics it misses by millimetres.
+    #[test]
+    fn validation_move_full_calibration_on_the_normal_line() {
+        let (world, problem) = corner_problem(&WorldOptions::default(), 11, 7, 3, 0.2).unwrap();
+        let opts = SolveOptions::default();
+        let ba = solve(problem.clone(), Method::Ba, &opts, &mut |_, _| {}).unwrap();
+        let he = solve(problem, Method::HandEye, &opts, &mut |_, _| {}).unwrap();
+        let worst = |sol: &Solution| {
+            let runs = validation_moves(&world, &solved_model(sol), 11, 0.2, 0.05);
+            // A board near the edge of the reach may have no straight-down approach;
+            // that is reported, not hidden.
+            let done: Vec<ApproachOffsets> = runs.iter().filter_map(|r| r.truth).collect();
+            assert!(done.len() >= 4, "{runs:?}");
+            for t in &done {
+                assert!((t.height_mm - 50.0).abs() < 5.0, "{t:?}");
+            }
+            done.iter().map(|t| t.from_normal_mm).fold(0.0f64, f64::max)
+        };
+        let (ba_worst, he_worst) = (worst(&ba), worst(&he));
+        assert!(
+            ba_worst < 0.5,
+            "ba worst {ba_worst} mm from the normal line"
+        );
+        assert!(
+            he_worst > 2.0 * ba_worst && he_worst > 1.0,
+            "hand-eye {he_worst} mm vs ba {ba_worst} mm"
         );
     }
 }

@@ -33,7 +33,7 @@ use crate::calib::{
     truth_metrics,
 };
 use crate::dataset::Split;
-use crate::experiments::{corner_problem, honesty, solved_model, true_model};
+use crate::experiments::{corner_problem, honesty, solved_model, true_model, validation_moves};
 use crate::sim::{DepthModel, World, WorldError, WorldOptions};
 use nalgebra::Vector3;
 use rand::SeedableRng;
@@ -330,6 +330,39 @@ pub struct RunMetrics {
     pub train_captures: usize,
     /// Parameters fixed as unidentifiable.
     pub unidentifiable: usize,
+    /// The 5 cm approach validation move at every placement with this calibration
+    /// (main cell only; not run in the sweeps).
+    pub validation: Option<ValidationMetrics>,
+}
+
+/// The approach validation move (paper Fig. 7) with one calibration on one seed: true
+/// distances of the tool centre from the board's normal line and from the target.
+#[derive(Debug, Clone, Serialize)]
+pub struct ValidationMetrics {
+    /// Distance from the normal line over the moves made, mm.
+    pub from_normal_mm: Stats,
+    /// Distance from the target point over the moves made, mm.
+    pub from_target_mm: Stats,
+    /// Moves that could not be made, and why (`placement N: reason`).
+    pub failed: Vec<String>,
+}
+
+impl ValidationMetrics {
+    fn of(samples: &[crate::experiments::ValidationSample]) -> Self {
+        let done: Vec<_> = samples.iter().filter_map(|s| s.truth).collect();
+        Self {
+            from_normal_mm: Stats::of(&done.iter().map(|t| t.from_normal_mm).collect::<Vec<_>>()),
+            from_target_mm: Stats::of(&done.iter().map(|t| t.from_target_mm).collect::<Vec<_>>()),
+            failed: samples
+                .iter()
+                .filter_map(|s| {
+                    s.error
+                        .as_ref()
+                        .map(|e| format!("placement {}: {e}", s.placement))
+                })
+                .collect(),
+        }
+    }
 }
 
 /// One solve on one seed: its numbers, or why it failed.
@@ -380,6 +413,16 @@ pub struct Aggregate {
     pub time_ms_mean: f64,
     /// Longest wall-clock time of a solve, ms.
     pub time_ms_max: f64,
+    /// Validation move: mean over seeds of the mean distance from the normal line, mm.
+    pub validation_normal_mean: f64,
+    /// Validation move: largest distance from the normal line over all seeds, mm.
+    pub validation_normal_max: f64,
+    /// Validation move: mean over seeds of the mean distance from the target, mm.
+    pub validation_target_mean: f64,
+    /// Validation moves made over all seeds.
+    pub validation_moves: usize,
+    /// Validation moves that could not be made over all seeds.
+    pub validation_failed: usize,
 }
 
 fn mean_std(v: &[f64]) -> (f64, f64) {
@@ -414,6 +457,18 @@ impl Aggregate {
         a.pic_same_max = max(col(&|m| m.point_in_camera_same_placement_mm.max));
         a.time_ms_mean = mean_std(&col(&|m| m.time_ms)).0;
         a.time_ms_max = max(col(&|m| m.time_ms));
+        let vals: Vec<&ValidationMetrics> =
+            ok.iter().filter_map(|m| m.validation.as_ref()).collect();
+        let moved: Vec<&&ValidationMetrics> =
+            vals.iter().filter(|v| v.from_normal_mm.count > 0).collect();
+        let vcol = |f: &dyn Fn(&ValidationMetrics) -> f64| -> Vec<f64> {
+            moved.iter().map(|v| f(v)).collect()
+        };
+        a.validation_normal_mean = mean_std(&vcol(&|v| v.from_normal_mm.mean)).0;
+        a.validation_normal_max = max(vcol(&|v| v.from_normal_mm.max));
+        a.validation_target_mean = mean_std(&vcol(&|v| v.from_target_mm.mean)).0;
+        a.validation_moves = vals.iter().map(|v| v.from_normal_mm.count).sum();
+        a.validation_failed = vals.iter().map(|v| v.failed.len()).sum();
         a
     }
 }
@@ -632,8 +687,23 @@ fn main_cell(opts: &ExperimentOptions, seed: u64) -> Result<(World, Problem), Ex
     Ok((world, problem))
 }
 
-fn metrics(world: &World, sol: &Solution, time_ms: f64) -> RunMetrics {
+/// `validate`: `(seed, corner noise px)` to also run the validation moves.
+fn metrics(
+    world: &World,
+    sol: &Solution,
+    time_ms: f64,
+    validate: Option<(u64, f64)>,
+) -> RunMetrics {
     let model = solved_model(sol);
+    let validation = validate.map(|(seed, noise_px)| {
+        ValidationMetrics::of(&validation_moves(
+            world,
+            &model,
+            seed,
+            noise_px,
+            VALIDATION_STANDOFF_M,
+        ))
+    });
     let pm = paper_metric(&sol.problem, &model);
     let tm = truth_metrics(&sol.problem, &model, &true_model(world));
     RunMetrics {
@@ -645,8 +715,12 @@ fn metrics(world: &World, sol: &Solution, time_ms: f64) -> RunMetrics {
         time_ms,
         train_captures: sol.problem.train().len(),
         unidentifiable: sol.unidentifiable.len(),
+        validation,
     }
 }
+
+/// The paper's approach standoff, metres.
+pub const VALIDATION_STANDOFF_M: f64 = 0.05;
 
 fn solve_timed(problem: Problem, method: Method) -> (Result<Solution, String>, f64) {
     let t = Instant::now();
@@ -793,7 +867,7 @@ fn sweep_job(
         corner_problem(&w, seed, poses, opts.sweep_test_poses, noise).map_err(|e| e.to_string())?;
     let (sol, ms) = solve_timed(problem, Method::Ba);
     let sol = sol?;
-    Ok(metrics(&world, &sol, ms))
+    Ok(metrics(&world, &sol, ms, None))
 }
 
 fn run_sweeps(opts: &ExperimentOptions, progress: &dyn Fn(&str)) -> Vec<Sweep> {
@@ -943,7 +1017,7 @@ pub fn run_experiments(
             let (sol, ms) = solve_timed(problem.clone(), method);
             let rec = match sol {
                 Ok(sol) => {
-                    let m = metrics(world, &sol, ms);
+                    let m = metrics(world, &sol, ms, Some((seed, opts.noise_px)));
                     progress(&format!(
                         "seed {seed}: {:<12} 2D {:.3} px, 3D {:.3} mm, point-in-camera {:.3} mm, {:.0} ms",
                         method.name(),
@@ -1018,7 +1092,7 @@ pub fn run_experiments(
         honesty,
         planner_curve,
         not_yet: vec![
-            "Validation move (paper Fig. 7: tool centre 5 cm above the board origin along its normal, distance from the normal line): not yet measured here; a separate issue.".into(),
+            "Validation move in images: the simulated move is measured against the true board; the rendered end-pose image of paper Fig. 7 is not drawn.".into(),
         ],
         reading: Vec::new(),
     };
@@ -1062,6 +1136,22 @@ fn reading(r: &ExperimentResults) -> Vec<String> {
             ba.pic_mean,
             he.err2d_mean,
             he.err3d_mean
+        ));
+    }
+    if let (Some(he), Some(full), Some(ba)) = (agg("hand-eye"), agg("paper-full"), agg("ba"))
+        && full.validation_moves > 0
+    {
+        out.push(format!(
+            "Validation move (Fig. 7) {}: the tool centre ends {:.2} mm (mean, max {:.2}) from the board's normal line with hand-eye only, {:.3} mm (max {:.3}) with paper-full and {:.3} mm (max {:.3}) with ba; {} of {} moves could not be made (a straight-down approach out of reach or in collision), reported per seed in results.json. The simulated flange is concentric with the last joint's axis: a flange off that axis would move the tool centre off the line by the same amount whatever the calibration, since a wrist camera cannot see it (an earlier version of the simulator drew such an error and every calibration then missed by 0.3-1.6 mm).",
+            if full.validation_normal_max < 0.5 && he.validation_normal_mean > 2.0 * full.validation_normal_mean { "agrees" } else { "does not agree" },
+            he.validation_normal_mean,
+            he.validation_normal_max,
+            full.validation_normal_mean,
+            full.validation_normal_max,
+            ba.validation_normal_mean,
+            ba.validation_normal_max,
+            full.validation_failed,
+            full.validation_moves + full.validation_failed,
         ));
     }
     if let (Some(rgbd), Some(full)) = (agg("rgbd"), agg("paper-full")) {
@@ -1294,6 +1384,38 @@ fn table_header(spec: &TableSpec) -> Vec<&'static str> {
     h
 }
 
+const VALIDATION_INTRO: &str = "At every placement: locate the board from one view with the calibration, move the tool centre (Franka Hand TCP, 103.4 mm along the flange axis) 50 mm above the board origin along its normal with a collision-checked IK solution, then measure the true tool centre against the true board. The distance from the normal line is gauge-free; the distance from the target also holds the along-axis error of the flange's d, which a wrist camera cannot see.";
+
+/// Rows of the validation table: hand-eye only, the paper's full method, ba.
+fn validation_rows(r: &ExperimentResults) -> Vec<Vec<String>> {
+    [
+        (
+            "hand-eye",
+            "hand-eye only: the gripper centre lands off to one side",
+        ),
+        (
+            "paper-full",
+            "whole calibration: on the line, front and side views",
+        ),
+        ("ba", "—"),
+    ]
+    .iter()
+    .filter_map(|(m, paper)| {
+        let a = &r.method(m)?.aggregate;
+        Some(vec![
+            m.to_string(),
+            format!(
+                "{:.3} / {:.3}",
+                a.validation_normal_mean, a.validation_normal_max
+            ),
+            format!("{:.3}", a.validation_target_mean),
+            format!("{} / {}", a.validation_moves, a.validation_failed),
+            paper.to_string(),
+        ])
+    })
+    .collect()
+}
+
 /// The report as markdown.
 pub fn render_markdown(r: &ExperimentResults) -> String {
     let mut s = String::new();
@@ -1369,6 +1491,17 @@ pub fn render_markdown(r: &ExperimentResults) -> String {
         }
         s.push('\n');
     }
+    let _ = writeln!(s, "## Validation move (paper Fig. 7)\n");
+    let _ = writeln!(s, "{}\n", VALIDATION_INTRO);
+    let _ = writeln!(
+        s,
+        "| method | from normal line mm mean / max (ours) | from target mm mean (ours) | moves made / not made | paper |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|");
+    for row in validation_rows(r) {
+        let _ = writeln!(s, "| {} |", row.join(" | "));
+    }
+    let _ = writeln!(s);
     let _ = writeln!(s, "## Honesty of the covariance (ba)\n");
     let _ = writeln!(s, "| seed | observed RMS mm | predicted RMS mm | ratio |");
     let _ = writeln!(s, "|---|---|---|---|");
@@ -1595,6 +1728,20 @@ td:first-child,th:first-child{text-align:left}th{background:#f3f3f3}td.paper{bac
         }
         s.push_str("</table></div>\n");
     }
+    s.push_str("</div>\n<h2>Validation move (paper Fig. 7)</h2>");
+    let _ = writeln!(
+        s,
+        "<p>{}</p><table><tr><th>method</th><th>from normal line mm mean / max (ours)</th><th>from target mm mean (ours)</th><th>moves made / not made</th><th>paper</th></tr>",
+        esc(VALIDATION_INTRO)
+    );
+    for row in validation_rows(r) {
+        s.push_str("<tr>");
+        for c in row {
+            let _ = write!(s, "<td>{}</td>", esc(&c));
+        }
+        s.push_str("</tr>\n");
+    }
+    s.push_str("</table>\n<div>");
     s.push_str("</div>\n<h2>Honesty of the covariance (ba)</h2><table><tr><th>seed</th><th>observed RMS mm</th><th>predicted RMS mm</th><th>ratio</th></tr>\n");
     for (seed, o, p) in &r.honesty.per_seed {
         let _ = writeln!(
@@ -1643,6 +1790,54 @@ fn write_atomic(dir: &Path, name: &str, bytes: &[u8]) -> Result<(), ExperimentEr
     std::fs::rename(&tmp, &path).map_err(io(&path))
 }
 
+/// `results.json`: the contract keys (`table1`..`table4`, `validation`; see the
+/// experiments issue) first, then everything measured under `details`.
+pub fn results_json(r: &ExperimentResults) -> Result<serde_json::Value, ExperimentError> {
+    use serde_json::{Value, json};
+    let m = |name: &str| -> Value {
+        let Some(a) = r.method(name).map(|m| &m.aggregate) else {
+            return Value::Null;
+        };
+        json!({
+            "err2d_px": {"mean": a.err2d_mean, "std": a.err2d_std, "rmse": a.err2d_rmse},
+            "err3d_mm": {"mean": a.err3d_mean, "std": a.err3d_std, "rmse": a.err3d_rmse},
+            "point_in_camera_mm": {"mean": a.pic_mean, "max": a.pic_max},
+            "seconds": a.time_ms_mean / 1e3,
+            "runs_ok": a.ok,
+            "runs_failed": a.failed,
+        })
+    };
+    let v = |name: &str| -> Value {
+        let Some(a) = r.method(name).map(|m| &m.aggregate) else {
+            return Value::Null;
+        };
+        json!({
+            "from_normal_mm": {"mean": a.validation_normal_mean, "max": a.validation_normal_max},
+            "from_target_mm": {"mean": a.validation_target_mean},
+            "moves": a.validation_moves,
+            "failed": a.validation_failed,
+        })
+    };
+    Ok(json!({
+        "table1": {"hand_eye_only": m("hand-eye"), "whole": m("paper-full"), "ba": m("ba")},
+        "table2": {"rgbd": m("rgbd"), "rgb": m("paper-full")},
+        "table3": {"tracker": m("tracker"), "proposed": m("paper-full")},
+        "table4": {
+            "small": m("paper-small"),
+            "medium": m("paper-medium"),
+            "full": m("paper-full"),
+            "ba": m("ba"),
+        },
+        "validation": {
+            "standoff_mm": VALIDATION_STANDOFF_M * 1e3,
+            "hand_eye_only": v("hand-eye"),
+            "whole": v("paper-full"),
+            "ba": v("ba"),
+        },
+        "details": serde_json::to_value(r)?,
+    }))
+}
+
 /// Writes `report.md`, `report.html` and `results.json` into `dir` (created if
 /// missing). Each file is written under a temporary name and renamed into place, so a
 /// reader never sees a half-written file.
@@ -1651,7 +1846,7 @@ pub fn write_report(results: &ExperimentResults, dir: &Path) -> Result<(), Exper
         path: dir.to_path_buf(),
         source,
     })?;
-    let json = serde_json::to_vec_pretty(results)?;
+    let json = serde_json::to_vec_pretty(&results_json(results)?)?;
     write_atomic(dir, "results.json", &json)?;
     write_atomic(dir, "report.md", render_markdown(results).as_bytes())?;
     write_atomic(dir, "report.html", render_html(results).as_bytes())?;
@@ -1694,7 +1889,31 @@ mod tests {
         let json: serde_json::Value =
             serde_json::from_slice(&std::fs::read(dir.path().join("results.json")).unwrap())
                 .unwrap();
-        assert!(json["methods"].as_array().unwrap().len() == MAIN_METHODS.len());
+        assert!(json["details"]["methods"].as_array().unwrap().len() == MAIN_METHODS.len());
+        for (table, keys) in [
+            ("table1", &["hand_eye_only", "whole", "ba"][..]),
+            ("table2", &["rgbd", "rgb"][..]),
+            ("table3", &["tracker", "proposed"][..]),
+            ("table4", &["small", "medium", "full", "ba"][..]),
+        ] {
+            for k in keys {
+                let m = &json[table][k];
+                for f in ["err2d_px", "err3d_mm"] {
+                    for g in ["mean", "std", "rmse"] {
+                        assert!(m[f][g].is_f64(), "{table}.{k}.{f}.{g}");
+                    }
+                }
+                assert!(m["point_in_camera_mm"]["max"].is_f64() && m["seconds"].is_f64());
+            }
+        }
+        // The validation move: the full calibration on the normal line, hand-eye off it.
+        let val = &json["validation"];
+        let whole = val["whole"]["from_normal_mm"]["max"].as_f64().unwrap();
+        let he = val["hand_eye_only"]["from_normal_mm"]["mean"]
+            .as_f64()
+            .unwrap();
+        assert!(val["whole"]["moves"].as_u64().unwrap() >= 4, "{val}");
+        assert!(whole < 0.5 && he > 2.0 * whole, "{val}");
         for text in [&md, &html] {
             for spec in &r.tables {
                 assert!(text.contains(&esc(&spec.title)), "missing {}", spec.title);
@@ -1702,6 +1921,7 @@ mod tests {
             for heading in [
                 "Sweep: corner noise",
                 "Honesty of the covariance",
+                "Validation move (paper Fig. 7)",
                 "Not yet",
                 "Reading",
             ] {

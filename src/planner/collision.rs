@@ -308,6 +308,29 @@ impl Contact {
     pub fn is_self(&self) -> bool {
         matches!(self, Contact::SelfCollision { .. })
     }
+
+    /// Whether `other` is the same contact (kind and names), whatever the distance.
+    pub fn same_place(&self, other: &Contact) -> bool {
+        match (self, other) {
+            (Contact::SelfCollision { a, b, .. }, Contact::SelfCollision { a: c, b: d, .. }) => {
+                (a == c && b == d) || (a == d && b == c)
+            }
+            (Contact::Table { capsule: a, .. }, Contact::Table { capsule: b, .. }) => a == b,
+            (
+                Contact::Obstacle {
+                    capsule: a,
+                    obstacle: x,
+                    ..
+                },
+                Contact::Obstacle {
+                    capsule: b,
+                    obstacle: y,
+                    ..
+                },
+            ) => a == b && x == y,
+            _ => false,
+        }
+    }
 }
 
 /// A ready-to-use checker: model, cell and clearances.
@@ -353,6 +376,15 @@ impl Checker {
     /// Checks a configuration given as `fk_all`'s frames (joint frames then flange).
     /// Returns the first contact found, or `None` if the configuration is clear.
     pub fn check(&self, frames: &[Pose]) -> Option<Contact> {
+        self.check_except(frames, &[])
+    }
+
+    /// As [`Checker::check`], tolerating the contacts in `tolerated` (same kind and
+    /// names, any distance): used to leave a configuration that already is in one.
+    pub fn check_except(&self, frames: &[Pose], tolerated: &[Contact]) -> Option<Contact> {
+        let found = |c: Contact| -> Option<Contact> {
+            (!tolerated.iter().any(|t| t.same_place(&c))).then_some(c)
+        };
         let world: Vec<Capsule> = self
             .model
             .capsules
@@ -375,11 +407,13 @@ impl Checker {
                     continue;
                 }
                 let low = w.a[2].min(w.b[2]) - w.radius - z;
-                if low < self.clearance {
-                    return Some(Contact::Table {
+                if low < self.clearance
+                    && let Some(c) = found(Contact::Table {
                         capsule: c.name.clone(),
                         distance_m: low,
-                    });
+                    })
+                {
+                    return Some(c);
                 }
             }
         }
@@ -393,12 +427,14 @@ impl Checker {
                     continue;
                 }
                 let d = segment_box_distance(&a, &b, bx) - w.radius;
-                if d < self.clearance {
-                    return Some(Contact::Obstacle {
+                if d < self.clearance
+                    && let Some(c) = found(Contact::Obstacle {
                         capsule: c.name.clone(),
                         obstacle: bx.name.clone(),
                         distance_m: d.max(0.0),
-                    });
+                    })
+                {
+                    return Some(c);
                 }
             }
         }
@@ -407,12 +443,14 @@ impl Checker {
             let (b0, b1) = world[j].ends();
             let d =
                 segment_segment_distance(&a0, &a1, &b0, &b1) - world[i].radius - world[j].radius;
-            if d < self.self_clearance {
-                return Some(Contact::SelfCollision {
+            if d < self.self_clearance
+                && let Some(c) = found(Contact::SelfCollision {
                     a: self.model.capsules[i].name.clone(),
                     b: self.model.capsules[j].name.clone(),
                     distance_m: d,
-                });
+                })
+            {
+                return Some(c);
             }
         }
         None

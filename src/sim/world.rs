@@ -128,13 +128,23 @@ impl World {
             Normal::new(0.0, opts.twist_sigma).map_err(|e| WorldError::Options(e.to_string()))?;
         let zero =
             Normal::new(0.0, opts.zero_sigma).map_err(|e| WorldError::Options(e.to_string()))?;
+        // The flange row stays concentric with the last joint's axis (its a, alpha and
+        // beta keep their nominal values; the draw is made anyway so that the random
+        // stream is the same). A flange off that axis or tilted to it is invisible to a
+        // wrist camera, which the hand-eye transform absorbs, and moves a tool centre
+        // off the approach line: that is the tool's own calibration, not the arm's.
+        // Along and about the axis (d, theta) it is drawn like every other row.
+        let flange_row = true_mdh.rows.len() - 1;
         for (row, kind) in true_mdh.parameters() {
             let delta = match kind {
                 ParamKind::A | ParamKind::D => len.sample(rng),
                 ParamKind::Alpha | ParamKind::Beta => tw.sample(rng),
                 ParamKind::Theta => zero.sample(rng),
             };
-            *true_mdh.rows[row].get_mut(kind) += delta;
+            let off_axis = matches!(kind, ParamKind::A | ParamKind::Alpha | ParamKind::Beta);
+            if !(row == flange_row && off_axis) {
+                *true_mdh.rows[row].get_mut(kind) += delta;
+            }
         }
         // A D435-like camera under the gripper, looking along the flange z axis.
         let t_ee_cam_nominal = Isometry3::from_parts(

@@ -1,0 +1,350 @@
+//! The approach validation move (paper section V.5, Fig. 7): locate a board with the
+//! camera, compute its origin and normal in the base frame with a calibration, put the
+//! tool centre `standoff` metres above the origin along the normal, and measure how far
+//! from the normal line and from the target the tool centre ended up.
+//!
+//! The measure is the distance from the normal line because it is gauge-free: a
+//! calibration may trade the flange's `d` and the last joint's zero offset against the
+//! hand-eye transform (both predict every image equally well), which moves a tool
+//! centre on the flange axis only along that axis, i.e. along the normal at the end
+//! pose. The distance from the target point includes that along-axis part.
+//!
+//! Pure math: the caller moves the arm, grabs images and detects corners.
+//! Frames follow [`crate::geometry`]: the board's z axis points into the board, so the
+//! side the camera sees is `-z` and the target is `t_base_board * (0, 0, -standoff)`.
+
+use crate::calib::{CameraArm, PnpOptions, solve_pnp};
+use crate::dataset::BoardSpec;
+use crate::geometry::Pose;
+use crate::kinematics::{IkOptions, RobotModel, fk, fk_all, solve_ik};
+use crate::planner::Checker;
+use crate::planner::path::segment_clear;
+use nalgebra::{Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// Largest standoff accepted, metres (the paper uses 0.05).
+pub const MAX_STANDOFF_M: f64 = 0.5;
+
+/// Why a validation move cannot be planned or measured.
+#[derive(Debug, thiserror::Error)]
+pub enum ValidationError {
+    /// The board could not be located in the image.
+    #[error("the board could not be located in the image: {0}")]
+    Locate(String),
+    /// Bad request values.
+    #[error("invalid validation request: {0}")]
+    Invalid(String),
+    /// No joint solution puts the tool at the target.
+    #[error("the approach pose is unreachable: {0}")]
+    Unreachable(String),
+    /// The end pose or the path to it collides.
+    #[error("the approach motion is not collision-free: {0}")]
+    Collision(String),
+}
+
+/// Where the calibration says the board is and where the tool should go.
+#[derive(Debug, Clone)]
+pub struct ApproachPlan {
+    /// The board located with the calibration, `t_base_board`.
+    pub t_base_board: Pose,
+    /// Tool-centre target in the base frame, metres.
+    pub target_in_base: Vector3<f64>,
+    /// Unit normal of the board's visible side in the base frame.
+    pub normal_in_base: Vector3<f64>,
+    /// Flange pose that puts the tool centre at the target, `t_base_ee`.
+    pub t_base_ee: Pose,
+    /// Joints (radians) reaching `t_base_ee` under the calibration's kinematics.
+    pub joints: Vec<f64>,
+}
+
+/// Offsets of a tool centre from the board's normal line and target point, mm.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ApproachOffsets {
+    /// Distance from the normal line through the board origin, mm.
+    pub from_normal_mm: f64,
+    /// Distance from the target point `standoff` above the origin, mm.
+    pub from_target_mm: f64,
+    /// Height above the board plane along the normal, mm (the target is `standoff`).
+    pub height_mm: f64,
+}
+
+/// `t_base_board` from one image: PnP with the calibration's intrinsics, then
+/// `fk(q) * t_ee_cam * t_cam_board`.
+pub fn locate_board(
+    cal: &CameraArm,
+    board: &BoardSpec,
+    joints: &[f64],
+    corners: &[[f64; 2]],
+) -> Result<Pose, ValidationError> {
+    let t_cam_board = board_in_camera(cal, board, corners)?;
+    let t_base_ee = fk(&cal.mdh, joints).map_err(|e| ValidationError::Invalid(e.to_string()))?;
+    Ok(t_base_ee * cal.t_ee_cam * t_cam_board)
+}
+
+/// `t_cam_board` from detected corners (all of the board's inner corners, OpenCV order).
+pub fn board_in_camera(
+    cal: &CameraArm,
+    board: &BoardSpec,
+    corners: &[[f64; 2]],
+) -> Result<Pose, ValidationError> {
+    if corners.len() != board.corner_count() {
+        return Err(ValidationError::Locate(format!(
+            "{} corners detected, the {}x{} board has {}",
+            corners.len(),
+            board.cols,
+            board.rows,
+            board.corner_count()
+        )));
+    }
+    let pnp = solve_pnp(
+        &cal.intrinsics,
+        &board.object_points(),
+        corners,
+        &PnpOptions::default(),
+    )
+    .map_err(|e| ValidationError::Locate(e.to_string()))?;
+    Ok(pnp.pose)
+}
+
+/// Plans the approach: target `standoff_m` above the board origin along the visible
+/// normal, tool z axis pointing into the board, the rotation about the normal kept as
+/// close as possible to the flange's at `seed` (so the wrist turns little), and joints
+/// by IK under the calibration's kinematics starting at `seed`.
+///
+/// `tool_in_ee`: tool centre in the flange frame, metres. `checker`, when given, must
+/// clear the end pose and the straight joint-space path from `seed`.
+pub fn plan_approach(
+    model: &RobotModel,
+    cal: &CameraArm,
+    t_base_board: &Pose,
+    seed: &[f64],
+    tool_in_ee: &Vector3<f64>,
+    standoff_m: f64,
+    checker: Option<&Checker>,
+) -> Result<ApproachPlan, ValidationError> {
+    if !(standoff_m > 0.0 && standoff_m <= MAX_STANDOFF_M) {
+        return Err(ValidationError::Invalid(format!(
+            "standoff {standoff_m} m is outside (0, {MAX_STANDOFF_M}] m"
+        )));
+    }
+    if !tool_in_ee.iter().all(|v| v.is_finite()) {
+        return Err(ValidationError::Invalid(
+            "the tool centre offset is not finite".into(),
+        ));
+    }
+    let normal = -(t_base_board.rotation * Vector3::z());
+    let origin = t_base_board.translation.vector;
+    let target = origin + standoff_m * normal;
+    let t_seed = fk(&cal.mdh, seed).map_err(|e| ValidationError::Invalid(e.to_string()))?;
+    // Tool z into the board; x from the seed flange's x projected on the board plane.
+    let z = -normal;
+    let x_seed = t_seed.rotation * Vector3::x();
+    let mut x = x_seed - z * z.dot(&x_seed);
+    if x.norm() < 1e-6 {
+        x = t_seed.rotation * Vector3::y();
+        x -= z * z.dot(&x);
+    }
+    let x0 = x.normalize();
+    let ik = IkOptions {
+        position_tolerance: 1e-7,
+        rotation_tolerance: 1e-7,
+        ..IkOptions::default()
+    };
+    // Far targets may need a different arm configuration than the seed's: a few
+    // fixed extra IK seeds (home and the middle of the limits with each elbow sign).
+    let mid: Vec<f64> = model
+        .limits
+        .iter()
+        .map(|l| 0.5 * (l.lower + l.upper))
+        .collect();
+    let mut extra_seeds = vec![model.home.clone(), mid.clone()];
+    for k in 0..mid.len() {
+        for f in [-0.5, 0.5] {
+            let mut q = model.home.clone();
+            let l = &model.limits[k];
+            q[k] = (q[k] + f * (l.upper - l.lower) * 0.5).clamp(l.lower, l.upper);
+            extra_seeds.push(q);
+        }
+    }
+    // Contacts the arm is already in at the seed are tolerated on the way out (a
+    // capsule model is fatter than the arm); any new one stops the move.
+    let mut tolerated = Vec::new();
+    if let (Some(c), Ok(frames)) = (checker, fk_all(&cal.mdh, seed)) {
+        while let Some(contact) = c.check_except(&frames, &tolerated) {
+            tolerated.push(contact);
+        }
+    }
+    let check = |q: &[f64]| {
+        checker.and_then(|c| {
+            fk_all(&cal.mdh, q)
+                .ok()
+                .and_then(|frames| c.check_except(&frames, &tolerated))
+        })
+    };
+    // The rotation about the normal is free: try the seed's first, then turn away
+    // from it in 30° steps either way until a reachable, collision-free pose appears.
+    let mut last = ValidationError::Unreachable("no yaw tried".into());
+    for step in 0..12i32 {
+        let k = (step + 1) / 2;
+        let yaw = if step % 2 == 1 { k } else { -k } as f64 * 30f64.to_radians();
+        let x = UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(z), yaw) * x0;
+        let y = z.cross(&x);
+        let r = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z]));
+        let rotation = UnitQuaternion::from_rotation_matrix(&r);
+        let position = target - (rotation * tool_in_ee);
+        let t_base_ee = Pose::from_parts(Translation3::from(position), rotation);
+        let joints = match solve_ik(model, &cal.mdh, &t_base_ee, &[seed.to_vec()], &ik)
+            .or_else(|_| solve_ik(model, &cal.mdh, &t_base_ee, &extra_seeds, &ik))
+        {
+            Ok(q) => q,
+            Err(e) => {
+                if !matches!(last, ValidationError::Collision(_)) {
+                    last = ValidationError::Unreachable(e.to_string());
+                }
+                continue;
+            }
+        };
+        if let Some(contact) = check(&joints) {
+            last = ValidationError::Collision(format!("at the end pose: {contact:?}"));
+            continue;
+        }
+        if checker.is_some() && !segment_clear(seed, &joints, 0.01, &|q| check(q).is_none()) {
+            last = ValidationError::Collision(
+                "the straight joint path from the current pose passes a contact".into(),
+            );
+            continue;
+        }
+        return Ok(ApproachPlan {
+            t_base_board: *t_base_board,
+            target_in_base: target,
+            normal_in_base: normal,
+            t_base_ee,
+            joints,
+        });
+    }
+    Err(last)
+}
+
+/// Offsets of a tool centre (base frame, metres) from a board's normal line and from
+/// the target `standoff_m` above its origin.
+pub fn approach_offsets(
+    t_base_board: &Pose,
+    standoff_m: f64,
+    tool_in_base: &Vector3<f64>,
+) -> ApproachOffsets {
+    let in_board = t_base_board.inverse_transform_point(&Point3::from(*tool_in_base));
+    offsets_in_board(&in_board.coords, standoff_m)
+}
+
+/// The offsets as the camera sees them at the end pose: the board located by PnP in
+/// the final image, the tool centre placed in the camera frame by the calibration's
+/// hand-eye transform. Biased by that transform's own error, like any camera reading.
+pub fn camera_measured_offsets(
+    cal: &CameraArm,
+    t_cam_board: &Pose,
+    tool_in_ee: &Vector3<f64>,
+    standoff_m: f64,
+) -> ApproachOffsets {
+    let tool_in_cam = cal
+        .t_ee_cam
+        .inverse_transform_point(&Point3::from(*tool_in_ee));
+    let in_board = t_cam_board.inverse_transform_point(&tool_in_cam);
+    offsets_in_board(&in_board.coords, standoff_m)
+}
+
+fn offsets_in_board(p: &Vector3<f64>, standoff_m: f64) -> ApproachOffsets {
+    let target = Vector3::new(0.0, 0.0, -standoff_m);
+    ApproachOffsets {
+        from_normal_mm: p.xy().norm() * 1e3,
+        from_target_mm: (p - target).norm() * 1e3,
+        height_mm: -p.z * 1e3,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::experiments::true_model;
+    use crate::sim::{World, WorldOptions};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn world(seed: u64) -> (World, ChaCha8Rng) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let w = World::new(&WorldOptions::default(), &mut rng).unwrap();
+        (w, rng)
+    }
+
+    /// With the true model and exact corners the tool centre lands on the target.
+    #[test]
+    fn true_calibration_reaches_the_target_exactly() {
+        let (w, mut rng) = world(3);
+        let truth = true_model(&w);
+        let q0 = w.sample_view(0, None, &mut rng).unwrap();
+        let corners = w.project_corners(&q0, 0).unwrap().unwrap();
+        let board = locate_board(&truth, &w.board, &q0, &corners).unwrap();
+        assert!((board.translation.vector - w.boards[0].translation.vector).norm() < 1e-6);
+        let tool = Vector3::new(0.0, 0.0, 0.1034);
+        let plan = plan_approach(&w.model, &truth, &board, &q0, &tool, 0.05, None).unwrap();
+        let reached = fk(&truth.mdh, &plan.joints).unwrap() * Point3::from(tool);
+        let off = approach_offsets(&w.boards[0], 0.05, &reached.coords);
+        assert!(off.from_normal_mm < 1e-3, "{off:?}");
+        assert!(off.from_target_mm < 1e-3, "{off:?}");
+        assert!((off.height_mm - 50.0).abs() < 1e-3, "{off:?}");
+        // The tool's z axis points into the board.
+        let z_tool = fk(&truth.mdh, &plan.joints).unwrap().rotation * Vector3::z();
+        let z_board = w.boards[0].rotation * Vector3::z();
+        assert!(z_tool.dot(&z_board) > 1.0 - 1e-9);
+    }
+
+    /// Nominal kinematics miss the normal line by millimetres on the simulated cell.
+    #[test]
+    fn nominal_kinematics_miss_the_normal_line() {
+        let (w, mut rng) = world(5);
+        let mut nominal = true_model(&w);
+        nominal.mdh = w.model.nominal.clone();
+        nominal.t_ee_cam = w.t_ee_cam_nominal;
+        let tool = Vector3::new(0.0, 0.0, 0.1034);
+        let mut worst = 0.0f64;
+        for p in 0..w.boards.len() {
+            let q0 = w.sample_view(p, None, &mut rng).unwrap();
+            let corners = w.project_corners(&q0, p).unwrap().unwrap();
+            let board = locate_board(&nominal, &w.board, &q0, &corners).unwrap();
+            let plan = plan_approach(&w.model, &nominal, &board, &q0, &tool, 0.05, None).unwrap();
+            let reached = fk(&w.true_mdh, &plan.joints).unwrap() * Point3::from(tool);
+            worst = worst.max(approach_offsets(&w.boards[p], 0.05, &reached.coords).from_normal_mm);
+        }
+        assert!(worst > 1.0, "nominal worst offset {worst} mm");
+    }
+
+    #[test]
+    fn camera_reading_matches_geometry() {
+        let (w, _) = world(1);
+        let truth = true_model(&w);
+        let tool = Vector3::new(0.001, -0.002, 0.1);
+        // Tool 50 mm above the origin, 3 mm off the normal along x.
+        let t_cam_board = Pose::from_parts(
+            Translation3::new(0.02, 0.01, 0.2),
+            UnitQuaternion::from_euler_angles(0.1, -0.2, 0.3),
+        );
+        let tool_in_cam = truth.t_ee_cam.inverse_transform_point(&Point3::from(tool));
+        let in_board = t_cam_board.inverse_transform_point(&tool_in_cam);
+        let off = camera_measured_offsets(&truth, &t_cam_board, &tool, 0.05);
+        assert!((off.from_normal_mm - in_board.coords.xy().norm() * 1e3).abs() < 1e-9);
+        assert!((off.height_mm + in_board.z * 1e3).abs() < 1e-9);
+    }
+
+    #[test]
+    fn rejects_bad_standoff_and_wrong_corner_count() {
+        let (w, mut rng) = world(2);
+        let truth = true_model(&w);
+        let q0 = w.sample_view(0, None, &mut rng).unwrap();
+        let tool = Vector3::zeros();
+        for s in [0.0, -0.05, f64::NAN, 2.0] {
+            let e = plan_approach(&w.model, &truth, &w.boards[0], &q0, &tool, s, None);
+            assert!(matches!(e, Err(ValidationError::Invalid(_))), "{s}");
+        }
+        let e = locate_board(&truth, &w.board, &q0, &[[1.0, 2.0]; 5]);
+        assert!(matches!(e, Err(ValidationError::Locate(m)) if m.contains("5 corners")));
+    }
+}

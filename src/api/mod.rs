@@ -8,8 +8,10 @@
 
 pub mod auth;
 pub mod error;
+mod kinematics;
 pub mod openapi;
 mod routes;
+mod validations;
 mod web;
 
 pub use error::ApiError;

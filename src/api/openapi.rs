@@ -128,6 +128,36 @@ routes!(
         "operator",
         "Stop the arm now; pauses the running session"
     ),
+    (
+        "post",
+        "/api/v1/validations",
+        "operator",
+        "Run the approach validation move with the active calibration: {standoff_m?, placement? (simulated cell)}"
+    ),
+    (
+        "get",
+        "/api/v1/validations",
+        "viewer",
+        "Validations of a calibration (?calibration=ID; default the active one)"
+    ),
+    (
+        "get",
+        "/api/v1/validations/{id}",
+        "viewer",
+        "A validation: status and measured offsets"
+    ),
+    (
+        "post",
+        "/api/v1/kinematics/fk",
+        "viewer",
+        "Flange and camera poses for joints under the active calibration: {joints}"
+    ),
+    (
+        "post",
+        "/api/v1/kinematics/ik",
+        "viewer",
+        "Joints reaching a flange pose under the active calibration: {t_base_ee, seed?}"
+    ),
 );
 
 fn error_schema() -> Value {

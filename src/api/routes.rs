@@ -29,6 +29,11 @@ pub struct ApiJson<T>(pub T);
 #[from_request(via(axum::extract::Path), rejection(ApiError))]
 pub struct ApiPath<T>(pub T);
 
+/// Query parameters whose rejection is an [`ApiError`] (400 for a bad query).
+#[derive(FromRequestParts)]
+#[from_request(via(axum::extract::Query), rejection(ApiError))]
+pub struct ApiQuery<T>(pub T);
+
 type ApiResult<T> = Result<T, ApiError>;
 
 pub(super) fn router() -> Router<AppState> {
@@ -51,6 +56,8 @@ pub(super) fn router() -> Router<AppState> {
         .route("/calibrations/{id}/activate", post(activate_calibration))
         .route("/events", get(events))
         .route("/robot/stop", post(stop_robot))
+        .merge(super::validations::router())
+        .merge(super::kinematics::router())
         .fallback(not_found)
 }
 
@@ -65,7 +72,13 @@ pub(super) async fn not_found(uri: axum::http::Uri) -> ApiError {
     )
 }
 
-async fn audit(state: &AppState, caller: &Caller, action: &str, target: String, detail: Value) {
+pub(super) async fn audit(
+    state: &AppState,
+    caller: &Caller,
+    action: &str,
+    target: String,
+    detail: Value,
+) {
     if let Err(e) = state
         .service
         .store()

@@ -129,6 +129,17 @@ impl Calibration {
         }
     }
 
+    /// The parts that predict observations (kinematics, hand-eye, intrinsics), checked
+    /// against a model's MDH table as [`Calibration::mdh_for`] does.
+    pub fn camera_arm(&self, nominal: &Mdh) -> Result<super::CameraArm, CalibrationError> {
+        Ok(super::CameraArm {
+            mdh: self.mdh_for(nominal)?,
+            t_ee_cam: pose_from_rows(&self.hand_eye)
+                .map_err(|e| CalibrationError::Invalid(format!("hand_eye: {e}")))?,
+            intrinsics: self.intrinsics,
+        })
+    }
+
     /// Checks shape and finiteness against a model's MDH table; returns the MDH with the
     /// calibrated rows.
     pub fn mdh_for(&self, nominal: &Mdh) -> Result<Mdh, CalibrationError> {

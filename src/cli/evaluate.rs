@@ -46,14 +46,9 @@ pub fn run(a: EvaluateArgs) -> anyhow::Result<()> {
             "evaluate a calibration on data from the same robot",
         ));
     }
-    let mdh = cal
-        .mdh_for(&problem.model.nominal)
+    let model = cal
+        .camera_arm(&problem.model.nominal)
         .map_err(|e| hint(e, "re-solve to get a valid calibration"))?;
-    let model = CameraArm {
-        mdh,
-        t_ee_cam: pose_from_rows(&cal.hand_eye)?,
-        intrinsics: cal.intrinsics,
-    };
     if problem.test().is_empty() {
         return Err(hint(
             anyhow::anyhow!("the dataset has no usable test captures"),

@@ -24,9 +24,11 @@
 pub mod error;
 mod runner;
 mod solver;
+mod validation;
 
 pub use error::ServiceError;
 pub use runner::{SessionPlan, SkippedPose};
+pub use validation::ValidationRequest;
 
 use crate::config::{ArmcalConfig, RobotKind};
 use crate::dataset::{BoardSpec, ImageSize};
@@ -122,6 +124,8 @@ pub enum ServiceEvent {
     Session(SessionProgress),
     /// A solve changed or made progress.
     Solve(SolveProgress),
+    /// A validation move finished (passed, failed or error).
+    Validation(crate::store::Validation),
     /// The arm was stopped through the API.
     RobotStopped {
         /// Session that was paused because of it.
@@ -135,6 +139,7 @@ impl ServiceEvent {
         match self {
             ServiceEvent::Session(_) => "session",
             ServiceEvent::Solve(_) => "solve",
+            ServiceEvent::Validation(_) => "validation",
             ServiceEvent::RobotStopped { .. } => "robot",
         }
     }
@@ -247,6 +252,7 @@ pub(crate) struct Inner {
     pub(crate) board: BoardSpec,
     pub(crate) motion_limits: MotionLimits,
     pub(crate) settle: Duration,
+    pub(crate) validation: crate::config::ValidationSection,
     /// Held by the session runner that owns the arm.
     pub(crate) motion: Arc<tokio::sync::Mutex<()>>,
     pub(crate) owner: Mutex<Option<SessionId>>,
@@ -312,6 +318,7 @@ impl Service {
                 board,
                 motion_limits: opts.config.robot.motion_limits(),
                 settle: opts.settle,
+                validation: opts.config.validation.clone(),
                 motion: Arc::new(tokio::sync::Mutex::new(())),
                 owner: Mutex::new(None),
                 runners: Mutex::new(HashMap::new()),
@@ -359,7 +366,7 @@ impl Service {
             ServiceEvent::Solve(p) => {
                 lock(&self.inner.solves).insert(p.solve, p.clone());
             }
-            ServiceEvent::RobotStopped { .. } => {}
+            ServiceEvent::RobotStopped { .. } | ServiceEvent::Validation(_) => {}
         }
         // No subscriber is fine.
         let _ = self.inner.events.send(e);
@@ -656,6 +663,25 @@ impl Service {
 
     /// Takes the arm for session `id` (the one motion owner); released when the
     /// runner it is given to ends.
+    /// Ownership of the arm for a one-off motion (no session), or a conflict.
+    fn take_arm_for(&self, what: &str) -> Result<Arm, ServiceError> {
+        let guard =
+            self.inner
+                .motion
+                .clone()
+                .try_lock_owned()
+                .map_err(|_| ServiceError::Conflict {
+                    what: what.to_string(),
+                    reason: match *lock(&self.inner.owner) {
+                        Some(o) => {
+                            format!("session {o} holds the arm; pause and wait, or abort it first")
+                        }
+                        None => "the arm is busy; retry in a moment".into(),
+                    },
+                })?;
+        Ok(Arm(guard))
+    }
+
     fn take_arm(&self, id: SessionId) -> Result<Arm, ServiceError> {
         let guard =
             self.inner

@@ -231,7 +231,7 @@ async fn run_inner(
     }
 }
 
-async fn blocking<T: Send + 'static>(
+pub(super) async fn blocking<T: Send + 'static>(
     f: impl FnOnce() -> T + Send + 'static,
 ) -> Result<T, ServiceError> {
     tokio::task::spawn_blocking(f)
@@ -353,7 +353,10 @@ async fn capture_one(
 }
 
 /// PNG bytes of a frame and the board detection on it (`Err`: unusable frame).
-fn encode_and_detect(frame: Frame, board: BoardSpec) -> Result<(Vec<u8>, Detection), String> {
+pub(super) fn encode_and_detect(
+    frame: Frame,
+    board: BoardSpec,
+) -> Result<(Vec<u8>, Detection), String> {
     let (w, h) = (frame.width, frame.height);
     let img = match frame.format {
         PixelFormat::Gray8 => {

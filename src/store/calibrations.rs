@@ -323,6 +323,20 @@ impl Store {
         Ok(ValidationId(id))
     }
 
+    /// One validation.
+    pub async fn get_validation(&self, id: ValidationId) -> Result<Validation, StoreError> {
+        sqlx::query_as::<_, ValidationRow>(
+            "SELECT id, calibration_id, session_id, status, metrics_json, created_at_ms
+             FROM validations WHERE id = ?",
+        )
+        .bind(id.0)
+        .fetch_optional(&self.pool)
+        .await
+        .map_err(db("reading a validation"))?
+        .ok_or_else(|| StoreError::not_found("validation", id.0))
+        .and_then(Validation::try_from)
+    }
+
     /// Validations of a calibration, oldest first.
     pub async fn list_validations(
         &self,

@@ -225,6 +225,33 @@ pub fn plan_approach(
     Err(last)
 }
 
+/// The same board seen turned by 180° about its normal: a 7x5 inner-corner board looks
+/// identical, so a detector may number its corners from the opposite corner, and the
+/// "origin" it reports is then the opposite inner corner. Returns `t_base_board` of
+/// that numbering.
+pub fn turned_board(board: &BoardSpec, t_base_board: &Pose) -> Pose {
+    let s = board.square_mm * 1e-3;
+    let w = (board.cols.saturating_sub(1)) as f64 * s;
+    let h = (board.rows.saturating_sub(1)) as f64 * s;
+    let turn = Pose::from_parts(
+        Translation3::new(w, h, 0.0),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI),
+    );
+    t_base_board * turn
+}
+
+/// Of a board pose and its [`turned_board`], the one whose origin is nearer `located`'s:
+/// the numbering a located board was detected in, for comparing it with a truth.
+pub fn same_numbering(board: &BoardSpec, t_base_board: &Pose, located: &Pose) -> Pose {
+    let turned = turned_board(board, t_base_board);
+    let d = |p: &Pose| (p.translation.vector - located.translation.vector).norm();
+    if d(&turned) < d(t_base_board) {
+        turned
+    } else {
+        *t_base_board
+    }
+}
+
 /// Offsets of a tool centre (base frame, metres) from a board's normal line and from
 /// the target `standoff_m` above its origin.
 pub fn approach_offsets(
@@ -332,6 +359,22 @@ mod tests {
         let off = camera_measured_offsets(&truth, &t_cam_board, &tool, 0.05);
         assert!((off.from_normal_mm - in_board.coords.xy().norm() * 1e3).abs() < 1e-9);
         assert!((off.height_mm + in_board.z * 1e3).abs() < 1e-9);
+    }
+
+    #[test]
+    fn turned_board_numbers_corners_from_the_opposite_corner() {
+        let (w, _) = world(4);
+        let t = w.boards[0];
+        let turned = turned_board(&w.board, &t);
+        let pts = w.board.object_points();
+        let n = pts.len();
+        for (i, p) in pts.iter().enumerate() {
+            let a = t * pts[n - 1 - i];
+            let b = turned * p;
+            assert!((a - b).norm() < 1e-12);
+        }
+        assert_eq!(same_numbering(&w.board, &t, &turned), turned);
+        assert_eq!(same_numbering(&w.board, &t, &t), t);
     }
 
     #[test]

@@ -1,0 +1,301 @@
+//! The approach validation move on the cell (paper section V.5): with the active
+//! calibration, locate the board in the current view, move the tool centre `standoff`
+//! above its origin along the normal on a collision-checked path, grab an image at the
+//! end pose and measure the tool centre's offsets from the normal line and the target
+//! as the camera sees them (plus the true offsets when the cell is simulated).
+//! The math is [`crate::validation`]; this module moves, grabs and stores.
+
+use super::runner::{blocking, encode_and_detect};
+use super::{Service, ServiceError, ServiceEvent};
+use crate::calib::CameraArm;
+use crate::geometry::pose_to_rows;
+use crate::hardware::RobotError;
+use crate::kinematics::{RobotModel, fk};
+use crate::planner::{Checker, CollisionModel, Environment};
+use crate::store::{Validation, ValidationStatus};
+use crate::validation::{
+    ApproachOffsets, approach_offsets, board_in_camera, camera_measured_offsets, locate_board,
+    plan_approach, same_numbering,
+};
+use nalgebra::{Point3, Vector3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use serde_json::{Value, json};
+
+/// What `POST /api/v1/validations` asks for.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ValidationRequest {
+    /// Standoff above the board origin, metres; unset: `[validation] standoff_m`.
+    #[serde(default)]
+    pub standoff_m: Option<f64>,
+    /// Simulated cell only: first move to a view of this board placement. Unset: the
+    /// board must be in view of the current pose (jog the arm there first).
+    #[serde(default)]
+    pub placement: Option<usize>,
+}
+
+/// Grabs a frame and detects the board; `Err` says why not.
+async fn grab_corners(svc: &Service) -> Result<Vec<[f64; 2]>, String> {
+    let camera = svc.inner.camera.clone();
+    let frame = blocking(move || camera.grab())
+        .await
+        .map_err(|e| e.to_string())?
+        .map_err(|e| format!("grabbing a frame: {e}"))?;
+    let board = svc.inner.board;
+    let (_, detection) = blocking(move || encode_and_detect(frame, board))
+        .await
+        .map_err(|e| e.to_string())??;
+    match detection.corners {
+        Some(c) if detection.found => Ok(c),
+        _ => Err(format!(
+            "no {}x{} board wholly in view",
+            board.cols, board.rows
+        )),
+    }
+}
+
+async fn move_to(svc: &Service, q: Vec<f64>) -> Result<(), ServiceError> {
+    let robot = svc.inner.robot.clone();
+    let limits = svc.inner.motion_limits.clone();
+    blocking(move || robot.move_joints(&q, &limits))
+        .await?
+        .map_err(|e| match e {
+            RobotError::LimitViolation { .. } | RobotError::InvalidRequest { .. } => {
+                ServiceError::Invalid {
+                    what: "the validation move".into(),
+                    reason: e.to_string(),
+                }
+            }
+            other => ServiceError::Robot(other.to_string()),
+        })?;
+    tokio::time::sleep(svc.inner.settle).await;
+    Ok(())
+}
+
+async fn joints(svc: &Service) -> Result<Vec<f64>, ServiceError> {
+    let robot = svc.inner.robot.clone();
+    Ok(blocking(move || robot.joint_state())
+        .await?
+        .map_err(|e| ServiceError::Robot(e.to_string()))?
+        .positions)
+}
+
+fn offsets_json(o: &ApproachOffsets) -> Value {
+    json!({
+        "from_normal_mm": o.from_normal_mm,
+        "from_target_mm": o.from_target_mm,
+        "height_mm": o.height_mm,
+    })
+}
+
+impl Service {
+    /// Runs the approach validation move with the robot's active calibration and stores
+    /// the result. Requests that cannot start (no active calibration, arm busy, bad
+    /// values) are errors and store nothing; a move that starts and then cannot be
+    /// completed (board not found, unreachable, collision) is stored with status
+    /// `error` and the reason.
+    pub async fn run_validation(
+        &self,
+        req: ValidationRequest,
+        actor: &str,
+    ) -> Result<Validation, ServiceError> {
+        let what = || "the validation move".to_string();
+        let cfg = self.inner.validation.clone();
+        let standoff = req.standoff_m.unwrap_or(cfg.standoff_m);
+        if !(standoff > 0.0 && standoff <= crate::validation::MAX_STANDOFF_M) {
+            return Err(ServiceError::Invalid {
+                what: what(),
+                reason: format!(
+                    "standoff_m {standoff} is outside (0, {}] m; the paper uses 0.05",
+                    crate::validation::MAX_STANDOFF_M
+                ),
+            });
+        }
+        if let Some(p) = req.placement {
+            let Some(cell) = self.sim() else {
+                return Err(ServiceError::Invalid {
+                    what: what(),
+                    reason: "placement is for the simulated cell; on a real cell jog the arm so the board is in view and leave it out".into(),
+                });
+            };
+            if p >= cell.world().boards.len() {
+                return Err(ServiceError::Invalid {
+                    what: what(),
+                    reason: format!(
+                        "placement {p} does not exist; the cell has {}",
+                        cell.world().boards.len()
+                    ),
+                });
+            }
+        }
+        let record = self
+            .inner
+            .store
+            .active_calibration(&self.inner.robot_name)
+            .await?
+            .ok_or_else(|| ServiceError::Invalid {
+                what: what(),
+                reason: format!(
+                    "robot '{}' has no active calibration; solve a session and activate the result first",
+                    self.inner.robot_name
+                ),
+            })?;
+        let model =
+            RobotModel::load(&record.calibration.robot).map_err(|e| ServiceError::Invalid {
+                what: what(),
+                reason: format!("the calibration's robot model: {e}"),
+            })?;
+        let cal =
+            record
+                .calibration
+                .camera_arm(&model.nominal)
+                .map_err(|e| ServiceError::Invalid {
+                    what: what(),
+                    reason: format!("calibration {}: {e}", record.id),
+                })?;
+        let _arm = self.take_arm_for("the validation move")?;
+        let tool = Vector3::from(cfg.tool_centre_for(&model.name));
+        let mut metrics = json!({
+            "standoff_mm": standoff * 1e3,
+            "tool_centre_in_ee_m": [tool.x, tool.y, tool.z],
+            "pass_mm": cfg.pass_mm,
+        });
+        let outcome = self
+            .validation_move(&model, &cal, &tool, standoff, req.placement, &mut metrics)
+            .await;
+        let status = match &outcome {
+            Ok(Some(camera)) if camera.from_normal_mm <= cfg.pass_mm => ValidationStatus::Passed,
+            Ok(Some(_)) => ValidationStatus::Failed,
+            Ok(None) => ValidationStatus::Error,
+            Err(e) => {
+                metrics["error"] = json!(e.to_string());
+                ValidationStatus::Error
+            }
+        };
+        if let Ok(None) = outcome {
+            metrics["error"] =
+                json!("the camera did not see the whole board at the end pose; no measurement");
+        }
+        // A robot failure is reported as such after the record is written.
+        let id = self
+            .inner
+            .store
+            .add_validation(record.id, None, status, metrics)
+            .await?;
+        let v = self.inner.store.get_validation(id).await?;
+        self.inner
+            .store
+            .audit(
+                actor,
+                "validation.run",
+                Some(&format!("validation/{id}")),
+                json!({"calibration": record.id, "status": status.as_str()}),
+            )
+            .await?;
+        self.publish(ServiceEvent::Validation(v.clone()));
+        match outcome {
+            Err(e @ ServiceError::Robot(_)) => Err(e),
+            _ => Ok(v),
+        }
+    }
+
+    /// The move itself; fills `metrics`; `Ok(None)`: moved, but the camera could not
+    /// measure at the end pose.
+    async fn validation_move(
+        &self,
+        model: &RobotModel,
+        cal: &CameraArm,
+        tool: &Vector3<f64>,
+        standoff: f64,
+        placement: Option<usize>,
+        metrics: &mut Value,
+    ) -> Result<Option<ApproachOffsets>, ServiceError> {
+        let failed = |reason: String| ServiceError::Invalid {
+            what: "the validation move".into(),
+            reason,
+        };
+        if let (Some(p), Some(cell)) = (placement, self.sim().cloned()) {
+            let seed = 0x7a11_da7e ^ p as u64;
+            let q = blocking(move || {
+                let mut rng = ChaCha8Rng::seed_from_u64(seed);
+                cell.world().sample_view(p, None, &mut rng)
+            })
+            .await?
+            .map_err(|e| failed(format!("no view of placement {p}: {e}")))?;
+            move_to(self, q).await?;
+        }
+        let q0 = joints(self).await?;
+        metrics["seed_joints"] = json!(q0);
+        let corners = grab_corners(self).await.map_err(failed)?;
+        let t_base_board = locate_board(cal, &self.inner.board, &q0, &corners)
+            .map_err(|e| failed(e.to_string()))?;
+        metrics["board_in_base"] = json!(pose_to_rows(&t_base_board));
+        let checker = self.validation_checker(model);
+        let (m, c, board_q0, tool_c) = (model.clone(), cal.clone(), q0.clone(), *tool);
+        let plan = blocking(move || {
+            plan_approach(
+                &m,
+                &c,
+                &t_base_board,
+                &board_q0,
+                &tool_c,
+                standoff,
+                checker.as_ref(),
+            )
+        })
+        .await?
+        .map_err(|e| failed(e.to_string()))?;
+        metrics["target_in_base_m"] = json!(plan.target_in_base.as_slice());
+        metrics["normal_in_base"] = json!(plan.normal_in_base.as_slice());
+        metrics["end_joints"] = json!(plan.joints);
+        move_to(self, plan.joints.clone()).await?;
+        let q1 = joints(self).await?;
+        // Truth, when the cell is simulated: where the tool centre really is.
+        if let Some(cell) = self.sim() {
+            let world = cell.world();
+            let located = t_base_board.translation.vector;
+            let nearest = (0..world.boards.len()).min_by(|&a, &b| {
+                let d = |i: usize| (world.boards[i].translation.vector - located).norm();
+                d(a).total_cmp(&d(b))
+            });
+            if let (Some(p), Ok(t_base_ee)) = (nearest, fk(&world.true_mdh, &q1)) {
+                let reached = t_base_ee * Point3::from(*tool);
+                // Against the true board numbered as the detector numbered it.
+                let board = same_numbering(&world.board, &world.boards[p], &t_base_board);
+                let truth = approach_offsets(&board, standoff, &reached.coords);
+                metrics["placement"] = json!(p);
+                metrics["truth"] = offsets_json(&truth);
+            }
+        }
+        let camera = match grab_corners(self).await {
+            Ok(c) => board_in_camera(cal, &self.inner.board, &c)
+                .ok()
+                .map(|t| camera_measured_offsets(cal, &t, tool, standoff)),
+            Err(_) => None,
+        };
+        if let Some(c) = &camera {
+            metrics["camera"] = offsets_json(c);
+        }
+        Ok(camera)
+    }
+
+    /// The collision checker of the validation path: the robot's capsules and the table
+    /// (of the simulated world, else z = 0 in the base frame); `None` when the robot has
+    /// no collision model (the path is then not checked, and the metrics say so).
+    fn validation_checker(&self, model: &RobotModel) -> Option<Checker> {
+        let table_z = self.sim().map_or(0.0, |c| c.world().table_z);
+        CollisionModel::for_robot(model, None).ok().map(|m| {
+            Checker::new(
+                m,
+                Environment {
+                    table_z: Some(table_z),
+                    boxes: Vec::new(),
+                },
+                0.005,
+                0.005,
+            )
+        })
+    }
+}

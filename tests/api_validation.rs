@@ -1,0 +1,143 @@
+//! The approach validation move (paper Fig. 7) and the kinematics routes over real
+//! HTTP on the simulated cell: a good calibration puts the tool centre within 0.5 mm of
+//! the board's normal line, nominal kinematics (hand-eye only) clearly farther; FK and
+//! IK under the active calibration; bad inputs are 4xx with a message.
+
+mod common;
+use common::*;
+use serde_json::{Value, json};
+
+fn truth_from_normal(v: &Value) -> f64 {
+    v["result"]["truth"]["from_normal_mm"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no true offset in {v}"))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn validation_move_and_kinematics_under_the_active_calibration() {
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(&dir.path().join("data"), false).await;
+
+    // Nothing active yet: the routes say what to do.
+    let (s, v) = srv.post("/validations", json!({})).await;
+    assert_error(s, &v, 422, "invalid_request");
+    assert!(
+        v["message"]
+            .as_str()
+            .unwrap()
+            .contains("no active calibration"),
+        "{v}"
+    );
+    let (s, v) = srv
+        .post("/kinematics/fk", json!({"joints": vec![0.0; 7]}))
+        .await;
+    assert_error(s, &v, 409, "no_active_calibration");
+
+    let session = srv.run_session(3, 6, 1).await;
+    let ba = srv.solve(session, "ba").await;
+    let hand_eye = srv.solve(session, "hand-eye").await;
+
+    let mut results = Vec::new();
+    for cal in [ba, hand_eye] {
+        let (s, v) = srv
+            .post(&format!("/calibrations/{cal}/activate"), json!({}))
+            .await;
+        assert_eq!(s, 200, "{v}");
+        let mut worst = 0.0f64;
+        for placement in 0..3 {
+            let (s, v) = srv
+                .post(
+                    "/validations",
+                    json!({"placement": placement, "standoff_m": 0.05}),
+                )
+                .await;
+            assert_eq!(s, 201, "{v}");
+            if v["status"] == "error" && v["result"]["truth"].is_null() {
+                // Reported, not hidden: e.g. no straight-down approach in reach.
+                assert!(v["result"]["error"].is_string(), "{v}");
+                continue;
+            }
+            let height = v["result"]["truth"]["height_mm"].as_f64().unwrap();
+            assert!((height - 50.0).abs() < 5.0, "{v}");
+            worst = worst.max(truth_from_normal(&v));
+            let (s, again) = srv.get(&format!("/validations/{}", v["id"])).await;
+            assert_eq!((s, &again["status"]), (200, &v["status"]));
+        }
+        results.push(worst);
+    }
+    let (ba_mm, he_mm) = (results[0], results[1]);
+    assert!(
+        ba_mm > 0.0 && ba_mm < 0.5,
+        "ba: {ba_mm} mm from the normal line"
+    );
+    assert!(he_mm > 2.0 * ba_mm, "hand-eye {he_mm} mm vs ba {ba_mm} mm");
+    let (s, list) = srv.get(&format!("/validations?calibration={ba}")).await;
+    assert_eq!(s, 200);
+    assert!(!list.as_array().unwrap().is_empty());
+
+    // FK and IK under the active calibration round-trip.
+    let q = json!([0.1, -0.3, 0.2, -2.0, 0.1, 1.8, 0.5]);
+    let (s, fk) = srv.post("/kinematics/fk", json!({"joints": q})).await;
+    assert_eq!(s, 200, "{fk}");
+    assert_eq!(fk["calibration_id"], hand_eye);
+    let (s, ik) = srv
+        .post(
+            "/kinematics/ik",
+            json!({"t_base_ee": fk["t_base_ee"], "seed": [0.0, -0.2, 0.1, -1.9, 0.0, 1.7, 0.4]}),
+        )
+        .await;
+    assert_eq!(s, 200, "{ik}");
+    assert!(ik["position_error_mm"].as_f64().unwrap() < 1e-3, "{ik}");
+    let (s, back) = srv
+        .post("/kinematics/fk", json!({"joints": ik["joints"]}))
+        .await;
+    assert_eq!(s, 200);
+    for r in 0..3 {
+        for c in 0..4 {
+            let d =
+                back["t_base_ee"][r][c].as_f64().unwrap() - fk["t_base_ee"][r][c].as_f64().unwrap();
+            assert!(d.abs() < 1e-6, "{back} vs {fk}");
+        }
+    }
+
+    // Bad inputs: 4xx with a message, never 500.
+    let far = json!([
+        [1.0, 0.0, 0.0, 5.0],
+        [0.0, 1.0, 0.0, 0.0],
+        [0.0, 0.0, 1.0, 0.5],
+        [0.0, 0.0, 0.0, 1.0]
+    ]);
+    let not_rigid = json!([
+        [2.0, 0.0, 0.0, 0.3],
+        [0.0, 1.0, 0.0, 0.0],
+        [0.0, 0.0, 1.0, 0.5],
+        [0.0, 0.0, 0.0, 1.0]
+    ]);
+    for (path, body) in [
+        (
+            "/kinematics/fk",
+            json!({"joints": [0.0, 0.0, 0.0, 9.0, 0.0, 1.0, 0.0]}),
+        ),
+        ("/kinematics/fk", json!({"joints": [0.0, 0.0]})),
+        ("/kinematics/ik", json!({"t_base_ee": far})),
+        ("/kinematics/ik", json!({"t_base_ee": not_rigid})),
+        ("/validations", json!({"standoff_m": -1.0})),
+        ("/validations", json!({"placement": 99})),
+        ("/validations", json!({"standof_m": 0.05})),
+    ] {
+        let (s, v) = srv.post(path, body.clone()).await;
+        assert!((400..500).contains(&s), "{path} {body}: {s} {v}");
+        assert!(v["message"].as_str().is_some_and(|m| !m.is_empty()), "{v}");
+    }
+    let r = srv
+        .req(reqwest::Method::POST, "/kinematics/fk")
+        .header("content-type", "application/json")
+        .body("{not json")
+        .send()
+        .await
+        .unwrap();
+    assert!(r.status().is_client_error());
+    let (s, v) = srv.get("/validations/9999").await;
+    assert_error(s, &v, 404, "not_found");
+    srv.stop().await;
+}

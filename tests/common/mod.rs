@@ -1,0 +1,210 @@
+//! The API test harness: the daemon on a small simulated cell with a temp data
+//! directory, served over real HTTP on a random loopback port.
+#![allow(dead_code)] // each test binary uses a different part
+
+use armcal::api::{self, AppState};
+use armcal::config::ArmcalConfig;
+use armcal::dataset::ImageSize;
+use armcal::hardware::sim::SimOptions;
+use armcal::service::{Service, ServiceOptions};
+use armcal::sim::WorldOptions;
+use serde_json::Value;
+use std::path::Path;
+use std::time::{Duration, Instant};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+pub const IMAGE: ImageSize = ImageSize {
+    width: 800,
+    height: 450,
+};
+
+pub fn options(data: &Path) -> ServiceOptions {
+    let mut cfg = ArmcalConfig::default();
+    cfg.sim.placements = 3;
+    cfg.sim.seed = 7;
+    let mut o = ServiceOptions::new(cfg.clone(), data);
+    o.world = Some(WorldOptions {
+        image: IMAGE,
+        distance: (0.3, 0.7),
+        image_margin: 20.0,
+        ..cfg.world_options()
+    });
+    o.sim = Some(SimOptions {
+        time_scale: 0.002,
+        ..cfg.sim_options()
+    });
+    o.settle = Duration::from_millis(1);
+    o
+}
+
+pub struct Server {
+    pub base: String,
+    pub addr: std::net::SocketAddr,
+    pub http: reqwest::Client,
+    pub token: Option<String>,
+    pub service: Service,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    task: Option<tokio::task::JoinHandle<std::io::Result<()>>>,
+}
+
+impl Server {
+    pub async fn start(data: &Path, auth: bool) -> Server {
+        let service = Service::start_with(options(data)).await.expect("service");
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .expect("bind");
+        let addr = listener.local_addr().expect("addr");
+        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+        let state = AppState::new(service.clone(), auth);
+        let task = tokio::spawn(api::serve(listener, state, async move {
+            let _ = rx.await;
+        }));
+        Server {
+            base: format!("http://{addr}/api/v1"),
+            addr,
+            http: reqwest::Client::new(),
+            token: None,
+            service,
+            stop: Some(tx),
+            task: Some(task),
+        }
+    }
+
+    pub fn req(&self, method: reqwest::Method, path: &str) -> reqwest::RequestBuilder {
+        let r = self.http.request(method, format!("{}{path}", self.base));
+        match &self.token {
+            Some(t) => r.bearer_auth(t),
+            None => r,
+        }
+    }
+
+    pub async fn get(&self, path: &str) -> (u16, Value) {
+        let r = self
+            .req(reqwest::Method::GET, path)
+            .send()
+            .await
+            .expect("GET");
+        let status = r.status().as_u16();
+        (status, r.json().await.unwrap_or(Value::Null))
+    }
+
+    pub async fn post(&self, path: &str, body: Value) -> (u16, Value) {
+        let r = self
+            .req(reqwest::Method::POST, path)
+            .json(&body)
+            .send()
+            .await
+            .expect("POST");
+        let status = r.status().as_u16();
+        (status, r.json().await.unwrap_or(Value::Null))
+    }
+
+    pub async fn wait_session(&self, id: i64, pred: impl Fn(&Value) -> bool, what: &str) -> Value {
+        let deadline = Instant::now() + Duration::from_secs(240);
+        loop {
+            let (s, v) = self.get(&format!("/sessions/{id}")).await;
+            assert_eq!(s, 200, "{v}");
+            if pred(&v) {
+                return v;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "timed out waiting for {what}: {v}"
+            );
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
+
+    pub async fn stop(mut self) {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+        if let Some(t) = self.task.take() {
+            t.await.expect("server task").expect("server");
+        }
+        self.service.shutdown().await;
+    }
+}
+
+pub fn assert_error(status: u16, body: &Value, want_status: u16, want_code: &str) {
+    assert_eq!(status, want_status, "{body}");
+    assert_eq!(body["error"], want_code, "{body}");
+    assert!(
+        body["message"].as_str().is_some_and(|m| !m.is_empty()),
+        "{body}"
+    );
+    assert!(body["detail"].is_object(), "{body}");
+}
+
+/// Opens `GET /events` on a raw socket and returns it once the headers are in.
+pub async fn open_events(addr: std::net::SocketAddr) -> tokio::net::TcpStream {
+    let mut s = tokio::net::TcpStream::connect(addr).await.expect("connect");
+    s.write_all(b"GET /api/v1/events HTTP/1.1\r\nHost: test\r\nAccept: text/event-stream\r\n\r\n")
+        .await
+        .expect("write");
+    s
+}
+
+pub async fn read_until(s: &mut tokio::net::TcpStream, needle: &str) -> String {
+    let mut buf = Vec::new();
+    let mut chunk = [0u8; 4096];
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !String::from_utf8_lossy(&buf).contains(needle) {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let n = tokio::time::timeout(left, s.read(&mut chunk))
+            .await
+            .expect("timed out reading events")
+            .expect("read");
+        assert!(n > 0, "event stream closed");
+        buf.extend_from_slice(&chunk[..n]);
+    }
+    String::from_utf8_lossy(&buf).into_owned()
+}
+
+impl Server {
+    /// Creates and runs a session to completion; returns its id.
+    pub async fn run_session(&self, placements: usize, poses: usize, test_poses: usize) -> i64 {
+        let (s, created) = self
+            .post(
+                "/sessions",
+                serde_json::json!({"placements": placements, "poses_per_placement": poses, "test_poses": test_poses}),
+            )
+            .await;
+        assert_eq!(s, 201, "{created}");
+        let id = created["id"].as_i64().expect("session id");
+        let (s, v) = self
+            .post(&format!("/sessions/{id}/start"), serde_json::json!({}))
+            .await;
+        assert_eq!(s, 200, "{v}");
+        let done = self
+            .wait_session(id, |v| v["state"] != "running", "the session to end")
+            .await;
+        assert_eq!(done["state"], "done", "{done}");
+        id
+    }
+
+    /// Solves a session with a method and waits; returns the calibration id.
+    pub async fn solve(&self, session: i64, method: &str) -> i64 {
+        let (s, solve) = self
+            .post(
+                "/solves",
+                serde_json::json!({"session_id": session, "method": method}),
+            )
+            .await;
+        assert_eq!(s, 202, "{solve}");
+        let id = solve["id"].as_i64().expect("solve id");
+        let deadline = Instant::now() + Duration::from_secs(240);
+        loop {
+            let (s, v) = self.get(&format!("/solves/{id}")).await;
+            assert_eq!(s, 200, "{v}");
+            if v["status"] == "failed" {
+                panic!("solve failed: {v}");
+            }
+            if v["status"] == "done" && !v["calibration_id"].is_null() {
+                return v["calibration_id"].as_i64().expect("calibration id");
+            }
+            assert!(Instant::now() < deadline, "solve timed out: {v}");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
+}

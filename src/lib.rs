@@ -8,6 +8,7 @@
 //! - [`sim`]: a ground-truth world, image renderer, depth and laser-tracker simulators.
 //! - [`dataset`]: the `armcal-dataset/1` exchange format and `truth.json` (IO).
 //! - [`calib`]: observations, parameter layout, solvers, identifiability, evaluation.
+//! - [`export`]: calibration exports (ROS, OpenCV, URDF, UR) with readers, and diffs.
 //! - [`hardware`]: `Robot` and `Camera` traits, the UR driver and its fake, replay.
 //! - `cli` lives in the binary.
 
@@ -20,6 +21,7 @@ pub mod camera_model;
 pub mod config;
 pub mod dataset;
 pub mod experiments;
+pub mod export;
 pub mod geometry;
 pub mod hardware;
 pub mod kinematics;

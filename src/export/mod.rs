@@ -373,7 +373,7 @@ mod tests {
             1.0,
             1385.2,
             -0.425,
-            1.5707963267948966,
+            std::f64::consts::FRAC_PI_2,
             1e-300,
             6.02e23,
             f64::MIN_POSITIVE,

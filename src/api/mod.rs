@@ -7,6 +7,7 @@
 //! hand-written from the route table in [`openapi`] (one place lists every route).
 
 pub mod auth;
+mod calibrations;
 pub mod error;
 pub mod openapi;
 mod routes;

@@ -118,6 +118,24 @@ routes!(
     ),
     (
         "get",
+        "/api/v1/calibrations/{id}/export",
+        "viewer",
+        "Download in a tool's format: ?format=json|ros|opencv|urdf|ur [&width=&height= for ros/opencv]"
+    ),
+    (
+        "get",
+        "/api/v1/calibrations/diff",
+        "viewer",
+        "Parameter differences b - a and prediction drift (mm): ?a=ID&b=ID [&samples=&seed=]"
+    ),
+    (
+        "post",
+        "/api/v1/calibrations/rollback",
+        "operator",
+        "Activate the version before the active one: {robot?}"
+    ),
+    (
+        "get",
         "/api/v1/events",
         "viewer",
         "Server-sent events: session, solve, robot"
@@ -160,7 +178,28 @@ pub fn document() -> Value {
         if r.path.contains("{id}") {
             op["parameters"] = json!([{"name": "id", "in": "path", "required": true, "schema": {"type": "integer"}}]);
         }
-        if r.method == "post" && (r.path.ends_with("/sessions") || r.path.ends_with("/solves")) {
+        let query = |name: &str, required: bool, schema: Value| json!({"name": name, "in": "query", "required": required, "schema": schema});
+        if r.path.ends_with("/export") {
+            let formats = crate::export::ExportFormat::ALL.map(|f| f.name());
+            op["parameters"] = json!([
+                op["parameters"][0],
+                query("format", true, json!({"type": "string", "enum": formats})),
+                query("width", false, json!({"type": "integer"})),
+                query("height", false, json!({"type": "integer"})),
+            ]);
+        } else if r.path.ends_with("/calibrations/diff") {
+            op["parameters"] = json!([
+                query("a", true, json!({"type": "integer"})),
+                query("b", true, json!({"type": "integer"})),
+                query("samples", false, json!({"type": "integer"})),
+                query("seed", false, json!({"type": "integer"})),
+            ]);
+        }
+        if r.method == "post"
+            && (r.path.ends_with("/sessions")
+                || r.path.ends_with("/solves")
+                || r.path.ends_with("/rollback"))
+        {
             op["requestBody"] = json!({"required": true, "content": {"application/json": {"schema": {"type": "object"}}}});
         }
         let entry = paths

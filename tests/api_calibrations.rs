@@ -1,0 +1,489 @@
+//! Calibration exports, diff and rollback over real HTTP on a random port, on the
+//! simulated cell (robot `panda`, camera 800x450) with calibrations inserted through
+//! the store. Every export is read back with armcal's readers and checked against
+//! armcal's own FK and projection.
+
+use armcal::api::{self, AppState};
+use armcal::calib::{CALIBRATION_FORMAT, Calibration, ResidualSummary};
+use armcal::camera_model::Intrinsics;
+use armcal::config::ArmcalConfig;
+use armcal::dataset::ImageSize;
+use armcal::export::{camera, parse_json, ur, urdf};
+use armcal::geometry::{Pose, pose_from_rows, pose_to_rows, rot_zyx};
+use armcal::hardware::sim::SimOptions;
+use armcal::kinematics::{ParamKind, RobotModel, fk};
+use armcal::service::{Service, ServiceOptions};
+use armcal::sim::WorldOptions;
+use armcal::store::{CalibrationId, NewCalibration, Role};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use serde_json::{Value, json};
+use std::path::Path;
+use std::time::Duration;
+
+const IMAGE: ImageSize = ImageSize {
+    width: 800,
+    height: 450,
+};
+
+fn options(data: &Path) -> ServiceOptions {
+    let mut cfg = ArmcalConfig::default();
+    cfg.sim.placements = 3;
+    cfg.sim.seed = 7;
+    let mut o = ServiceOptions::new(cfg.clone(), data);
+    o.world = Some(WorldOptions {
+        image: IMAGE,
+        ..cfg.world_options()
+    });
+    o.sim = Some(SimOptions {
+        time_scale: 0.002,
+        ..cfg.sim_options()
+    });
+    o.settle = Duration::from_millis(1);
+    o
+}
+
+struct Server {
+    base: String,
+    http: reqwest::Client,
+    token: Option<String>,
+    service: Service,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    task: Option<tokio::task::JoinHandle<std::io::Result<()>>>,
+}
+
+/// A response: status, headers, body text.
+struct Reply {
+    status: u16,
+    headers: reqwest::header::HeaderMap,
+    text: String,
+}
+
+impl Reply {
+    fn json(&self) -> Value {
+        serde_json::from_str(&self.text).unwrap_or(Value::Null)
+    }
+    fn header(&self, name: &str) -> &str {
+        self.headers
+            .get(name)
+            .and_then(|v| v.to_str().ok())
+            .unwrap_or("")
+    }
+}
+
+impl Server {
+    async fn start(data: &Path, auth: bool) -> Server {
+        let service = Service::start_with(options(data)).await.expect("service");
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .expect("bind");
+        let addr = listener.local_addr().expect("addr");
+        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+        let state = AppState::new(service.clone(), auth);
+        let task = tokio::spawn(api::serve(listener, state, async move {
+            let _ = rx.await;
+        }));
+        Server {
+            base: format!("http://{addr}/api/v1"),
+            http: reqwest::Client::new(),
+            token: None,
+            service,
+            stop: Some(tx),
+            task: Some(task),
+        }
+    }
+
+    async fn send(&self, method: reqwest::Method, path: &str, body: Option<Value>) -> Reply {
+        let mut r = self.http.request(method, format!("{}{path}", self.base));
+        if let Some(t) = &self.token {
+            r = r.bearer_auth(t);
+        }
+        if let Some(b) = body {
+            r = r.json(&b);
+        }
+        let resp = r.send().await.expect("request");
+        Reply {
+            status: resp.status().as_u16(),
+            headers: resp.headers().clone(),
+            text: resp.text().await.expect("body"),
+        }
+    }
+
+    async fn get(&self, path: &str) -> Reply {
+        self.send(reqwest::Method::GET, path, None).await
+    }
+
+    async fn post(&self, path: &str, body: Value) -> Reply {
+        self.send(reqwest::Method::POST, path, Some(body)).await
+    }
+
+    async fn stop(mut self) {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+        if let Some(t) = self.task.take() {
+            t.await.expect("server task").expect("server");
+        }
+        self.service.shutdown().await;
+    }
+}
+
+fn assert_error(r: &Reply, status: u16, code: &str) -> Value {
+    let body = r.json();
+    assert_eq!(r.status, status, "{}", r.text);
+    assert_eq!(body["error"], code, "{}", r.text);
+    assert!(body["message"].as_str().is_some_and(|m| !m.is_empty()));
+    body
+}
+
+/// The nominal model of `robot` with every MDH parameter moved by up to `scale` (m or
+/// rad; Hayati betas where the model has them) and a generic hand-eye.
+fn calibration(robot: &str, seed: u64, scale: f64) -> (RobotModel, Calibration) {
+    let model = RobotModel::load(robot).unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut rows = model.nominal.rows.clone();
+    for (row, kind) in model.nominal.parameters() {
+        let v = rng.random_range(-scale..scale);
+        *rows[row].get_mut(kind) += if kind == ParamKind::Beta { 3.0 * v } else { v };
+    }
+    let t_ee_cam = Isometry3::from_parts(
+        Translation3::new(0.03, -0.05, 0.09 + rng.random_range(-1e-3..1e-3)),
+        UnitQuaternion::from_rotation_matrix(&rot_zyx(0.1, -0.2, 1.6)),
+    );
+    let cal = Calibration {
+        format: CALIBRATION_FORMAT.into(),
+        robot: robot.into(),
+        method: "ba".into(),
+        mdh: rows,
+        hand_eye: pose_to_rows(&t_ee_cam),
+        intrinsics: Intrinsics {
+            fx: 580.0 + rng.random_range(-2.0..2.0),
+            fy: 579.0,
+            cx: 401.5,
+            cy: 224.0,
+            k1: 0.08,
+            k2: -0.15,
+            p1: 0.001,
+            p2: -0.0005,
+            k3: 0.03,
+        },
+        boards: vec![],
+        fixed: vec![],
+        std: Default::default(),
+        residuals: ResidualSummary {
+            rms_px: 0.2,
+            outliers: 0,
+        },
+        armcal_version: "test".into(),
+        report: Value::Null,
+    };
+    (model, cal)
+}
+
+async fn insert(srv: &Server, cal: &Calibration) -> CalibrationId {
+    srv.service
+        .store()
+        .add_calibration(NewCalibration {
+            robot: cal.robot.clone(),
+            session: None,
+            solve: None,
+            calibration: cal.clone(),
+        })
+        .await
+        .unwrap()
+}
+
+fn joints(model: &RobotModel, n: usize, seed: u64) -> Vec<Vec<f64>> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|_| {
+            model
+                .limits
+                .iter()
+                .map(|l| rng.random_range(l.lower..l.upper))
+                .collect()
+        })
+        .collect()
+}
+
+fn points(n: usize, seed: u64) -> Vec<Vector3<f64>> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|_| {
+            let z = rng.random_range(0.2..2.0);
+            Vector3::new(
+                rng.random_range(-0.6..0.6) * z,
+                rng.random_range(-0.35..0.35) * z,
+                z,
+            )
+        })
+        .collect()
+}
+
+fn pose_error(a: &Pose, b: &Pose) -> f64 {
+    (a.to_homogeneous() - b.to_homogeneous()).abs().max()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_export_reads_back_to_armcals_fk_and_projection() {
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(&dir.path().join("data"), false).await;
+    let (panda, cal) = calibration("panda", 1, 1e-3);
+    let id = insert(&srv, &cal).await;
+    let (ur5e, ur_cal) = calibration("ur5e", 2, 1e-3);
+    let ur_id = insert(&srv, &ur_cal).await;
+    let mdh = cal.mdh_for(&panda.nominal).unwrap();
+    let t_ee_cam = pose_from_rows(&cal.hand_eye).unwrap();
+
+    // json: the stored calibration, bit for bit.
+    let r = srv
+        .get(&format!("/calibrations/{id}/export?format=json"))
+        .await;
+    assert_eq!(r.status, 200, "{}", r.text);
+    assert_eq!(r.header("content-type"), "application/json");
+    assert_eq!(
+        r.header("content-disposition"),
+        "attachment; filename=\"calibration-panda-v1.json\""
+    );
+    assert_eq!(parse_json(&r.text).unwrap(), cal);
+
+    // ros and opencv: same projection; image size from the cell's camera.
+    let mut worst_px: f64 = 0.0;
+    for (format, file) in [
+        ("ros", "camera_info-panda-v1.yaml"),
+        ("opencv", "opencv-panda-v1.yml"),
+    ] {
+        let r = srv
+            .get(&format!("/calibrations/{id}/export?format={format}"))
+            .await;
+        assert_eq!(r.status, 200, "{}", r.text);
+        assert_eq!(r.header("content-type"), "application/yaml");
+        assert!(r.header("content-disposition").contains(file));
+        let back = if format == "ros" {
+            camera::parse_ros_camera_info(&r.text).unwrap()
+        } else {
+            let b = camera::parse_opencv_yaml(&r.text).unwrap();
+            assert_eq!(b.t_ee_cam, Some(cal.hand_eye));
+            b
+        };
+        assert_eq!(back.image, IMAGE);
+        let e = camera::max_projection_difference_px(
+            &cal.intrinsics,
+            &back.intrinsics,
+            &points(300, 3),
+        )
+        .unwrap();
+        worst_px = worst_px.max(e);
+    }
+    assert!(worst_px <= 1e-9, "{worst_px} px");
+    let r = srv
+        .get(&format!(
+            "/calibrations/{id}/export?format=ros&width=1920&height=1080"
+        ))
+        .await;
+    let back = camera::parse_ros_camera_info(&r.text).unwrap();
+    assert_eq!((back.image.width, back.image.height), (1920, 1080));
+
+    // urdf: the parsed joint chain is armcal's FK, camera included.
+    let r = srv
+        .get(&format!("/calibrations/{id}/export?format=urdf"))
+        .await;
+    assert_eq!(r.status, 200, "{}", r.text);
+    assert_eq!(r.header("content-type"), "application/xml");
+    let joints_urdf = urdf::parse_urdf_joints(&r.text).unwrap();
+    let mut worst_m: f64 = 0.0;
+    for q in joints(&panda, 25, 4) {
+        let want = fk(&mdh, &q).unwrap();
+        let flange = urdf::chain_pose(&joints_urdf, "flange", &q).unwrap();
+        let cam = urdf::chain_pose(&joints_urdf, "camera_optical_frame", &q).unwrap();
+        worst_m = worst_m
+            .max(pose_error(&want, &flange))
+            .max(pose_error(&(want * t_ee_cam), &cam));
+    }
+    assert!(worst_m < 1e-9, "URDF {worst_m:e}");
+
+    // ur: refused for the Panda, exact for the UR5e.
+    let r = srv
+        .get(&format!("/calibrations/{id}/export?format=ur"))
+        .await;
+    let body = assert_error(&r, 400, "unsupported_format");
+    assert!(
+        body["message"]
+            .as_str()
+            .unwrap()
+            .contains("Universal Robots"),
+        "{body}"
+    );
+    let r = srv
+        .get(&format!("/calibrations/{ur_id}/export?format=ur"))
+        .await;
+    assert_eq!(r.status, 200, "{}", r.text);
+    assert!(r.header("content-type").starts_with("text/plain"));
+    assert!(
+        r.header("content-disposition")
+            .contains("calibration-ur5e-v1.conf")
+    );
+    let file = ur::parse_ur_calibration_conf(&r.text).unwrap();
+    let eff = file.effective(&ur::nominal_dh(&ur5e).unwrap()).unwrap();
+    let ur_mdh = ur_cal.mdh_for(&ur5e.nominal).unwrap();
+    let mut worst_ur: f64 = 0.0;
+    for q in joints(&ur5e, 25, 5) {
+        let got =
+            file.t_armcalbase_urbase * ur::dh_fk(&eff, &q).unwrap() * file.t_urflange_armcalflange;
+        worst_ur = worst_ur.max(pose_error(&fk(&ur_mdh, &q).unwrap(), &got));
+    }
+    assert!(worst_ur < 1e-9, "UR {worst_ur:e}");
+    eprintln!("read-back over HTTP: camera {worst_px:e} px, URDF {worst_m:e} m, UR {worst_ur:e} m");
+
+    // Errors.
+    let r = srv
+        .get(&format!("/calibrations/{id}/export?format=pdf"))
+        .await;
+    let body = assert_error(&r, 400, "invalid_query");
+    assert_eq!(
+        body["detail"]["formats"],
+        json!(["json", "ros", "opencv", "urdf", "ur"])
+    );
+    let r = srv.get(&format!("/calibrations/{id}/export")).await;
+    assert_error(&r, 400, "invalid_query");
+    let r = srv
+        .get(&format!("/calibrations/{id}/export?format=ros&width=10"))
+        .await;
+    assert_error(&r, 400, "invalid_query");
+    let r = srv.get("/calibrations/999/export?format=json").await;
+    assert_error(&r, 404, "not_found");
+    let r = srv.get("/calibrations/abc/export?format=json").await;
+    assert_error(&r, 422, "invalid_path");
+    srv.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn diff_rollback_and_roles() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut srv = Server::start(&dir.path().join("data"), true).await;
+    let store = srv.service.store().clone();
+    let (_, viewer) = store.add_token("viewer", Role::Viewer).await.unwrap();
+    let (_, operator) = store.add_token("operator", Role::Operator).await.unwrap();
+    let (_, v1) = calibration("panda", 1, 1e-3);
+    let mut v2 = v1.clone();
+    v2.mdh[1].theta += 1e-3; // 1 mrad on joint 2
+    let a = insert(&srv, &v1).await;
+    let b = insert(&srv, &v2).await;
+    let (_, other) = calibration("ur5e", 3, 1e-3);
+    let u = insert(&srv, &other).await;
+
+    srv.token = Some(viewer.clone());
+    let r = srv.get(&format!("/calibrations/diff?a={a}&b={a}")).await;
+    assert_eq!(r.status, 200, "{}", r.text);
+    let d = r.json();
+    assert_eq!(d["summary"]["prediction_drift"]["max_mm"], 0.0, "{d}");
+    assert_eq!(d["summary"]["changed_parameters"], 0);
+    assert_eq!(d["parameters"]["hand_eye"]["translation_norm_mm"], 0.0);
+
+    let r = srv
+        .get(&format!(
+            "/calibrations/diff?a={a}&b={b}&samples=300&seed=5"
+        ))
+        .await;
+    assert_eq!(r.status, 200, "{}", r.text);
+    let d = r.json();
+    let drift = &d["summary"]["prediction_drift"];
+    assert_eq!(drift["samples"], 300);
+    let mean = drift["mean_mm"].as_f64().unwrap();
+    assert!(mean > 0.1 && drift["max_mm"].as_f64().unwrap() < 2.0, "{d}");
+    assert_eq!(d["summary"]["changed_parameters"], 1, "{d}");
+    let theta = d["parameters"]["kinematics"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "joint2.theta")
+        .unwrap();
+    assert_eq!(theta["unit"], "deg");
+    assert!((theta["delta"].as_f64().unwrap() - 1e-3_f64.to_degrees()).abs() < 1e-9);
+    // The same seed gives the same drift.
+    let again = srv
+        .get(&format!(
+            "/calibrations/diff?a={a}&b={b}&samples=300&seed=5"
+        ))
+        .await
+        .json();
+    assert_eq!(again["summary"]["prediction_drift"], *drift);
+
+    let r = srv.get(&format!("/calibrations/diff?a={a}&b={u}")).await;
+    assert_error(&r, 422, "invalid_request");
+    let r = srv.get(&format!("/calibrations/diff?a={a}&b=999")).await;
+    assert_error(&r, 404, "not_found");
+    let r = srv.get(&format!("/calibrations/diff?a={a}")).await;
+    assert_error(&r, 400, "invalid_query");
+    let r = srv
+        .get(&format!("/calibrations/diff?a={a}&b={b}&samples=0"))
+        .await;
+    assert_error(&r, 400, "invalid_query");
+
+    // Rollback: viewers may not, operators may; it walks back and stops at v1.
+    let r = srv.post("/calibrations/rollback", json!({})).await;
+    assert_error(&r, 403, "forbidden");
+    srv.token = Some(operator);
+    let r = srv.post("/calibrations/rollback", json!({})).await;
+    assert_error(&r, 409, "conflict"); // nothing active yet
+    store.activate_calibration(b).await.unwrap();
+    let r = srv.post("/calibrations/rollback", json!({})).await;
+    assert_eq!(r.status, 200, "{}", r.text);
+    let v = r.json();
+    assert_eq!(
+        (v["id"].as_i64(), v["version"].as_i64()),
+        (Some(a.0), Some(1))
+    );
+    assert_eq!(v["active"], true);
+    assert_eq!(
+        store
+            .active_calibration("panda")
+            .await
+            .unwrap()
+            .map(|c| c.id),
+        Some(a)
+    );
+    let r = srv
+        .post("/calibrations/rollback", json!({"robot": "panda"}))
+        .await;
+    assert_error(&r, 409, "conflict"); // v1 is the oldest
+    let r = srv
+        .post("/calibrations/rollback", json!({"robobt": "x"}))
+        .await;
+    assert_error(&r, 422, "invalid_body");
+    let audit = store.list_audit(100, None).await.unwrap();
+    let entry = audit
+        .iter()
+        .find(|e| e.action == "calibration.rollback")
+        .expect("rollback audited");
+    assert_eq!(entry.actor, "operator");
+    assert_eq!(
+        audit
+            .iter()
+            .filter(|e| e.action == "calibration.rollback")
+            .count(),
+        1
+    );
+
+    // Viewers can export; nobody without a token can.
+    srv.token = Some(viewer);
+    let r = srv
+        .get(&format!("/calibrations/{a}/export?format=urdf"))
+        .await;
+    assert_eq!(r.status, 200, "{}", r.text);
+    srv.token = None;
+    let r = srv
+        .get(&format!("/calibrations/{a}/export?format=urdf"))
+        .await;
+    assert_error(&r, 401, "unauthorized");
+
+    let doc = srv.get("/openapi.json").await.json();
+    for (path, method) in [
+        ("/api/v1/calibrations/{id}/export", "get"),
+        ("/api/v1/calibrations/diff", "get"),
+        ("/api/v1/calibrations/rollback", "post"),
+    ] {
+        assert!(doc["paths"][path][method].is_object(), "{path}");
+    }
+    srv.stop().await;
+}

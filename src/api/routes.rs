@@ -58,6 +58,7 @@ pub(super) fn router() -> Router<AppState> {
         .route("/robot/stop", post(stop_robot))
         .merge(super::validations::router())
         .merge(super::kinematics::router())
+        .merge(super::calibrations::router())
         .fallback(not_found)
 }
 

@@ -11,6 +11,7 @@ pub mod error;
 pub mod openapi;
 mod routes;
 mod web;
+mod whoami;
 
 pub use error::ApiError;
 

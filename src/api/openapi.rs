@@ -128,6 +128,12 @@ routes!(
         "operator",
         "Stop the arm now; pauses the running session"
     ),
+    (
+        "get",
+        "/api/v1/whoami",
+        "viewer",
+        "The caller's token name and role: {name, role}"
+    ),
 );
 
 fn error_schema() -> Value {

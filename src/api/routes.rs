@@ -51,6 +51,7 @@ pub(super) fn router() -> Router<AppState> {
         .route("/calibrations/{id}/activate", post(activate_calibration))
         .route("/events", get(events))
         .route("/robot/stop", post(stop_robot))
+        .route("/whoami", get(super::whoami::whoami))
         .fallback(not_found)
 }
 

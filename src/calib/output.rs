@@ -69,6 +69,70 @@ pub enum CalibrationError {
     Invalid(String),
 }
 
+/// Reprojection residuals per capture (train and test) under the solution, and the
+/// camera pose each capture implies, for the dashboard's charts and 3D view:
+/// `{id, placement, split, rms_px, max_px, residuals_px: [|r| per corner], t_base_cam}`.
+/// `rms_px` is per axis like [`ResidualSummary::rms_px`]; corners rejected as outliers
+/// are left out; values are rounded to 1e-4 px (1e-6 m) to keep the report small.
+fn per_image(sol: &Solution) -> serde_json::Value {
+    let problem = &sol.problem;
+    if sol.state.boards.len() < problem.placements {
+        return serde_json::json!([]);
+    }
+    let round = |x: f64, scale: f64| (x * scale).round() / scale;
+    let all: Vec<usize> = (0..problem.observations.len()).collect();
+    let mask: Vec<Vec<bool>> = all
+        .iter()
+        .map(|&o| {
+            sol.mask
+                .get(o)
+                .cloned()
+                .unwrap_or_else(|| vec![true; problem.object_points.len()])
+        })
+        .collect();
+    let layout = &sol.layout;
+    let (_, res) = super::problem::ba_evaluate(
+        problem,
+        &all,
+        &sol.state,
+        layout,
+        super::problem::Loss::None,
+        &mask,
+        false,
+    );
+    let rows: Vec<serde_json::Value> = problem
+        .observations
+        .iter()
+        .zip(&res)
+        .enumerate()
+        .map(|(o, (ob, r))| {
+            let norms: Vec<f64> = r.iter().flatten().map(|v| v.norm()).collect();
+            let sq: f64 = norms.iter().map(|n| n * n).sum();
+            let rms = if norms.is_empty() {
+                None
+            } else {
+                Some(round((sq / (2 * norms.len()) as f64).sqrt(), 1e4))
+            };
+            let max = norms
+                .iter()
+                .copied()
+                .fold(None, |m: Option<f64>, n| Some(m.map_or(n, |m| m.max(n))));
+            let t_base_cam = pose_to_rows(&(problem.t_base_ee(&sol.state, o) * sol.state.t_ee_cam))
+                .map(|row| row.map(|v| round(v, 1e6)));
+            serde_json::json!({
+                "id": ob.id,
+                "placement": ob.placement,
+                "split": ob.split,
+                "rms_px": rms,
+                "max_px": max.map(|m| round(m, 1e4)),
+                "residuals_px": norms.iter().map(|n| round(*n, 1e4)).collect::<Vec<_>>(),
+                "t_base_cam": t_base_cam,
+            })
+        })
+        .collect();
+    serde_json::Value::Array(rows)
+}
+
 impl Calibration {
     /// From a solution.
     pub fn from_solution(sol: &Solution) -> Self {
@@ -109,6 +173,7 @@ impl Calibration {
                 sol,
                 &sol.problem.observations.iter().filter_map(|o| o.joints.clone()).collect::<Vec<_>>(),
             ),
+            "per_image": per_image(sol),
         });
         Calibration {
             format: CALIBRATION_FORMAT.into(),
@@ -158,5 +223,44 @@ impl Calibration {
         let mut mdh = nominal.clone();
         mdh.rows = self.mdh.clone();
         Ok(mdh)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::calib::{Method, SolveOptions, solve};
+    use crate::sim::WorldOptions;
+
+    #[test]
+    fn per_image_residuals_add_up_to_the_training_rms() {
+        let (_, problem) =
+            crate::experiments::corner_problem(&WorldOptions::default(), 3, 5, 2, 0.2).unwrap();
+        let sol = solve(
+            problem,
+            Method::Ba,
+            &SolveOptions::default(),
+            &mut |_, _| {},
+        )
+        .unwrap();
+        let cal = Calibration::from_solution(&sol);
+        let rows = cal.report["per_image"].as_array().unwrap();
+        assert_eq!(rows.len(), sol.problem.observations.len());
+        assert!(rows.iter().any(|r| r["split"] == "test"));
+        let (mut sq, mut n) = (0.0, 0);
+        for r in rows.iter().filter(|r| r["split"] == "train") {
+            for v in r["residuals_px"].as_array().unwrap() {
+                sq += v.as_f64().unwrap().powi(2);
+                n += 1;
+            }
+        }
+        let rms = (sq / (2 * n) as f64).sqrt();
+        assert!(
+            (rms - cal.residuals.rms_px).abs() < 1e-3,
+            "{rms} vs {}",
+            cal.residuals.rms_px
+        );
+        let t = &rows[0]["t_base_cam"];
+        assert_eq!(t[3], serde_json::json!([0.0, 0.0, 0.0, 1.0]), "{t}");
     }
 }

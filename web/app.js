@@ -306,7 +306,8 @@ async function refreshDrift() {
 
 $("stop").addEventListener("click", (ev) => act(ev.currentTarget, async () => {
   const r = await api("POST", "/robot/stop");
-  $("session-state").textContent = "Robot stopped" + (r.paused_session != null ? "; session " + r.paused_session + " paused" : "");
+  $("notice").textContent = "Robot stopped at " + new Date().toLocaleTimeString() +
+    (r.paused_session != null ? "; session " + r.paused_session + " is paused (press Resume on New session to go on)" : "") + ".";
   await refreshSession();
   refreshCell();
 }));
@@ -898,6 +899,7 @@ async function showSchedulesPage() {
   const has = await feature("schedules", "/schedules");
   $("schedules-unavailable").hidden = has !== false;
   $("schedule-form").hidden = has === false;
+  $("schedule-add-h").hidden = has === false;
   document.querySelector("#schedules").hidden = has === false;
   document.body.dataset.schedules = String(has);
   if (has) loadSchedules();

@@ -1,0 +1,186 @@
+//! The technicians' dashboard end to end in headless Chromium: starts the built
+//! `armcal serve` on the simulated cell (auth on, a temp data directory, a port the OS
+//! picks), then runs `tests/dashboard/flow.mjs` (Playwright, `playwright-core` driving
+//! Debian's Chromium), which signs in as a viewer and as an admin, runs a small session,
+//! solves, checks the charts and the 3D view drew pixels, activates, and visits the
+//! validation and schedules pages. Screenshots: `target/dashboard-artifacts/`.
+//!
+//! Needs Chromium and Node.js with the script's packages; when they are missing the
+//! test fails and says how to install them (`apt-get install chromium`,
+//! `npm ci --prefix tests/dashboard`).
+
+use armcal::store::{Role, Store};
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+/// Longest the browser flow may take before the test gives up.
+const FLOW_TIMEOUT: Duration = Duration::from_secs(420);
+
+/// Kills the server when the test ends, passing or not.
+struct Server(Child);
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn chromium() -> PathBuf {
+    std::env::var_os("CHROMIUM")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from("/usr/bin/chromium"))
+}
+
+/// Fails with install instructions when a prerequisite is missing (never skips).
+fn check_prerequisites(root: &Path) {
+    let browser = chromium();
+    assert!(
+        browser.exists(),
+        "Chromium is not installed at {}: install it with `apt-get install chromium` \
+         (Debian; or set CHROMIUM to its path). The dashboard test needs it.",
+        browser.display()
+    );
+    let node = Command::new("node").arg("--version").output();
+    assert!(
+        node.as_ref().is_ok_and(|o| o.status.success()),
+        "Node.js is not installed (`node --version` failed: {:?}): install Node.js 20 or \
+         newer with npm, then run `npm ci --prefix tests/dashboard`.",
+        node.err()
+    );
+    assert!(
+        root.join("tests/dashboard/node_modules/playwright-core")
+            .is_dir(),
+        "tests/dashboard/node_modules is missing: run `npm ci --prefix tests/dashboard` \
+         (installs playwright-core; the browser is the system Chromium, no download)."
+    );
+}
+
+/// Admin and viewer tokens, created in the store before the server opens it.
+fn create_tokens(data: &Path) -> (String, String) {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("runtime");
+    rt.block_on(async {
+        let store = Store::open(data).await.expect("open the store");
+        let (_, admin) = store
+            .add_token("technician", Role::Admin)
+            .await
+            .expect("admin token");
+        let (_, viewer) = store
+            .add_token("visitor", Role::Viewer)
+            .await
+            .expect("viewer token");
+        store.close().await;
+        (admin, viewer)
+    })
+}
+
+/// Starts `armcal serve` on `127.0.0.1:0` and returns it with its base URL, read from
+/// the line it prints once it listens.
+fn start_server(dir: &Path, data: &Path) -> (Server, String) {
+    let config = dir.join("armcal.toml");
+    // Instant moves and three fixed board positions keep a session to seconds.
+    std::fs::write(&config, "[sim]\ntime_scale = 0.0\nplacements = 3\n").expect("config");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_armcal"))
+        .arg("serve")
+        .arg("--config")
+        .arg(&config)
+        .arg("--data")
+        .arg(data)
+        .args(["--listen", "127.0.0.1:0"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("start armcal serve");
+    let stdout = child.stdout.take().expect("stdout");
+    let server = Server(child);
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            println!("armcal: {line}");
+            if let Some(rest) = line.split(" on http://").nth(1)
+                && let Some(addr) = rest.split('/').next()
+            {
+                let _ = tx.send(format!("http://{addr}"));
+            }
+        }
+    });
+    let base = rx
+        .recv_timeout(Duration::from_secs(60))
+        .expect("armcal serve did not print its address within 60 s");
+    (server, base)
+}
+
+#[test]
+fn dashboard_flow_in_headless_chromium() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    check_prerequisites(root);
+    let started = Instant::now();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let data = dir.path().join("data");
+    let (admin, viewer) = create_tokens(&data);
+    let (_server, base) = start_server(dir.path(), &data);
+    // target/<profile>/armcal -> target/dashboard-artifacts
+    let artifacts = Path::new(env!("CARGO_BIN_EXE_armcal"))
+        .parent()
+        .and_then(Path::parent)
+        .map(|t| t.join("dashboard-artifacts"))
+        .unwrap_or_else(|| root.join("target/dashboard-artifacts"));
+    let _ = std::fs::remove_dir_all(&artifacts);
+
+    let mut flow = Command::new("node")
+        .arg(root.join("tests/dashboard/flow.mjs"))
+        .env("BASE_URL", &base)
+        .env("ARTIFACTS", &artifacts)
+        .env("CHROMIUM", chromium())
+        .env("ARMCAL_ADMIN_TOKEN", &admin)
+        .env("ARMCAL_VIEWER_TOKEN", &viewer)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("run node tests/dashboard/flow.mjs");
+    // Read the script's output on threads so a full pipe cannot stall it.
+    let out = flow.stdout.take().expect("stdout");
+    let err = flow.stderr.take().expect("stderr");
+    let out = std::thread::spawn(move || std::io::read_to_string(out).unwrap_or_default());
+    let err = std::thread::spawn(move || std::io::read_to_string(err).unwrap_or_default());
+    let deadline = Instant::now() + FLOW_TIMEOUT;
+    let status = loop {
+        if let Some(s) = flow.try_wait().expect("wait for node") {
+            break Some(s);
+        }
+        if Instant::now() > deadline {
+            let _ = flow.kill();
+            let _ = flow.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let (out, err) = (
+        out.join().unwrap_or_default(),
+        err.join().unwrap_or_default(),
+    );
+    println!("{out}");
+    eprintln!("{err}");
+    println!(
+        "dashboard flow took {:.1} s; screenshots in {}",
+        started.elapsed().as_secs_f64(),
+        artifacts.display()
+    );
+    let status = status.unwrap_or_else(|| {
+        panic!(
+            "the dashboard flow did not finish within {} s",
+            FLOW_TIMEOUT.as_secs()
+        )
+    });
+    assert!(
+        status.success(),
+        "the dashboard flow failed ({status}); see its output above and the screenshots in {}",
+        artifacts.display()
+    );
+}

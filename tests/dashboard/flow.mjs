@@ -1,0 +1,279 @@
+// Drives the armcal dashboard in headless Chromium (run by tests/dashboard.rs):
+// sign in (a viewer first: controls disabled; then an admin), run a small capture
+// session with pause and resume, compute the calibration, check that the charts, the
+// 3D view and the corner overlay really drew pixels, activate it, then validation and
+// schedules when the server has those routes. Screenshots go to $ARTIFACTS.
+//
+// Environment: BASE_URL (http://127.0.0.1:PORT), ARTIFACTS (directory), CHROMIUM
+// (default /usr/bin/chromium), ARMCAL_ADMIN_TOKEN and ARMCAL_VIEWER_TOKEN (unset: the
+// server runs with --no-auth). Exit code 0 = every step passed.
+import { chromium } from "playwright-core";
+import fs from "node:fs";
+import os from "node:os";
+import path from "node:path";
+
+const BASE = process.env.BASE_URL;
+const ARTIFACTS = process.env.ARTIFACTS || "dashboard-artifacts";
+const CHROMIUM = process.env.CHROMIUM || "/usr/bin/chromium";
+const ADMIN = process.env.ARMCAL_ADMIN_TOKEN || "";
+const VIEWER = process.env.ARMCAL_VIEWER_TOKEN || "";
+if (!BASE) { console.error("BASE_URL is not set"); process.exit(2); }
+fs.mkdirSync(ARTIFACTS, { recursive: true });
+
+const t0 = Date.now();
+const log = (...a) => console.log(`[${((Date.now() - t0) / 1000).toFixed(1)}s]`, ...a);
+function check(cond, msg) { if (!cond) throw new Error("check failed: " + msg); }
+
+const userData = fs.mkdtempSync(path.join(os.tmpdir(), "armcal-chromium-"));
+const context = await chromium.launchPersistentContext(userData, {
+  executablePath: CHROMIUM,
+  headless: true,
+  viewport: { width: 1280, height: 900 },
+  args: ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync"],
+});
+const page = context.pages()[0] || await context.newPage();
+page.setDefaultTimeout(30000);
+const pageErrors = [];
+page.on("pageerror", (e) => pageErrors.push(e.message));
+// 401s before signing in and 404s of the feature probes (validations, schedules) are
+// expected; other errors are logged.
+page.on("console", (m) => { if (m.type() === "error" && !/status of 40[14]/.test(m.text())) log("browser console error:", m.text()); });
+page.on("dialog", (d) => d.accept());
+
+let shot = 0;
+async function screenshot(name) {
+  shot += 1;
+  const file = path.join(ARTIFACTS, String(shot).padStart(2, "0") + "-" + name + ".png");
+  await page.screenshot({ path: file, fullPage: true });
+  log("screenshot", file);
+}
+
+/** Counts pixels of a canvas (WebGL ones are copied to a 2D canvas first). */
+async function canvasPixels(selector, { rgb = null, tol = 40, background = null } = {}) {
+  return page.$eval(selector, (cv, o) => {
+    const c = document.createElement("canvas");
+    c.width = cv.width; c.height = cv.height;
+    const g = c.getContext("2d");
+    g.drawImage(cv, 0, 0);
+    const d = g.getImageData(0, 0, c.width, c.height).data;
+    let n = 0;
+    for (let i = 0; i < d.length; i += 4) {
+      if (d[i + 3] === 0) continue;
+      const px = [d[i], d[i + 1], d[i + 2]];
+      if (o.rgb) { if (px.every((v, k) => Math.abs(v - o.rgb[k]) <= o.tol)) n++; }
+      else if (o.background) { if (px.some((v, k) => Math.abs(v - o.background[k]) > o.tol)) n++; }
+      else n++;
+    }
+    return { count: n, total: c.width * c.height, dataUrlLength: cv.toDataURL().length };
+  }, { rgb, tol, background });
+}
+
+async function apiStatus(p) {
+  return page.evaluate(async ({ p, token }) => {
+    const r = await fetch("/api/v1" + p, { headers: token ? { Authorization: "Bearer " + token } : {} });
+    const body = await r.json().catch(() => ({}));
+    return { status: r.status, error: body.error };
+  }, { p, token: ADMIN });
+}
+
+async function signIn(token, role) {
+  await page.goto(BASE + "/#signin");
+  await page.getByLabel("Access token", { exact: true }).fill(token);
+  await page.locator("#signin-form").getByRole("button", { name: "Sign in" }).click();
+  await page.waitForSelector(`body[data-role="${role}"]`);
+  await page.waitForSelector("body[data-ready='1']");
+}
+
+async function main() {
+  // --- sign-in and roles
+  if (ADMIN) {
+    await page.goto(BASE + "/");
+    await page.waitForSelector("#page-signin:not([hidden])");
+    log("sign-in page shown for a browser without a token");
+    await page.getByLabel("Access token", { exact: true }).fill("not-a-token");
+    await page.locator("#signin-form").getByRole("button", { name: "Sign in" }).click();
+    await page.waitForFunction(() => /not accepted/.test(document.getElementById("signin-message").textContent));
+    log("a wrong token is refused");
+    await screenshot("signin-refused");
+    if (VIEWER) {
+      await signIn(VIEWER, "viewer");
+      for (const id of ["stop", "start", "activate", "pause", "validate", "schedule-add"]) {
+        check(await page.$eval("#" + id, (b) => b.disabled), `#${id} is disabled for a viewer`);
+      }
+      check(await page.isVisible("#stop"), "the stop button is visible");
+      log("viewer: stop, start, activate, pause, validate, add schedule are disabled");
+      await screenshot("viewer-cell");
+      await page.getByRole("button", { name: "Sign out" }).click();
+      await page.waitForSelector("#page-signin:not([hidden])");
+    }
+    await signIn(ADMIN, "admin");
+  } else {
+    log("server runs with --no-auth: no sign-in step");
+    await page.goto(BASE + "/");
+    await page.waitForSelector("body[data-ready='1']");
+  }
+
+  // --- accessibility basics
+  const unlabelled = await page.evaluate(() => {
+    const bad = [];
+    for (const e of document.querySelectorAll("input, select, textarea")) {
+      if (!(e.labels && e.labels.length) && !e.getAttribute("aria-label")) bad.push(e.id || e.name);
+    }
+    for (const b of document.querySelectorAll("button")) {
+      if (!(b.textContent.trim() || b.getAttribute("aria-label"))) bad.push(b.id || "button");
+    }
+    return bad;
+  });
+  check(unlabelled.length === 0, "every control has a label: " + unlabelled.join(", "));
+  const small = await page.evaluate(() => [...document.querySelectorAll("button, nav a")]
+    .filter((b) => b.offsetParent !== null)
+    .filter((b) => { const r = b.getBoundingClientRect(); return r.height < 48 || r.width < 48; })
+    .map((b) => b.id || b.textContent.trim()));
+  check(small.length === 0, "visible buttons and tabs are at least 48 px: " + small.join(", "));
+  await page.focus("nav a[data-page='session']");
+  await page.keyboard.press("Tab");
+  check(await page.evaluate(() => document.activeElement.matches("nav a[data-page='results']")), "Tab moves along the tabs");
+  const outline = await page.evaluate(() => getComputedStyle(document.activeElement).outlineStyle);
+  check(outline !== "none", "the focused tab shows a focus outline");
+  log("labels, target sizes and keyboard focus ok");
+
+  // --- cell
+  await page.keyboard.press("Shift+Tab");
+  await page.keyboard.press("Shift+Tab");
+  await page.keyboard.press("Enter"); // the Cell tab, by keyboard
+  await page.waitForSelector("#page-cell:not([hidden])");
+  await page.waitForFunction(() => document.getElementById("robot-state").textContent === "Ready");
+  await page.waitForFunction(() => document.getElementById("drift-state").textContent !== "loading…");
+  log("cell:", await page.textContent("#robot-state"), "|", await page.textContent("#active-state"), "|", await page.textContent("#drift-state"));
+  await screenshot("cell");
+
+  // --- new session: 2 positions x 4 poses + 1 check pose
+  await page.click("nav a[data-page='session']");
+  await page.getByLabel("Board positions", { exact: true }).fill("2");
+  await page.getByLabel("Pictures per position", { exact: true }).fill("4");
+  await page.getByLabel("Extra check pictures per position", { exact: true }).fill("1");
+  await page.getByRole("button", { name: "Start session" }).click();
+  await page.waitForSelector("#session-state[data-state='running'], #session-state[data-state='done']");
+  await page.waitForSelector("#pose-table tr[data-kind='ok']", { timeout: 120000 });
+  if (await page.isEnabled("#pause")) {
+    await page.click("#pause");
+    const s = await page.waitForSelector("#session-state[data-state='paused'], #session-state[data-state='done']");
+    const st = await s.getAttribute("data-state");
+    if (st === "paused") {
+      log("paused after", await page.locator("#pose-table tr[data-kind='ok']").count(), "pictures");
+      await screenshot("session-paused");
+      await page.click("#resume");
+      await page.waitForSelector("#session-state[data-state='running'], #session-state[data-state='done']");
+      log("resumed");
+    } else log("the session finished before the pause took effect (nothing to resume)");
+  } else log("the session finished before it could be paused");
+  await page.waitForSelector("#session-state[data-state='done']", { timeout: 240000 });
+  await page.waitForFunction(() => document.querySelectorAll("#pose-table tbody tr").length === 10);
+  const captured = await page.locator("#pose-table tr[data-kind='ok']").count();
+  check(captured >= 8, `at least 8 of 10 poses captured with the board found (got ${captured})`);
+  log("session done:", await page.textContent("#session-state"));
+  await page.waitForFunction(() => Number(document.getElementById("overlay").dataset.corners) > 0);
+  const overlay = await canvasPixels("#overlay");
+  check(overlay.count > 200, `the corner overlay is drawn (${overlay.count} pixels)`);
+  log("corner overlay:", overlay.count, "pixels over", await page.textContent("#latest-caption"));
+  await screenshot("session-done");
+
+  // --- solve and results
+  await page.getByRole("button", { name: "Compute calibration" }).click();
+  await page.waitForSelector("#page-results:not([hidden])");
+  await page.waitForSelector("#solve-state[data-state='done']", { timeout: 120000 });
+  await page.waitForSelector("#per-image-chart[data-drawn='1'] canvas");
+  await page.waitForSelector("#histogram-chart[data-drawn='1'] canvas");
+  await page.waitForSelector("#view3d[data-drawn='1'] canvas");
+  const perImage = await canvasPixels("#per-image-chart canvas", { rgb: [31, 95, 209] });
+  const checkBars = await canvasPixels("#per-image-chart canvas", { rgb: [232, 137, 12] });
+  const hist = await canvasPixels("#histogram-chart canvas", { rgb: [43, 138, 62] });
+  const view = await canvasPixels("#view3d canvas", { background: [243, 245, 248], tol: 24 });
+  log("per-image bars:", perImage.count, "+", checkBars.count, "px; histogram bars:", hist.count, "px; 3D view:", view.count, "of", view.total, "px");
+  check(perImage.count > 500, "the per-picture chart has calibration bars");
+  check(checkBars.count > 100, "the per-picture chart has check bars");
+  check(hist.count > 500, "the histogram has bars");
+  check(view.count > view.total * 0.02, "the 3D view drew the scene");
+  check(view.dataUrlLength > 10000, "the 3D view's image is not blank");
+  const rows = await page.locator("#params tbody tr[data-group]").count();
+  check(rows >= 30, `the parameter table has rows (${rows})`);
+  const fixedRows = await page.locator("#params tbody tr[data-fixed='1']").count();
+  check(fixedRows > 0, "some parameters are fixed with a reason");
+  log("parameter table:", rows, "rows,", fixedRows, "fixed;", await page.textContent("#solve-state"));
+  await screenshot("results");
+  // The 3D view turns by dragging.
+  await page.locator("#view3d canvas").scrollIntoViewIfNeeded();
+  const box = await page.locator("#view3d canvas").boundingBox();
+  const before = await page.$eval("#view3d canvas", (c) => c.toDataURL());
+  await page.mouse.move(box.x + box.width / 2, box.y + box.height / 2);
+  await page.mouse.down();
+  await page.mouse.move(box.x + box.width / 2 + 120, box.y + box.height / 2 + 30, { steps: 5 });
+  await page.mouse.up();
+  const after = await page.$eval("#view3d canvas", (c) => c.toDataURL());
+  check(before !== after, "dragging turns the 3D view");
+  log("3D view turns by dragging");
+
+  // --- activate
+  await page.getByRole("button", { name: "Use this calibration" }).click();
+  await page.waitForSelector("#solve-state[data-state='active']");
+  check(await page.isDisabled("#activate"), "an active calibration cannot be activated again");
+  await page.click("nav a[data-page='cell']");
+  await page.waitForFunction(() => /^Calibration #\d+/.test(document.getElementById("active-state").textContent));
+  log("activated:", await page.textContent("#active-state"));
+  await screenshot("cell-active");
+
+  // --- validation (only when the server has the route)
+  const val = await apiStatus("/validations");
+  await page.click("nav a[data-page='validation']");
+  if (val.status === 404 && val.error === "no_route") {
+    log("SKIPPED validation run: GET /api/v1/validations is 404 no_route in this server; checking the page says so");
+    await page.waitForSelector("#validation-unavailable:not([hidden])");
+    check(/not available in this version/.test(await page.textContent("#validation-unavailable")), "the page says validation is not available");
+  } else {
+    log("validation routes present (GET /validations answered", val.status + "): running a validation move");
+    await page.getByLabel("Tool height above the board (mm)", { exact: true }).fill("50");
+    await page.getByRole("button", { name: "Run validation move" }).click();
+    await page.waitForFunction(() => /^Validation #/.test(document.getElementById("validation-state").textContent), null, { timeout: 150000 });
+    log("validation:", await page.textContent("#validation-state"), "|", await page.textContent("#validation-result"));
+  }
+  await screenshot("validation");
+
+  // --- schedules (only when the server has the route)
+  const sch = await apiStatus("/schedules");
+  await page.click("nav a[data-page='schedules']");
+  if (sch.status === 404 && sch.error === "no_route") {
+    log("SKIPPED schedules: GET /api/v1/schedules is 404 no_route in this server; checking the page says so");
+    await page.waitForSelector("#schedules-unavailable:not([hidden])");
+    check(/not available in this version/.test(await page.textContent("#schedules-unavailable")), "the page says schedules are not available");
+  } else {
+    log("schedule routes present (GET /schedules answered", sch.status + "): adding one");
+    await page.getByLabel("Name", { exact: true }).fill("dashboard test");
+    await page.getByRole("button", { name: "Add schedule" }).click();
+    await page.waitForFunction(() => /^Added schedule/.test(document.getElementById("schedule-message").textContent));
+    await page.waitForSelector("#schedules tbody tr[data-id]");
+    log("schedule added:", await page.textContent("#schedule-message"));
+  }
+  await screenshot("schedules");
+
+  // --- the stop button works from any page
+  await page.getByRole("button", { name: "Stop the robot now" }).click();
+  await page.waitForFunction(() => /Robot stopped/.test(document.getElementById("notice").textContent));
+  check((await page.textContent("#error")).trim() === "", "stopping the robot raised no error");
+  log("stop button: robot stopped");
+
+  check(pageErrors.length === 0, "no uncaught errors in the page: " + pageErrors.join(" | "));
+}
+
+let code = 0;
+try {
+  await main();
+  log("dashboard flow passed");
+} catch (e) {
+  code = 1;
+  console.error("dashboard flow FAILED:", e.message);
+  await screenshot("failure").catch(() => {});
+}
+await context.close();
+fs.rmSync(userData, { recursive: true, force: true });
+process.exit(code);

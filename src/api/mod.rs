@@ -14,6 +14,7 @@ pub mod openapi;
 mod routes;
 mod validations;
 mod web;
+mod whoami;
 
 pub use error::ApiError;
 

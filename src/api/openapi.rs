@@ -176,6 +176,12 @@ routes!(
         "viewer",
         "Joints reaching a flange pose under the active calibration: {t_base_ee, seed?}"
     ),
+    (
+        "get",
+        "/api/v1/whoami",
+        "viewer",
+        "The caller's token name and role: {name, role}"
+    ),
 );
 
 fn error_schema() -> Value {

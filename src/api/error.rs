@@ -92,6 +92,10 @@ impl From<StoreError> for ApiError {
                 ApiError::new(StatusCode::NOT_FOUND, "not_found", e.to_string())
                     .with_detail(json!({"what": what, "id": id}))
             }
+            StoreError::NotAcceptingCaptures { session, .. } => {
+                ApiError::new(StatusCode::CONFLICT, "conflict", e.to_string())
+                    .with_detail(json!({"what": "session", "id": session}))
+            }
             StoreError::Conflict { ref what, .. } => {
                 let what = what.clone();
                 ApiError::new(StatusCode::CONFLICT, "conflict", e.to_string())

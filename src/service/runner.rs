@@ -347,7 +347,11 @@ async fn capture_one(
     };
     match svc.store().add_capture(id, capture).await {
         Ok(c) => Ok(Step::Stored(c)),
-        Err(StoreError::Conflict { .. }) if !still_running(svc, id).await? => Ok(Step::Interrupted),
+        // Paused (or aborted) while this capture was in flight: not an error; the loop
+        // re-reads the state and, once resumed, takes the capture again under its key.
+        // Checked by variant, not by re-reading the state, which a quick resume may
+        // already have turned back to running.
+        Err(StoreError::NotAcceptingCaptures { .. }) => Ok(Step::Interrupted),
         Err(e) => Err(e.into()),
     }
 }

@@ -24,6 +24,19 @@ pub enum StoreError {
         /// What it conflicts with and what to do instead.
         reason: String,
     },
+    /// A capture offered to a session that is not taking captures (paused, aborted,
+    /// done, failed), possibly because its state changed while the capture was written.
+    #[error(
+        "adding capture '{key}' to session {session}: the session is '{state}'; captures can be added only while it is 'created' or 'running' (resume a paused session first)"
+    )]
+    NotAcceptingCaptures {
+        /// Session id.
+        session: i64,
+        /// Capture key offered.
+        key: String,
+        /// The session's state.
+        state: String,
+    },
     /// A state change that the state machine does not allow.
     #[error("{what} {id} cannot go from '{from}' to '{to}'; allowed from '{from}': {allowed}")]
     InvalidTransition {

@@ -528,13 +528,11 @@ impl Store {
             };
         }
         if !s.state.accepts_captures() {
-            return Err(StoreError::conflict(
-                format!("adding capture '{}' to session {session}", c.key),
-                format!(
-                    "the session is '{}'; captures can be added only while it is 'created' or 'running' (resume a paused session first)",
-                    s.state
-                ),
-            ));
+            return Err(StoreError::NotAcceptingCaptures {
+                session: session.0,
+                key: c.key.clone(),
+                state: s.state.to_string(),
+            });
         }
         let dir = self.data_dir.clone();
         let camera = s.camera;
@@ -606,12 +604,11 @@ impl Store {
         match state.as_deref().and_then(SessionState::parse) {
             None => return Err(StoreError::not_found("session", session)),
             Some(st) if !st.accepts_captures() => {
-                return Err(StoreError::conflict(
-                    format!("adding capture '{}' to session {session}", p.capture.key),
-                    format!(
-                        "the session became '{st}' meanwhile; captures can be added only while it is 'created' or 'running'"
-                    ),
-                ));
+                return Err(StoreError::NotAcceptingCaptures {
+                    session: session.0,
+                    key: p.capture.key.clone(),
+                    state: st.to_string(),
+                });
             }
             Some(_) => {}
         }
@@ -786,6 +783,33 @@ mod tests {
             store.create_session(bad).await,
             Err(StoreError::Invalid { .. })
         ));
+    }
+
+    /// A paused session refuses captures with its own variant, which the runner treats
+    /// as "take it again after the resume" (not a failure), and stores nothing.
+    #[tokio::test]
+    async fn paused_session_refuses_captures_by_variant() {
+        let (_dir, store) = store().await;
+        let s = store.create_session(new_session()).await.unwrap();
+        store
+            .set_session_state(s, SessionState::Running)
+            .await
+            .unwrap();
+        store
+            .set_session_state(s, SessionState::Paused)
+            .await
+            .unwrap();
+        let err = store
+            .add_capture(s, new_capture("k1", 1))
+            .await
+            .unwrap_err();
+        assert!(
+            matches!(&err, StoreError::NotAcceptingCaptures { state, .. } if state == "paused"),
+            "{err}"
+        );
+        assert!(err.to_string().contains("resume a paused session first"));
+        assert!(store.list_captures(s).await.unwrap().is_empty());
+        assert!(images::list_images(store.data_dir()).unwrap().is_empty());
     }
 
     #[tokio::test]

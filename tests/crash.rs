@@ -1,0 +1,236 @@
+//! Crash safety of the daemon: `armcal serve` on the simulated cell is killed with
+//! SIGKILL at random moments while capture sessions run, at least 20 times, and
+//! restarted each time. Afterwards every session completes, no capture is duplicated,
+//! every stored capture's image file exists and hashes to the stored SHA-256, no image
+//! file is left without its row, and no temp file remains.
+//!
+//! The kill moments are drawn from a seeded generator (the seed is printed), so they
+//! land at every phase of a capture: planning, moving, rendering, encoding, writing the
+//! image, committing the row.
+
+use armcal::store::{SessionId, SessionState, Store};
+use rand::{Rng, SeedableRng};
+use serde_json::{Value, json};
+use sha2::{Digest, Sha256};
+use std::collections::{BTreeSet, HashSet};
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const KILLS: usize = 20;
+
+/// The daemon process; killed when dropped.
+struct Daemon {
+    child: Child,
+    base: String,
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn start(config: &Path) -> Daemon {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_armcal"))
+        .args(["serve", "--no-auth", "--listen", "127.0.0.1:0", "--config"])
+        .arg(config)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("start armcal serve");
+    let stdout = child.stdout.take().expect("stdout");
+    let mut lines = BufReader::new(stdout).lines();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let base = loop {
+        assert!(Instant::now() < deadline, "armcal serve did not start");
+        let line = lines
+            .next()
+            .expect("armcal serve exited before listening")
+            .expect("read stdout");
+        if let Some(rest) = line.split("on http://").nth(1) {
+            let addr = rest.split('/').next().expect("address");
+            break format!("http://{addr}/api/v1");
+        }
+    };
+    // Keep draining stdout so the daemon never blocks on a full pipe.
+    std::thread::spawn(move || for _ in lines.by_ref() {});
+    Daemon { child, base }
+}
+
+fn kill9(mut d: Daemon) {
+    d.child.kill().expect("SIGKILL");
+    d.child.wait().expect("reap");
+}
+
+fn call(method: &str, url: &str, body: Option<Value>) -> (u16, Value) {
+    let client = reqwest::blocking::Client::new();
+    let m = reqwest::Method::from_bytes(method.as_bytes()).expect("method");
+    let mut r = client.request(m, url).timeout(Duration::from_secs(30));
+    if let Some(b) = body {
+        r = r.json(&b);
+    }
+    match r.send() {
+        Ok(resp) => {
+            let s = resp.status().as_u16();
+            (s, resp.json().unwrap_or(Value::Null))
+        }
+        Err(e) => (0, Value::String(e.to_string())),
+    }
+}
+
+fn new_session(base: &str) -> i64 {
+    let (s, v) = call(
+        "POST",
+        &format!("{base}/sessions"),
+        Some(json!({"placements": 2, "poses_per_placement": 6, "test_poses": 2})),
+    );
+    assert_eq!(s, 201, "{v}");
+    let id = v["id"].as_i64().expect("id");
+    let (s, v) = call(
+        "POST",
+        &format!("{base}/sessions/{id}/start"),
+        Some(json!({})),
+    );
+    assert_eq!(s, 200, "{v}");
+    id
+}
+
+fn state(base: &str, id: i64) -> Value {
+    let (s, v) = call("GET", &format!("{base}/sessions/{id}"), None);
+    assert_eq!(s, 200, "{v}");
+    v
+}
+
+fn sha256_hex(bytes: &[u8]) -> String {
+    hex::encode(Sha256::digest(bytes))
+}
+
+fn files_under(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let Ok(rd) = std::fs::read_dir(dir) else {
+        return out;
+    };
+    for e in rd.flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            out.extend(files_under(&p));
+        } else {
+            out.push(p);
+        }
+    }
+    out
+}
+
+#[test]
+fn kill_9_during_capture_loses_and_duplicates_nothing() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let data = dir.path().join("data");
+    let config = dir.path().join("armcal.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[sim]\nseed = 3\ntime_scale = 0.02\nplacements = 2\n\n[data]\ndir = \"{}\"\n",
+            data.display().to_string().replace('\\', "\\\\")
+        ),
+    )
+    .expect("config");
+    let seed: u64 = std::env::var("ARMCAL_CRASH_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(20261213);
+    eprintln!("crash test: kill moments from seed {seed} (ARMCAL_CRASH_SEED)");
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+
+    let mut daemon = start(&config);
+    let mut sessions = vec![new_session(&daemon.base)];
+    let mut kills = 0;
+    let mut captured_at_kill = Vec::new();
+    while kills < KILLS {
+        // Let it work for a random moment, then pull the plug.
+        std::thread::sleep(Duration::from_millis(rng.random_range(150..1500)));
+        let last = *sessions.last().expect("a session");
+        let v = state(&daemon.base, last);
+        captured_at_kill.push(v["progress"]["captured"].as_u64().unwrap_or(0));
+        kill9(daemon);
+        kills += 1;
+        daemon = start(&config);
+        // A finished session gets a successor so every kill lands during capture.
+        let v = state(&daemon.base, last);
+        if v["state"] == "done" {
+            sessions.push(new_session(&daemon.base));
+        } else {
+            assert_eq!(v["state"], "running", "after kill {kills}: {v}");
+        }
+    }
+    // Let every session finish.
+    let deadline = Instant::now() + Duration::from_secs(600);
+    for &id in &sessions {
+        loop {
+            let v = state(&daemon.base, id);
+            if v["state"] == "done" {
+                break;
+            }
+            assert_eq!(v["state"], "running", "session {id}: {v}");
+            assert!(
+                Instant::now() < deadline,
+                "session {id} did not finish: {v}"
+            );
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+    kill9(daemon);
+    eprintln!(
+        "crash test: {kills} kills over {} sessions; captures stored at the kills: {captured_at_kill:?}",
+        sessions.len()
+    );
+
+    // The store, opened directly: nothing lost, nothing duplicated, nothing orphaned.
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("runtime");
+    let referenced: BTreeSet<PathBuf> = rt.block_on(async {
+        let store = Store::open(&data).await.expect("open the store");
+        let mut referenced = BTreeSet::new();
+        for &id in &sessions {
+            let s = store.get_session(SessionId(id)).await.expect("session");
+            assert_eq!(s.state, SessionState::Done, "session {id}");
+            let caps = store.list_captures(SessionId(id)).await.expect("captures");
+            let keys: HashSet<&str> = caps.iter().map(|c| c.key.as_str()).collect();
+            assert_eq!(keys.len(), caps.len(), "session {id}: duplicated keys");
+            // 2 placements x (6 + 2) poses; a pose may be skipped (recorded), never doubled.
+            assert!(
+                caps.len() <= 16 && caps.len() >= 12,
+                "session {id}: {} captures",
+                caps.len()
+            );
+            for c in &caps {
+                let path = data.join(&c.image_path);
+                let bytes = std::fs::read(&path)
+                    .unwrap_or_else(|e| panic!("capture {} image {}: {e}", c.key, path.display()));
+                assert_eq!(
+                    sha256_hex(&bytes),
+                    c.image_sha256,
+                    "capture {} image hash",
+                    c.key
+                );
+                image::load_from_memory(&bytes).expect("the stored image decodes");
+                referenced.insert(path);
+            }
+        }
+        store.close().await;
+        referenced
+    });
+    // Every daemon start-up removes what a kill left half-done (Store::recover); after
+    // the last run the image files must be exactly the referenced ones.
+    let on_disk: BTreeSet<PathBuf> = files_under(&data.join("images")).into_iter().collect();
+    assert_eq!(
+        on_disk, referenced,
+        "image files without rows, or rows without files"
+    );
+    let temps = files_under(&data.join("tmp"));
+    assert!(temps.is_empty(), "temp files left: {temps:?}");
+}

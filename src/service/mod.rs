@@ -27,7 +27,7 @@ mod solver;
 mod validation;
 
 pub use error::ServiceError;
-pub use runner::{SessionPlan, SkippedPose};
+pub use runner::{SessionPlan, SkippedPose, encode_and_detect};
 pub use validation::ValidationRequest;
 
 use crate::config::{ArmcalConfig, RobotKind};

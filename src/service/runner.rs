@@ -356,11 +356,10 @@ async fn capture_one(
     }
 }
 
-/// PNG bytes of a frame and the board detection on it (`Err`: unusable frame).
-pub(super) fn encode_and_detect(
-    frame: Frame,
-    board: BoardSpec,
-) -> Result<(Vec<u8>, Detection), String> {
+/// PNG bytes of a frame and the board detection on it (`Err`: unusable frame): the
+/// per-capture work of a session besides motion and the store (benchmarked in
+/// `benches/capture.rs`).
+pub fn encode_and_detect(frame: Frame, board: BoardSpec) -> Result<(Vec<u8>, Detection), String> {
     let (w, h) = (frame.width, frame.height);
     let img = match frame.format {
         PixelFormat::Gray8 => {

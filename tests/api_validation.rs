@@ -139,5 +139,27 @@ async fn validation_move_and_kinematics_under_the_active_calibration() {
     assert!(r.status().is_client_error());
     let (s, v) = srv.get("/validations/9999").await;
     assert_error(s, &v, 404, "not_found");
+
+    // A solve cancelled while it runs stays cancelled and stores no calibration.
+    let (s, solve) = srv
+        .post(
+            "/solves",
+            json!({"session_id": session, "method": "paper-full"}),
+        )
+        .await;
+    assert_eq!(s, 202, "{solve}");
+    let id = solve["id"].as_i64().unwrap();
+    let (s, v) = srv.post(&format!("/solves/{id}/cancel"), json!({})).await;
+    assert_eq!((s, v["status"].as_str()), (200, Some("cancelled")), "{v}");
+    let (s, v) = srv.post(&format!("/solves/{id}/cancel"), json!({})).await;
+    assert_error(s, &v, 409, "invalid_transition");
+    tokio::time::sleep(std::time::Duration::from_secs(3)).await;
+    let (_, v) = srv.get(&format!("/solves/{id}")).await;
+    assert_eq!(v["status"], "cancelled", "{v}");
+    let (_, list) = srv.get("/calibrations").await;
+    assert!(
+        list.as_array().unwrap().iter().all(|c| c["solve"] != id),
+        "{list}"
+    );
     srv.stop().await;
 }

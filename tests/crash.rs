@@ -234,3 +234,114 @@ fn kill_9_during_capture_loses_and_duplicates_nothing() {
     let temps = files_under(&data.join("tmp"));
     assert!(temps.is_empty(), "temp files left: {temps:?}");
 }
+
+/// Waits until the daemon has no queued or running solve (solve ids are 1, 2, ...).
+fn wait_solves_settled(base: &str) {
+    let deadline = Instant::now() + Duration::from_secs(600);
+    loop {
+        let mut busy = Vec::new();
+        for id in 1.. {
+            let (s, v) = call("GET", &format!("{base}/solves/{id}"), None);
+            if s == 404 {
+                break;
+            }
+            assert_eq!(s, 200, "{v}");
+            if v["status"] == "queued" || v["status"] == "running" {
+                busy.push(id);
+            }
+        }
+        if busy.is_empty() {
+            return;
+        }
+        assert!(Instant::now() < deadline, "solves {busy:?} did not settle");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+#[test]
+fn kill_9_during_solves_leaves_no_half_written_calibration() {
+    use armcal::store::SolveStatus;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let data = dir.path().join("data");
+    let config = dir.path().join("armcal.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[sim]\nseed = 5\ntime_scale = 0.01\nplacements = 2\n\n[data]\ndir = \"{}\"\n",
+            data.display().to_string().replace('\\', "\\\\")
+        ),
+    )
+    .expect("config");
+    let seed: u64 = std::env::var("ARMCAL_CRASH_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(20261214);
+    eprintln!("solve crash test: kill moments from seed {seed} (ARMCAL_CRASH_SEED)");
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut daemon = start(&config);
+    let session = new_session(&daemon.base);
+    let deadline = Instant::now() + Duration::from_secs(600);
+    while state(&daemon.base, session)["state"] != "done" {
+        assert!(Instant::now() < deadline, "the session did not finish");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    for kill in 0..KILLS {
+        let method = if kill % 2 == 0 { "ba" } else { "paper-full" };
+        let (s, v) = call(
+            "POST",
+            &format!("{}/solves", daemon.base),
+            Some(json!({"session_id": session, "method": method})),
+        );
+        assert_eq!(s, 202, "{v}");
+        std::thread::sleep(Duration::from_millis(rng.random_range(0..400)));
+        kill9(daemon);
+        daemon = start(&config);
+    }
+    wait_solves_settled(&daemon.base);
+    kill9(daemon);
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("runtime");
+    let (solves, calibrations) = rt.block_on(async {
+        let store = Store::open(&data).await.expect("open the store");
+        let s = store.list_solves(SessionId(session)).await.expect("solves");
+        let c = store.list_calibrations(None).await.expect("calibrations");
+        store.close().await;
+        (s, c)
+    });
+    let done: Vec<_> = solves
+        .iter()
+        .filter(|s| s.status == SolveStatus::Done)
+        .collect();
+    let interrupted = solves
+        .iter()
+        .filter(|s| s.status == SolveStatus::Failed)
+        .inspect(|s| {
+            let e = s.error.as_deref().unwrap_or_default();
+            assert!(
+                e.contains("interrupted"),
+                "solve {} failed otherwise: {e}",
+                s.id
+            );
+        })
+        .count();
+    eprintln!(
+        "solve crash test: {KILLS} kills, {} solves: {} done, {interrupted} interrupted and re-run, {} calibrations",
+        solves.len(),
+        done.len(),
+        calibrations.len()
+    );
+    // Every kill's solve ends done (directly or through its re-run).
+    assert_eq!(done.len(), KILLS, "{solves:?}");
+    // Exactly one calibration per done solve, none for any other.
+    assert_eq!(calibrations.len(), done.len());
+    for s in &done {
+        let n = calibrations
+            .iter()
+            .filter(|c| c.solve == Some(s.id))
+            .count();
+        assert_eq!(n, 1, "solve {} has {n} calibrations", s.id);
+        assert!(s.result.is_some(), "solve {} has no result", s.id);
+    }
+}

@@ -99,6 +99,12 @@ routes!(
         "A solve with progress and the calibration it stored"
     ),
     (
+        "post",
+        "/api/v1/solves/{id}/cancel",
+        "operator",
+        "Cancel a queued or running solve (its result is dropped)"
+    ),
+    (
         "get",
         "/api/v1/calibrations",
         "viewer",

@@ -51,6 +51,7 @@ pub(super) fn router() -> Router<AppState> {
         .route("/captures/{id}/image", get(capture_image))
         .route("/solves", post(create_solve))
         .route("/solves/{id}", get(get_solve))
+        .route("/solves/{id}/cancel", post(cancel_solve))
         .route("/calibrations", get(list_calibrations))
         .route("/calibrations/{id}", get(get_calibration))
         .route("/calibrations/{id}/activate", post(activate_calibration))
@@ -266,6 +267,15 @@ async fn create_solve(
     )
     .await;
     Ok((StatusCode::ACCEPTED, Json(json!(solve))))
+}
+
+async fn cancel_solve(
+    Operator(caller): Operator,
+    State(st): State<AppState>,
+    ApiPath(id): ApiPath<i64>,
+) -> ApiResult<Json<Value>> {
+    let solve = st.service.cancel_solve(SolveId(id), &caller.name).await?;
+    Ok(Json(json!(solve)))
 }
 
 async fn get_solve(

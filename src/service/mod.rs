@@ -328,6 +328,7 @@ impl Service {
                 tasks: Mutex::new(Vec::new()),
             }),
         };
+        service.resume_solves().await?;
         for s in service.inner.store.list_sessions().await? {
             if s.state == SessionState::Running {
                 eprintln!("armcal: resuming session {} after a restart", s.id);
@@ -596,6 +597,75 @@ impl Service {
         let handle = tokio::spawn(async move { solver::run(svc, id).await });
         self.track(handle);
         Ok(solve)
+    }
+
+    /// Cancels a queued or running solve: it is marked `cancelled` at once and its
+    /// result, when the computation ends, is dropped (no calibration is stored).
+    pub async fn cancel_solve(&self, id: SolveId, actor: &str) -> Result<Solve, ServiceError> {
+        let s = self
+            .inner
+            .store
+            .finish_solve(id, crate::store::SolveOutcome::Cancelled)
+            .await?;
+        self.inner
+            .store
+            .audit(
+                actor,
+                "solve.cancel",
+                Some(&format!("solve/{id}")),
+                serde_json::json!({}),
+            )
+            .await?;
+        self.publish(ServiceEvent::Solve(SolveProgress {
+            solve: id,
+            status: crate::store::SolveStatus::Cancelled,
+            iteration: None,
+            cost: None,
+            calibration: None,
+            error: None,
+        }));
+        Ok(s)
+    }
+
+    /// After a restart: solves left `queued` run now; a solve left `running` was cut
+    /// off by the crash (its calibration is stored with it in one transaction, so it has
+    /// none) and is marked failed, and the same solve is queued again.
+    async fn resume_solves(&self) -> Result<(), ServiceError> {
+        use crate::store::{SolveOutcome, SolveStatus};
+        for session in self.inner.store.list_sessions().await? {
+            for solve in self.inner.store.list_solves(session.id).await? {
+                let id = match solve.status {
+                    SolveStatus::Queued => solve.id,
+                    SolveStatus::Running => {
+                        let again = self
+                            .inner
+                            .store
+                            .add_solve(NewSolve {
+                                session: solve.session,
+                                method: solve.method.clone(),
+                                options: solve.options.clone(),
+                            })
+                            .await?;
+                        self.inner
+                            .store
+                            .finish_solve(
+                                solve.id,
+                                SolveOutcome::Failed(format!(
+                                    "interrupted: the daemon stopped during this solve; it was queued again as solve {again}"
+                                )),
+                            )
+                            .await?;
+                        again
+                    }
+                    _ => continue,
+                };
+                eprintln!("armcal: running solve {id} after a restart");
+                let svc = self.clone();
+                let handle = tokio::spawn(async move { solver::run(svc, id).await });
+                self.track(handle);
+            }
+        }
+        Ok(())
     }
 
     /// A solve with its live progress and the calibration it produced.

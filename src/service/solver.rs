@@ -6,7 +6,7 @@ use super::{Service, ServiceError, ServiceEvent, SolveProgress};
 use crate::calib::{Calibration, Method, Problem, SolveOptions, solve};
 use crate::dataset::{Capture, DATASET_FORMAT, Dataset};
 use crate::kinematics::RobotModel;
-use crate::store::{NewCalibration, SolveId, SolveOutcome, SolveStatus};
+use crate::store::{SolveId, SolveOutcome, SolveStatus, StoreError};
 use std::time::{Duration, Instant};
 
 /// Least time between two progress events of one solve.
@@ -15,10 +15,15 @@ const PROGRESS_PERIOD: Duration = Duration::from_millis(100);
 pub(super) async fn run(svc: Service, id: SolveId) {
     if let Err(e) = run_inner(&svc, id).await {
         let message = e.to_string();
-        let _ = svc
+        // A solve cancelled meanwhile stays cancelled (the store refuses the change).
+        if svc
             .store()
             .finish_solve(id, SolveOutcome::Failed(message.clone()))
-            .await;
+            .await
+            .is_err()
+        {
+            return;
+        }
         svc.publish(ServiceEvent::Solve(SolveProgress {
             solve: id,
             status: SolveStatus::Failed,
@@ -121,15 +126,20 @@ async fn run_inner(svc: &Service, id: SolveId) -> Result<(), ServiceError> {
         "captures": captures.len(),
         "calibration": calibration,
     });
-    store.finish_solve(id, SolveOutcome::Done(result)).await?;
-    let cal_id = store
-        .add_calibration(NewCalibration {
-            robot: svc.robot_name().to_string(),
-            session: Some(session.id),
-            solve: Some(id),
-            calibration,
-        })
-        .await?;
+    let cal_id = match store
+        .complete_solve(id, svc.robot_name(), result, calibration)
+        .await
+    {
+        Ok(c) => c,
+        Err(StoreError::InvalidTransition { .. })
+            if store.get_solve(id).await?.status == SolveStatus::Cancelled =>
+        {
+            // Cancelled while it ran: the result is dropped, nothing is stored.
+            svc.publish(progress(SolveStatus::Cancelled, None, None));
+            return Ok(());
+        }
+        Err(e) => return Err(e.into()),
+    };
     store
         .append_solve_log(id, &format!("RMS {rms:.3} px; stored calibration {cal_id}"))
         .await?;

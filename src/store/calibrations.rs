@@ -185,6 +185,80 @@ impl Store {
         Ok(CalibrationId(id))
     }
 
+    /// Finishes a running solve as `done` with its result and stores its calibration,
+    /// in one transaction: a crash leaves either a running solve and no calibration, or
+    /// both; a solve cancelled meanwhile is refused ([`StoreError::InvalidTransition`])
+    /// and nothing is stored.
+    pub async fn complete_solve(
+        &self,
+        solve: SolveId,
+        robot: &str,
+        result: serde_json::Value,
+        calibration: Calibration,
+    ) -> Result<CalibrationId, StoreError> {
+        let current = self.get_solve(solve).await?;
+        let what = format!("storing the calibration of solve {solve}");
+        if calibration.format != CALIBRATION_FORMAT {
+            return Err(StoreError::invalid(
+                what,
+                format!(
+                    "format is '{}', expected '{CALIBRATION_FORMAT}'",
+                    calibration.format
+                ),
+            ));
+        }
+        if robot.trim().is_empty() {
+            return Err(StoreError::invalid(what, "robot must not be empty"));
+        }
+        let json = to_json(&calibration)?;
+        let result = to_json(&result)?;
+        let mut tx = self
+            .pool
+            .begin_with("BEGIN IMMEDIATE")
+            .await
+            .map_err(db("starting a transaction"))?;
+        let now = now_ms();
+        let n = sqlx::query(
+            "UPDATE solves SET status = 'done', result_json = ?, finished_at_ms = ?
+             WHERE id = ? AND status = 'running'",
+        )
+        .bind(result)
+        .bind(now)
+        .bind(solve.0)
+        .execute(&mut *tx)
+        .await
+        .map_err(db("finishing a solve"))?
+        .rows_affected();
+        if n == 0 {
+            drop(tx);
+            let from = self.get_solve(solve).await?.status;
+            return Err(StoreError::InvalidTransition {
+                what: "solve",
+                id: solve.0,
+                from: from.to_string(),
+                to: SolveStatus::Done.to_string(),
+                allowed: super::types::list_states(from.next()),
+            });
+        }
+        let id = sqlx::query(
+            "INSERT INTO calibrations (robot, version, active, session_id, solve_id, calibration_json, created_at_ms)
+             VALUES (?1, (SELECT COALESCE(MAX(version), 0) + 1 FROM calibrations WHERE robot = ?1), 0, ?2, ?3, ?4, ?5)",
+        )
+        .bind(robot)
+        .bind(current.session.0)
+        .bind(solve.0)
+        .bind(json)
+        .bind(now)
+        .execute(&mut *tx)
+        .await
+        .map_err(db("storing a calibration"))?
+        .last_insert_rowid();
+        tx.commit()
+            .await
+            .map_err(db("committing a solve and its calibration"))?;
+        Ok(CalibrationId(id))
+    }
+
     /// A calibration by id.
     pub async fn get_calibration(
         &self,

@@ -388,3 +388,58 @@ async fn a_running_session_resumes_after_a_restart_without_repeating_captures() 
     assert_eq!(caps[0]["image_sha256"], first_sha.as_str(), "p0-0 was kept");
     srv.stop().await;
 }
+
+/// The OpenAPI route table and the router agree: every documented route answers
+/// (anything but the router's own `no_route` 404), the document lists each of them,
+/// and `/metrics` speaks Prometheus text with the request just made.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_documented_route_answers_and_metrics_count_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(&dir.path().join("data"), false).await;
+    let (_, doc) = srv.get("/openapi.json").await;
+    for r in api::openapi::ROUTES {
+        assert!(
+            doc["paths"][r.path][r.method].is_object(),
+            "{} {} missing from the document",
+            r.method,
+            r.path
+        );
+        let path = r.path.replace("{id}", "1");
+        let url = format!("http://{}{path}", srv.addr);
+        let method = reqwest::Method::from_bytes(r.method.to_uppercase().as_bytes()).unwrap();
+        let mut req = srv.http.request(method.clone(), url);
+        if method != reqwest::Method::GET && method != reqwest::Method::DELETE {
+            req = req.json(&json!({}));
+        }
+        if r.path.ends_with("/events") {
+            continue; // a stream; covered by the session test
+        }
+        let resp = req.send().await.unwrap();
+        let status = resp.status().as_u16();
+        let body: serde_json::Value = resp.json().await.unwrap_or_default();
+        assert!(
+            !(status == 404 && body["error"] == "no_route"),
+            "{} {} is documented but not routed",
+            r.method,
+            r.path
+        );
+        assert_ne!(status, 500, "{} {}: {body}", r.method, r.path);
+    }
+    let text = reqwest::get(format!("http://{}/metrics", srv.addr))
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    assert!(
+        text.contains("# TYPE armcal_http_request_duration_seconds histogram"),
+        "{text}"
+    );
+    assert!(text.contains("armcal_captures 0"), "{text}");
+    assert!(
+        text.contains("route=\"/api/v1/sessions/{id}\""),
+        "route templates, not raw paths: {text}"
+    );
+    assert!(text.contains("armcal_robot_up 1"), "{text}");
+    srv.stop().await;
+}

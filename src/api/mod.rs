@@ -10,6 +10,7 @@ pub mod auth;
 mod calibrations;
 pub mod error;
 mod kinematics;
+mod metrics;
 pub mod openapi;
 mod routes;
 mod validations;
@@ -37,6 +38,8 @@ pub struct AppState {
     pub auth: bool,
     /// Flips to true when the server shuts down (ends SSE streams).
     shutdown: Arc<watch::Sender<bool>>,
+    /// Request counters and latencies for `/metrics`.
+    http: Arc<metrics::HttpMetrics>,
 }
 
 impl AppState {
@@ -46,6 +49,7 @@ impl AppState {
             service,
             auth,
             shutdown: Arc::new(watch::channel(false).0),
+            http: Arc::new(metrics::HttpMetrics::default()),
         }
     }
 
@@ -61,8 +65,13 @@ impl AppState {
 pub fn app(state: AppState) -> Router {
     Router::new()
         .nest("/api/v1", routes::router())
+        .route("/metrics", axum::routing::get(metrics::metrics))
         .fallback(routes::not_found)
         .merge(web::router())
+        .layer(axum::middleware::from_fn_with_state(
+            state.clone(),
+            metrics::track,
+        ))
         .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
         .with_state(state)
 }

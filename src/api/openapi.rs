@@ -25,6 +25,12 @@ macro_rules! routes {
 
 routes!(
     ("get", "/api/v1/health", "none", "Liveness and version"),
+    (
+        "get",
+        "/metrics",
+        "viewer",
+        "Prometheus text format: sessions, captures, solves, HTTP latency, robot"
+    ),
     ("get", "/api/v1/openapi.json", "none", "This document"),
     (
         "get",

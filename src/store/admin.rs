@@ -142,7 +142,63 @@ impl TryFrom<JobRow> for Job {
     }
 }
 
+/// Counts of stored things, for `/metrics`.
+#[derive(Debug, Clone, Default)]
+pub struct MetricCounts {
+    /// (state, sessions).
+    pub sessions: Vec<(String, i64)>,
+    /// Captures.
+    pub captures: i64,
+    /// (status, solves).
+    pub solves: Vec<(String, i64)>,
+    /// method → (done solves, total seconds).
+    pub solve_seconds: Vec<(String, (i64, f64))>,
+    /// Calibrations.
+    pub calibrations: i64,
+}
+
 impl Store {
+    /// Counts for `/metrics`: sessions by state, captures, solves by status, finished
+    /// solve durations by method (count, total seconds), calibrations.
+    pub async fn metric_counts(&self) -> Result<MetricCounts, StoreError> {
+        let sessions: Vec<(String, i64)> =
+            sqlx::query_as("SELECT state, COUNT(*) FROM sessions GROUP BY state ORDER BY state")
+                .fetch_all(&self.pool)
+                .await
+                .map_err(db("counting sessions"))?;
+        let captures: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM captures")
+            .fetch_one(&self.pool)
+            .await
+            .map_err(db("counting captures"))?;
+        let solves: Vec<(String, i64)> =
+            sqlx::query_as("SELECT status, COUNT(*) FROM solves GROUP BY status ORDER BY status")
+                .fetch_all(&self.pool)
+                .await
+                .map_err(db("counting solves"))?;
+        let durations: Vec<(String, i64, Option<i64>)> = sqlx::query_as(
+            "SELECT method, COUNT(*), SUM(finished_at_ms - started_at_ms) FROM solves
+             WHERE status = 'done' AND started_at_ms IS NOT NULL AND finished_at_ms IS NOT NULL
+             GROUP BY method ORDER BY method",
+        )
+        .fetch_all(&self.pool)
+        .await
+        .map_err(db("summing solve times"))?;
+        let calibrations: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM calibrations")
+            .fetch_one(&self.pool)
+            .await
+            .map_err(db("counting calibrations"))?;
+        Ok(MetricCounts {
+            sessions,
+            captures,
+            solves,
+            solve_seconds: durations
+                .into_iter()
+                .map(|(m, n, ms)| (m, (n, ms.unwrap_or(0) as f64 / 1e3)))
+                .collect(),
+            calibrations,
+        })
+    }
+
     /// Appends to the audit log.
     pub async fn audit(
         &self,

@@ -60,6 +60,7 @@ mod sessions;
 mod solves;
 pub mod types;
 
+pub use admin::MetricCounts;
 pub use error::StoreError;
 pub use types::*;
 

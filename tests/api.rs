@@ -443,3 +443,43 @@ async fn every_documented_route_answers_and_metrics_count_them() {
     assert!(text.contains("armcal_robot_up 1"), "{text}");
     srv.stop().await;
 }
+
+/// Guessing tokens is rate limited per client address: after 10 failed token checks
+/// within a minute the address gets 429 (even with a valid token) until the minute ends.
+/// Path-traversal attempts on the image and export routes are 4xx, never a file.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn auth_failures_are_rate_limited_and_paths_do_not_traverse() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut srv = Server::start(&dir.path().join("data"), true).await;
+    let (_, viewer) = srv
+        .service
+        .store()
+        .add_token("viewer", Role::Viewer)
+        .await
+        .unwrap();
+    srv.token = Some(viewer.clone());
+    for path in [
+        "/captures/..%2F..%2Fdata.sqlite/image",
+        "/captures/1%2F..%2F..%2Fetc%2Fpasswd/image",
+        "/calibrations/..%2F1/export?format=json",
+        "/calibrations/1/export?format=..%2F..%2Fetc%2Fpasswd",
+    ] {
+        let r = srv.req(reqwest::Method::GET, path).send().await.unwrap();
+        let s = r.status().as_u16();
+        assert!((400..500).contains(&s), "{path}: {s}");
+    }
+    srv.token = Some("armcal_wrong".into());
+    for i in 0..armcal::api::auth::MAX_FAILURES {
+        let (s, v) = srv.get("/cell").await;
+        assert_eq!(s, 401, "attempt {i}: {v}");
+    }
+    let (s, v) = srv.get("/cell").await;
+    assert_error(s, &v, 429, "too_many_auth_failures");
+    assert!(v["detail"]["retry_after_s"].as_u64().unwrap() <= 60, "{v}");
+    srv.token = Some(viewer);
+    let (s, v) = srv.get("/cell").await;
+    assert_error(s, &v, 429, "too_many_auth_failures");
+    let (s, _) = srv.get("/health").await;
+    assert_eq!(s, 200, "public routes stay open");
+    srv.stop().await;
+}

@@ -7,9 +7,56 @@
 
 use super::{ApiError, AppState};
 use crate::store::Role;
-use axum::extract::FromRequestParts;
+use axum::extract::{ConnectInfo, FromRequestParts};
 use axum::http::StatusCode;
 use axum::http::request::Parts;
+use std::collections::HashMap;
+use std::net::{IpAddr, Ipv4Addr, SocketAddr};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+/// Failed token checks allowed per client address within [`FAILURE_WINDOW`].
+pub const MAX_FAILURES: u32 = 10;
+/// Window of [`MAX_FAILURES`]; an address over the limit is refused until it ends.
+pub const FAILURE_WINDOW: Duration = Duration::from_secs(60);
+
+/// Failed token checks per client address (guessing tokens gets slow, not possible:
+/// after [`MAX_FAILURES`] failures in [`FAILURE_WINDOW`] the address gets 429 until the
+/// window ends, without its tokens being looked at).
+#[derive(Debug, Default)]
+pub struct AuthFailures {
+    by_addr: Mutex<HashMap<IpAddr, (u32, Instant)>>,
+}
+
+impl AuthFailures {
+    /// Seconds left of a lock-out of `addr`, if it is locked out.
+    fn locked(&self, addr: IpAddr) -> Option<u64> {
+        let m = self.by_addr.lock().unwrap_or_else(|p| p.into_inner());
+        let (n, since) = m.get(&addr)?;
+        let left = FAILURE_WINDOW.checked_sub(since.elapsed())?;
+        (*n >= MAX_FAILURES).then(|| left.as_secs().max(1))
+    }
+
+    fn fail(&self, addr: IpAddr) {
+        let mut m = self.by_addr.lock().unwrap_or_else(|p| p.into_inner());
+        // Bound the memory an address scan could take.
+        if m.len() > 10_000 {
+            m.retain(|_, (_, since)| since.elapsed() < FAILURE_WINDOW);
+        }
+        let e = m.entry(addr).or_insert((0, Instant::now()));
+        if e.1.elapsed() >= FAILURE_WINDOW {
+            *e = (0, Instant::now());
+        }
+        e.0 += 1;
+    }
+}
+
+fn client_addr(parts: &Parts) -> IpAddr {
+    parts
+        .extensions
+        .get::<ConnectInfo<SocketAddr>>()
+        .map_or(IpAddr::V4(Ipv4Addr::UNSPECIFIED), |c| c.0.ip())
+}
 
 /// Who made a request.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -55,6 +102,18 @@ pub async fn authorize(parts: &Parts, state: &AppState, need: Role) -> Result<Ca
             role: Role::Admin,
         });
     }
+    let addr = client_addr(parts);
+    if let Some(wait_s) = state.auth_failures.locked(addr) {
+        return Err(ApiError::new(
+            StatusCode::TOO_MANY_REQUESTS,
+            "too_many_auth_failures",
+            format!(
+                "{MAX_FAILURES} failed token checks from {addr} within {} s; wait {wait_s} s and use a valid token",
+                FAILURE_WINDOW.as_secs()
+            ),
+        )
+        .with_detail(serde_json::json!({"retry_after_s": wait_s})));
+    }
     let Some(secret) = presented_token(parts) else {
         return Err(ApiError::new(
             StatusCode::UNAUTHORIZED,
@@ -68,6 +127,7 @@ pub async fn authorize(parts: &Parts, state: &AppState, need: Role) -> Result<Ca
         .verify_token(&secret)
         .await?
         .ok_or_else(|| {
+            state.auth_failures.fail(addr);
             ApiError::new(
                 StatusCode::UNAUTHORIZED,
                 "unauthorized",

@@ -40,6 +40,8 @@ pub struct AppState {
     shutdown: Arc<watch::Sender<bool>>,
     /// Request counters and latencies for `/metrics`.
     http: Arc<metrics::HttpMetrics>,
+    /// Failed token checks per client address (rate limit).
+    auth_failures: Arc<auth::AuthFailures>,
 }
 
 impl AppState {
@@ -50,6 +52,7 @@ impl AppState {
             auth,
             shutdown: Arc::new(watch::channel(false).0),
             http: Arc::new(metrics::HttpMetrics::default()),
+            auth_failures: Arc::new(auth::AuthFailures::default()),
         }
     }
 
@@ -85,10 +88,13 @@ pub async fn serve(
 ) -> std::io::Result<()> {
     let flag = state.shutdown.clone();
     let router = app(state);
-    axum::serve(listener, router)
-        .with_graceful_shutdown(async move {
-            shutdown.await;
-            flag.send_replace(true);
-        })
-        .await
+    axum::serve(
+        listener,
+        router.into_make_service_with_connect_info::<std::net::SocketAddr>(),
+    )
+    .with_graceful_shutdown(async move {
+        shutdown.await;
+        flag.send_replace(true);
+    })
+    .await
 }

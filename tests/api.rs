@@ -441,6 +441,26 @@ async fn every_documented_route_answers_and_metrics_count_them() {
         "route templates, not raw paths: {text}"
     );
     assert!(text.contains("armcal_robot_up 1"), "{text}");
+    // The interactive docs are served from the binary (no CDN) and read the document.
+    let page = reqwest::get(format!("http://{}/api-docs", srv.addr))
+        .await
+        .unwrap();
+    assert_eq!(page.status(), 200);
+    let html = page.text().await.unwrap();
+    assert!(
+        html.contains("/api/v1/openapi.json") && !html.contains("https://"),
+        "{html}"
+    );
+    for asset in [
+        "/vendor/swagger-ui/swagger-ui-bundle.js",
+        "/vendor/swagger-ui/swagger-ui.css",
+    ] {
+        let r = reqwest::get(format!("http://{}{asset}", srv.addr))
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 200, "{asset}");
+        assert!(r.bytes().await.unwrap().len() > 100_000, "{asset}");
+    }
     srv.stop().await;
 }
 

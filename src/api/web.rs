@@ -17,6 +17,17 @@ const FILES: &[(&str, &str, &str)] = &[
     ("/", HTML, include_str!("../../web/index.html")),
     ("/app.js", JS, include_str!("../../web/app.js")),
     ("/style.css", CSS, include_str!("../../web/style.css")),
+    ("/api-docs", HTML, include_str!("../../web/api-docs.html")),
+    (
+        "/vendor/swagger-ui/swagger-ui-bundle.js",
+        JS,
+        include_str!("../../web/vendor/swagger-ui/swagger-ui-bundle.js"),
+    ),
+    (
+        "/vendor/swagger-ui/swagger-ui.css",
+        CSS,
+        include_str!("../../web/vendor/swagger-ui/swagger-ui.css"),
+    ),
     (
         "/vendor/uplot/uPlot.iife.min.js",
         JS,

@@ -266,6 +266,14 @@ async function main() {
   log("stop button: robot stopped");
 
   check(pageErrors.length === 0, "no uncaught errors in the page: " + pageErrors.join(" | "));
+
+  // --- the interactive API docs (Swagger UI from the binary) render every route
+  await page.getByRole("link", { name: "API documentation" }).click();
+  await page.waitForSelector(".opblock-summary-path", { timeout: 30000 });
+  const ops = await page.locator(".opblock-summary-path").count();
+  check(ops >= 20, "the API docs list the routes (" + ops + " shown)");
+  log("API docs:", ops, "operations shown");
+  await screenshot("api-docs");
 }
 
 let code = 0;

@@ -17,11 +17,13 @@
 //!
 //! # Crash recovery
 //! [`Service::start`] runs [`Store::recover`] and then restarts a runner for every
-//! session left `running`. Capture keys are `p{placement}-{index}` and poses are planned
-//! from a seed derived from the session and the key, so a resumed runner skips the keys
-//! already stored and re-plans the missing ones exactly as before.
+//! session left `running`. Capture keys are `p{placement}-{index}`; each placement's
+//! located board pose is stored with the session and its poses are planned from it
+//! deterministically, so a resumed runner skips the keys already stored and captures
+//! the missing ones at the poses it would have used.
 
 pub mod error;
+mod placement;
 mod runner;
 mod solver;
 mod validation;

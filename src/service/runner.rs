@@ -1,6 +1,7 @@
-//! The capture-session runner: for each placement and pose index, plan a pose, move,
-//! settle, grab (retrying once), detect the board, and store the capture under the key
-//! `p{placement}-{index}`. One runner per session, holding the arm (see [`super`]).
+//! The capture-session runner: for each placement, locate the board and plan its poses
+//! ([`super::placement`]); for each pose index, move, settle, grab (retrying once),
+//! detect the board, and store the capture under the key `p{placement}-{index}`. One
+//! runner per session, holding the arm (see [`super`]).
 //!
 //! State changes come from the store: at every capture boundary the runner re-reads the
 //! session's state; `paused` waits for a wake-up, `aborted`/`failed`/`done` end it. When
@@ -9,21 +10,17 @@
 use super::{Service, ServiceError, ServiceEvent, SessionProgress};
 use crate::dataset::{BoardSpec, Split};
 use crate::hardware::{Frame, PixelFormat, RobotError};
+use crate::planner::PlannedPose;
 use crate::store::{
     CaptureId, Detection, NewCapture, Session, SessionId, SessionState, StoreError,
 };
 use crate::vision::{BoardSize, DetectOptions, detect_chessboard_dynamic};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use std::collections::HashSet;
+use std::collections::{HashMap, HashSet};
 use tokio::sync::watch;
 
 /// Upper bound of train + test poses per placement a session may ask for.
 pub const MAX_POSES_PER_PLACEMENT: usize = 1000;
-
-/// Draws per pose when a sampled view shows another placement's board.
-const VIEW_DRAWS: usize = 5;
 
 /// What a session captures; stored as the session's `parameters`.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -59,15 +56,6 @@ impl SessionPlan {
     /// The capture key of a pose.
     pub fn key(placement: usize, index: usize) -> String {
         format!("p{placement}-{index}")
-    }
-
-    /// Seed of the sampler for one pose: the same plan re-plans a pose identically,
-    /// which is what makes a resumed session continue where it stopped.
-    fn pose_seed(&self, placement: usize, index: usize) -> u64 {
-        self.seed
-            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-            .wrapping_add((placement as u64) << 32)
-            .wrapping_add(index as u64)
     }
 }
 
@@ -158,6 +146,7 @@ async fn run_inner(
         .map(|c| c.key)
         .collect();
     let mut skipped: HashSet<String> = HashSet::new();
+    let mut plans: HashMap<usize, Result<Vec<PlannedPose>, String>> = HashMap::new();
     let mut progress = SessionProgress {
         total: poses.len(),
         captured: stored.len(),
@@ -206,7 +195,27 @@ async fn run_inner(
         let key = SessionPlan::key(placement, index);
         progress.current = Some(key.clone());
         svc.publish(ServiceEvent::Session(progress.clone()));
-        match capture_one(svc, &session, &plan, placement, index, split, &key).await? {
+        if let std::collections::hash_map::Entry::Vacant(slot) = plans.entry(placement) {
+            let per = plan.poses_per_placement + plan.test_poses;
+            let planned =
+                super::placement::plan_placement(svc, &session, plan.seed, placement, per).await?;
+            slot.insert(planned);
+        }
+        let target = match &plans[&placement] {
+            Ok(poses) => match poses.get(index) {
+                Some(p) => Ok(p.clone()),
+                None => Err(format!(
+                    "the planner found only {} feasible views of placement {placement}",
+                    poses.len()
+                )),
+            },
+            Err(reason) => Err(reason.clone()),
+        };
+        let step = match target {
+            Ok(pose) => capture_one(svc, &session, &pose, placement, split, &key).await?,
+            Err(reason) => Step::Skipped(reason),
+        };
+        match step {
             Step::Stored(c) => {
                 stored.insert(key);
                 progress.captured = stored.len();
@@ -246,43 +255,25 @@ async fn still_running(svc: &Service, id: SessionId) -> Result<bool, ServiceErro
 async fn capture_one(
     svc: &Service,
     session: &Session,
-    plan: &SessionPlan,
+    pose: &PlannedPose,
     placement: usize,
-    index: usize,
     split: Split,
     key: &str,
 ) -> Result<Step, ServiceError> {
     let id = session.id;
-    // Plan.
-    let Some(cell) = svc.sim().cloned() else {
-        return Err(ServiceError::Invalid {
-            what: format!("session {id}"),
-            reason: "pose planning for a real robot is not implemented yet; use the simulated cell"
-                .into(),
-        });
-    };
-    let seed = plan.pose_seed(placement, index);
-    let planned = blocking(move || {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let camera = cell.camera();
-        let mut last = String::new();
-        for _ in 0..VIEW_DRAWS {
-            match cell.world().sample_view(placement, None, &mut rng) {
-                Ok(q) => match camera.board_in_view(&q) {
-                    Some(b) if b.placement == placement => return Ok(q),
-                    Some(b) => last = format!("the view shows placement {}'s board", b.placement),
-                    None => last = "no board wholly in view".into(),
-                },
-                Err(e) => return Err(e.to_string()),
+    // Through the plan's start pose when the direct path is blocked.
+    if pose.via_start {
+        let robot = svc.inner.robot.clone();
+        let limits = svc.inner.motion_limits.clone();
+        let home = robot_home(session)?;
+        if let Err(e) = blocking(move || robot.move_joints(&home, &limits)).await? {
+            if !still_running(svc, id).await? {
+                return Ok(Step::Interrupted);
             }
+            return Err(ServiceError::Robot(e.to_string()));
         }
-        Err(format!("no clean view of placement {placement}: {last}"))
-    })
-    .await?;
-    let q = match planned {
-        Ok(q) => q,
-        Err(reason) => return Ok(Step::Skipped(format!("planning: {reason}"))),
-    };
+    }
+    let q = pose.joints.clone();
     // Move.
     let robot = svc.inner.robot.clone();
     let limits = svc.inner.motion_limits.clone();
@@ -354,6 +345,16 @@ async fn capture_one(
         Err(StoreError::NotAcceptingCaptures { .. }) => Ok(Step::Interrupted),
         Err(e) => Err(e.into()),
     }
+}
+
+/// The model's home pose (the planner's start).
+fn robot_home(session: &Session) -> Result<Vec<f64>, ServiceError> {
+    crate::kinematics::RobotModel::load(&session.robot)
+        .map(|m| m.home)
+        .map_err(|e| ServiceError::Invalid {
+            what: format!("session {}", session.id),
+            reason: format!("robot model '{}': {e}", session.robot),
+        })
 }
 
 /// PNG bytes of a frame and the board detection on it (`Err`: unusable frame): the

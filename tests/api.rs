@@ -231,8 +231,9 @@ async fn auth_matrix() {
         .await;
     assert_eq!(s, 201, "{v}");
     let id = v["id"].as_i64().unwrap();
+    // Operators activate calibrations (authorised; there is none yet).
     let (s, v) = srv.post("/calibrations/1/activate", json!({})).await;
-    assert_error(s, &v, 403, "forbidden");
+    assert_error(s, &v, 404, "not_found");
 
     let op = srv.token.take();
     srv.token = store
@@ -501,5 +502,68 @@ async fn auth_failures_are_rate_limited_and_paths_do_not_traverse() {
     assert_error(s, &v, 429, "too_many_auth_failures");
     let (s, _) = srv.get("/health").await;
     assert_eq!(s, 200, "public routes stay open");
+    srv.stop().await;
+}
+
+/// The whole auth matrix, from the route table: every route x (no token, viewer,
+/// operator, admin). Below the route's role: 401 without a token, 403 with a weaker
+/// one; at or above it: anything but 401/403.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn auth_matrix_every_route_and_role() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut srv = Server::start(&dir.path().join("data"), true).await;
+    let store = srv.service.store().clone();
+    let mut tokens = vec![(0u8, None)];
+    for (rank, name, role) in [
+        (1u8, "v", Role::Viewer),
+        (2, "o", Role::Operator),
+        (3, "a", Role::Admin),
+    ] {
+        tokens.push((rank, Some(store.add_token(name, role).await.unwrap().1)));
+    }
+    let need = |role: &str| match role {
+        "none" => 0u8,
+        "viewer" => 1,
+        "operator" => 2,
+        "admin" => 3,
+        other => panic!("unknown role {other} in the route table"),
+    };
+    let mut checked = 0;
+    for r in api::openapi::ROUTES {
+        if r.path.ends_with("/events") {
+            continue; // a stream: its auth is checked in auth_matrix
+        }
+        let path = r.path.replace("{id}", "1");
+        for (rank, token) in &tokens {
+            srv.token = token.clone();
+            let method = reqwest::Method::from_bytes(r.method.to_uppercase().as_bytes()).unwrap();
+            let url = format!("http://{}{path}", srv.addr);
+            let mut req = srv.http.request(method.clone(), url);
+            if let Some(t) = token {
+                req = req.bearer_auth(t);
+            }
+            if method != reqwest::Method::GET && method != reqwest::Method::DELETE {
+                req = req.json(&json!({}));
+            }
+            let resp = req.send().await.unwrap();
+            let status = resp.status().as_u16();
+            let want = need(r.role);
+            let what = format!(
+                "{} {} with rank {rank} (needs {})",
+                r.method, r.path, r.role
+            );
+            if *rank < want {
+                let expected = if *rank == 0 { 401 } else { 403 };
+                assert_eq!(status, expected, "{what}");
+            } else {
+                assert!(
+                    status != 401 && status != 403 && status != 500,
+                    "{what}: {status}"
+                );
+            }
+            checked += 1;
+        }
+    }
+    assert!(checked >= 4 * 25, "{checked} checks");
     srv.stop().await;
 }

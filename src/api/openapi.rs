@@ -125,7 +125,7 @@ routes!(
     (
         "post",
         "/api/v1/calibrations/{id}/activate",
-        "admin",
+        "operator",
         "Make it the robot's active calibration"
     ),
     (

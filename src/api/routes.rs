@@ -357,7 +357,7 @@ async fn get_calibration(
 }
 
 async fn activate_calibration(
-    Admin(caller): Admin,
+    Operator(caller): Operator,
     State(st): State<AppState>,
     ApiPath(id): ApiPath<i64>,
 ) -> ApiResult<Json<Value>> {

@@ -1,7 +1,7 @@
 //! Handlers of `/api/v1`. Each takes the role extractor it needs, validated input
 //! ([`ApiJson`], [`ApiPath`]: their rejections are [`ApiError`]s) and returns JSON.
 
-use super::auth::{Admin, Caller, Operator, Viewer};
+use super::auth::{Caller, Operator, Viewer};
 use super::{ApiError, AppState};
 use crate::kinematics::RobotModel;
 use crate::service::{CalibrationSummary, ServiceEvent, SessionRequest};

@@ -58,7 +58,7 @@ impl TryFrom<TokenRow> for ApiToken {
 }
 
 #[derive(sqlx::FromRow)]
-struct ScheduleRow {
+pub(super) struct ScheduleRow {
     id: i64,
     name: String,
     kind: String,
@@ -68,6 +68,8 @@ struct ScheduleRow {
     last_run_at_ms: Option<i64>,
     last_result: Option<String>,
     last_detail_json: Option<String>,
+    created_at_ms: i64,
+    updated_at_ms: i64,
 }
 
 impl TryFrom<ScheduleRow> for Schedule {
@@ -98,6 +100,8 @@ impl TryFrom<ScheduleRow> for Schedule {
             cron: r.cron,
             enabled: r.enabled,
             last_run_at_ms: r.last_run_at_ms,
+            created_at_ms: r.created_at_ms,
+            updated_at_ms: r.updated_at_ms,
         })
     }
 }
@@ -320,7 +324,7 @@ impl Store {
     /// Adds a schedule.
     pub async fn add_schedule(&self, s: NewSchedule) -> Result<ScheduleId, StoreError> {
         let what = format!("adding schedule '{}'", s.name);
-        if s.cron.split_whitespace().count() < 5 {
+        if !s.cron.trim_start().starts_with('@') && s.cron.split_whitespace().count() < 5 {
             return Err(StoreError::invalid(
                 what,
                 format!(
@@ -330,7 +334,7 @@ impl Store {
             ));
         }
         let now = now_ms();
-        let id = sqlx::query(
+        let result = sqlx::query(
             "INSERT INTO schedules (name, kind, cron, parameters_json, enabled, created_at_ms, updated_at_ms)
              VALUES (?, ?, ?, ?, ?, ?, ?)",
         )
@@ -342,17 +346,22 @@ impl Store {
         .bind(now)
         .bind(now)
         .execute(&self.pool)
-        .await
-        .map_err(db("adding a schedule (names must be unique)"))?
-        .last_insert_rowid();
-        Ok(ScheduleId(id))
+        .await;
+        match result {
+            Ok(r) => Ok(ScheduleId(r.last_insert_rowid())),
+            Err(sqlx::Error::Database(e)) if e.is_unique_violation() => Err(StoreError::conflict(
+                what,
+                "a schedule with this name exists; choose another name or change that schedule",
+            )),
+            Err(e) => Err(db("adding a schedule")(e)),
+        }
     }
 
     /// All schedules, by id.
     pub async fn list_schedules(&self) -> Result<Vec<Schedule>, StoreError> {
         sqlx::query_as::<_, ScheduleRow>(
-            "SELECT id, name, kind, cron, parameters_json, enabled, last_run_at_ms, last_result, last_detail_json
-             FROM schedules ORDER BY id",
+            "SELECT id, name, kind, cron, parameters_json, enabled, last_run_at_ms, last_result, last_detail_json,
+             created_at_ms, updated_at_ms FROM schedules ORDER BY id",
         )
         .fetch_all(&self.pool)
         .await

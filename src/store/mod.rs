@@ -56,6 +56,7 @@ mod calibrations;
 mod dataset_io;
 pub mod error;
 mod images;
+mod schedules;
 mod sessions;
 mod solves;
 pub mod types;
@@ -356,6 +357,7 @@ mod tests {
             "captures",
             "jobs",
             "placements",
+            "schedule_runs",
             "schedules",
             "sessions",
             "solves",
@@ -376,7 +378,17 @@ mod tests {
             .fetch_one(store.pool())
             .await
             .unwrap();
-        assert_eq!(applied, 1);
+        let files = std::fs::read_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/migrations"))
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .path()
+                    .extension()
+                    .is_some_and(|x| x == "sql")
+            })
+            .count();
+        assert_eq!(applied as usize, files);
         assert_eq!(store.get_session(id).await.unwrap().name, "test");
         assert!(store.recover().await.unwrap().is_clean());
     }

@@ -57,6 +57,10 @@ id_type!(
     /// Id of a job.
     JobId
 );
+id_type!(
+    /// Id of a run of a schedule.
+    ScheduleRunId
+);
 
 /// Text enumerations stored in CHECK-constrained columns: `as_str` is the stored
 /// spelling, `parse` its inverse.
@@ -504,6 +508,128 @@ pub struct Schedule {
     pub last_result: Option<RunResult>,
     /// Details of the last run.
     pub last_detail: Option<serde_json::Value>,
+    /// Created, ms since the epoch.
+    pub created_at_ms: i64,
+    /// Last changed through the API (not by runs), ms since the epoch.
+    pub updated_at_ms: i64,
+}
+
+/// Changes to a schedule; `None` keeps a field.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ScheduleUpdate {
+    /// New unique name.
+    pub name: Option<String>,
+    /// New cron expression (checked by the caller).
+    pub cron: Option<String>,
+    /// New parameters (replace the old ones).
+    pub parameters: Option<serde_json::Value>,
+    /// Enable or disable.
+    pub enabled: Option<bool>,
+}
+
+text_enum!(
+    /// Outcome of a scheduled re-calibration run.
+    Verdict {
+        /// The new calibration agrees with the active one within the thresholds.
+        Ok = "ok",
+        /// It differs by more than a threshold: the cell has drifted.
+        Drift = "drift",
+        /// The run could not complete or its result is not trustworthy.
+        Failed = "failed",
+        /// Not run (the arm was busy).
+        Skipped = "skipped",
+    }
+);
+
+text_enum!(
+    /// What started a schedule run.
+    RunTrigger {
+        /// The scheduler, at (or, after downtime, once after) a cron slot.
+        Cron = "cron",
+        /// `POST /api/v1/schedules/{id}/run`.
+        Manual = "manual",
+    }
+);
+
+text_enum!(
+    /// Delivery of a run's result to the webhook.
+    WebhookStatus {
+        /// No webhook configured.
+        None = "none",
+        /// Being delivered (or the daemon stopped meanwhile).
+        Pending = "pending",
+        /// A 2xx answer was received.
+        Delivered = "delivered",
+        /// Every attempt failed.
+        Failed = "failed",
+    }
+);
+
+/// A stored run of a schedule.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScheduleRun {
+    /// Id.
+    pub id: ScheduleRunId,
+    /// Schedule.
+    #[serde(rename = "schedule_id")]
+    pub schedule: ScheduleId,
+    /// What started it.
+    pub trigger: RunTrigger,
+    /// The cron slot it is for, ms since the epoch (None for manual runs).
+    pub due_at_ms: Option<i64>,
+    /// Outcome; None while running.
+    pub verdict: Option<Verdict>,
+    /// Why this verdict.
+    pub reason: Option<String>,
+    /// Session captured.
+    #[serde(rename = "session_id")]
+    pub session: Option<SessionId>,
+    /// Solve of that session.
+    #[serde(rename = "solve_id")]
+    pub solve: Option<SolveId>,
+    /// Calibration produced.
+    #[serde(rename = "calibration_id")]
+    pub calibration: Option<CalibrationId>,
+    /// Active calibration compared with.
+    #[serde(rename = "compared_with_id")]
+    pub compared_with: Option<CalibrationId>,
+    /// Whether the new calibration was activated.
+    pub activated: bool,
+    /// Drift and error numbers.
+    pub metrics: serde_json::Value,
+    /// Webhook delivery.
+    pub webhook_status: WebhookStatus,
+    /// Webhook attempts made.
+    pub webhook_attempts: u32,
+    /// Last webhook error.
+    pub webhook_error: Option<String>,
+    /// When the webhook delivery ended, ms since the epoch.
+    pub webhook_at_ms: Option<i64>,
+    /// Started, ms since the epoch.
+    pub started_at_ms: i64,
+    /// Finished, ms since the epoch.
+    pub finished_at_ms: Option<i64>,
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunOutcome {
+    /// Verdict.
+    pub verdict: Verdict,
+    /// Why.
+    pub reason: String,
+    /// Session captured.
+    pub session: Option<SessionId>,
+    /// Solve.
+    pub solve: Option<SolveId>,
+    /// Calibration produced.
+    pub calibration: Option<CalibrationId>,
+    /// Active calibration compared with.
+    pub compared_with: Option<CalibrationId>,
+    /// Whether the new calibration was activated.
+    pub activated: bool,
+    /// Numbers.
+    pub metrics: serde_json::Value,
 }
 
 /// A stored background job.

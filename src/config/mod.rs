@@ -50,6 +50,53 @@ pub struct ArmcalConfig {
     pub server: ServerSection,
     /// `[validation]`: the approach validation move.
     pub validation: ValidationSection,
+    /// `[schedules]`: scheduled re-calibration (thresholds and the MES webhook).
+    pub schedules: SchedulesSection,
+}
+
+/// `[schedules]`: what a scheduled re-calibration run compares against and where its
+/// result goes. The verdict rules are in [`crate::jobs::verdict`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SchedulesSection {
+    /// `drift_mm`: verdict `drift` when the mean prediction drift between the new and
+    /// the active calibration exceeds this, mm.
+    pub drift_mm: f64,
+    /// `drift_max_mm`: verdict `drift` when the largest sampled drift exceeds this, mm.
+    pub drift_max_mm: f64,
+    /// `error_mm`: verdict `drift` when the active calibration's mean 3D error (the
+    /// paper's metric) on the new session's test captures exceeds this, mm.
+    pub error_mm: f64,
+    /// `max_rms_px`: verdict `failed` (new data not trusted, nothing activated) when the
+    /// new calibration's training RMS exceeds this, px.
+    pub max_rms_px: f64,
+    /// `run_timeout_s`: a run whose session and solve take longer is aborted, s.
+    pub run_timeout_s: f64,
+    /// `webhook_url`: `http://` URL the result JSON of every run is POSTed to; unset:
+    /// no webhook.
+    pub webhook_url: Option<String>,
+    /// `webhook_retries`: retries after a failed first attempt.
+    pub webhook_retries: u32,
+    /// `webhook_backoff_s`: wait before the first retry, s; doubled before each next.
+    pub webhook_backoff_s: f64,
+    /// `webhook_timeout_s`: time limit of one attempt, s.
+    pub webhook_timeout_s: f64,
+}
+
+impl Default for SchedulesSection {
+    fn default() -> Self {
+        SchedulesSection {
+            drift_mm: 0.5,
+            drift_max_mm: 2.0,
+            error_mm: 2.0,
+            max_rms_px: 1.0,
+            run_timeout_s: 3600.0,
+            webhook_url: None,
+            webhook_retries: 5,
+            webhook_backoff_s: 1.0,
+            webhook_timeout_s: 10.0,
+        }
+    }
 }
 
 /// `[validation]`: the approach validation move (paper Fig. 7).
@@ -361,6 +408,45 @@ impl ArmcalConfig {
                 &v.pass_mm,
                 "must be positive, e.g. 1.0",
             );
+        }
+        let sc = &self.schedules;
+        for (key, v) in [
+            ("schedules.drift_mm", sc.drift_mm),
+            ("schedules.drift_max_mm", sc.drift_max_mm),
+            ("schedules.error_mm", sc.error_mm),
+            ("schedules.max_rms_px", sc.max_rms_px),
+            ("schedules.run_timeout_s", sc.run_timeout_s),
+            ("schedules.webhook_timeout_s", sc.webhook_timeout_s),
+        ] {
+            if !(v > 0.0 && v.is_finite()) {
+                return invalid(key, &v, "must be a positive number");
+            }
+        }
+        if !(sc.webhook_backoff_s >= 0.0 && sc.webhook_backoff_s <= 3600.0) {
+            return invalid(
+                "schedules.webhook_backoff_s",
+                &sc.webhook_backoff_s,
+                "must be in [0, 3600] s, e.g. 1.0",
+            );
+        }
+        if sc.webhook_retries > 20 {
+            return invalid(
+                "schedules.webhook_retries",
+                &sc.webhook_retries,
+                "must be at most 20 (the wait doubles with each retry)",
+            );
+        }
+        if let Some(url) = &sc.webhook_url {
+            let ok = url
+                .strip_prefix("http://")
+                .is_some_and(|rest| !rest.is_empty() && !rest.starts_with('/'));
+            if !ok {
+                return invalid(
+                    "schedules.webhook_url",
+                    url,
+                    "must be an http:// URL with a host, e.g. \"http://mes.local:8000/armcal\"; https is not built in (use a TLS-terminating proxy on the cell's network)",
+                );
+            }
         }
         if !(r.limit_margin.is_finite() && r.limit_margin >= 0.0 && r.limit_margin < 0.5) {
             return invalid(
@@ -691,6 +777,10 @@ mod tests {
             },
             camera: CameraSection {
                 path: Some("p".into()),
+                ..Default::default()
+            },
+            schedules: SchedulesSection {
+                webhook_url: Some("http://h".into()),
                 ..Default::default()
             },
             ..Default::default()

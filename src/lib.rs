@@ -25,6 +25,7 @@ pub mod experiments;
 pub mod export;
 pub mod geometry;
 pub mod hardware;
+pub mod jobs;
 pub mod kinematics;
 pub mod planner;
 pub mod service;

@@ -126,6 +126,19 @@ impl From<ServiceError> for ApiError {
             ServiceError::Conflict { .. } => {
                 ApiError::new(StatusCode::CONFLICT, "conflict", e.to_string())
             }
+            ServiceError::Cron(ref c) => {
+                let detail = json!({
+                    "expr": c.expr,
+                    "parser": c.message,
+                    "examples": crate::jobs::cron::EXAMPLES,
+                });
+                ApiError::new(
+                    StatusCode::UNPROCESSABLE_ENTITY,
+                    "invalid_cron",
+                    format!("{e}; examples: {}", crate::jobs::cron::EXAMPLES),
+                )
+                .with_detail(detail)
+            }
             ServiceError::Robot(_) => {
                 ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "robot", e.to_string())
             }

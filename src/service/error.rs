@@ -25,6 +25,9 @@ pub enum ServiceError {
         /// Why not now.
         reason: String,
     },
+    /// A cron expression that does not parse.
+    #[error(transparent)]
+    Cron(#[from] crate::jobs::cron::CronError),
     /// Opening the cell failed.
     #[error("opening the cell: {0}")]
     Cell(String),

@@ -23,11 +23,15 @@
 
 pub mod error;
 mod runner;
+mod schedules;
 mod solver;
 mod validation;
 
 pub use error::ServiceError;
 pub use runner::{SessionPlan, SkippedPose};
+pub use schedules::{
+    RunPlan, RunSummary, ScheduleChange, ScheduleRequest, ScheduleRunView, ScheduleView,
+};
 pub use validation::ValidationRequest;
 
 use crate::config::{ArmcalConfig, RobotKind};
@@ -131,6 +135,8 @@ pub enum ServiceEvent {
         /// Session that was paused because of it.
         paused_session: Option<SessionId>,
     },
+    /// A scheduled re-calibration run finished (again when its webhook delivery ends).
+    ScheduleRun(Box<ScheduleRunView>),
 }
 
 impl ServiceEvent {
@@ -141,6 +147,7 @@ impl ServiceEvent {
             ServiceEvent::Solve(_) => "solve",
             ServiceEvent::Validation(_) => "validation",
             ServiceEvent::RobotStopped { .. } => "robot",
+            ServiceEvent::ScheduleRun(_) => "schedule",
         }
     }
 }
@@ -262,6 +269,12 @@ pub(crate) struct Inner {
     pub(crate) solves: Mutex<HashMap<SolveId, SolveProgress>>,
     pub(crate) events: broadcast::Sender<ServiceEvent>,
     pub(crate) tasks: Mutex<Vec<tokio::task::JoinHandle<()>>>,
+    /// `[schedules]` of the configuration.
+    pub(crate) schedules: crate::config::SchedulesSection,
+    /// Schedules with a run in progress in this process.
+    pub(crate) schedule_runs: Mutex<std::collections::HashSet<crate::store::ScheduleId>>,
+    /// Wakes the scheduler loop (a schedule changed, a run ended).
+    pub(crate) scheduler_wake: Arc<tokio::sync::Notify>,
 }
 
 /// Ownership of the arm (a guard of [`Inner::motion`]).
@@ -326,8 +339,23 @@ impl Service {
                 solves: Mutex::new(HashMap::new()),
                 events,
                 tasks: Mutex::new(Vec::new()),
+                schedules: opts.config.schedules.clone(),
+                schedule_runs: Mutex::new(std::collections::HashSet::new()),
+                scheduler_wake: Arc::new(tokio::sync::Notify::new()),
             }),
         };
+        let interrupted = service
+            .inner
+            .store
+            .interrupt_schedule_runs(
+                "the daemon stopped during this run; its session resumes on its own but is not solved by the schedule",
+            )
+            .await?;
+        if interrupted > 0 {
+            eprintln!(
+                "armcal: {interrupted} schedule run(s) were interrupted by a stop and are recorded as failed"
+            );
+        }
         for s in service.inner.store.list_sessions().await? {
             if s.state == SessionState::Running {
                 eprintln!("armcal: resuming session {} after a restart", s.id);
@@ -335,6 +363,8 @@ impl Service {
                 service.spawn_runner(s.id, arm);
             }
         }
+        let scheduler = tokio::spawn(crate::jobs::run(service.clone()));
+        service.track(scheduler);
         Ok(service)
     }
 
@@ -366,7 +396,9 @@ impl Service {
             ServiceEvent::Solve(p) => {
                 lock(&self.inner.solves).insert(p.solve, p.clone());
             }
-            ServiceEvent::RobotStopped { .. } | ServiceEvent::Validation(_) => {}
+            ServiceEvent::RobotStopped { .. }
+            | ServiceEvent::Validation(_)
+            | ServiceEvent::ScheduleRun(_) => {}
         }
         // No subscriber is fine.
         let _ = self.inner.events.send(e);
@@ -402,6 +434,38 @@ impl Service {
 
     /// Creates a session (state `created`) after checking the request against the cell.
     pub async fn create_session(&self, r: SessionRequest) -> Result<Session, ServiceError> {
+        self.check_session_request(&r)?;
+        let info = self.inner.camera.info();
+        let plan = SessionPlan {
+            placements: r.placements,
+            poses_per_placement: r.poses_per_placement,
+            test_poses: r.test_poses,
+            seed: r.seed,
+        };
+        let parameters = serde_json::to_value(&plan)
+            .map_err(|e| ServiceError::Internal(format!("encoding a session plan: {e}")))?;
+        let id = self
+            .inner
+            .store
+            .create_session(NewSession {
+                name: r
+                    .name
+                    .filter(|n| !n.trim().is_empty())
+                    .unwrap_or_else(|| "session".into()),
+                robot: self.inner.robot_name.clone(),
+                board: self.inner.board,
+                camera: ImageSize {
+                    width: info.width,
+                    height: info.height,
+                },
+                parameters,
+            })
+            .await?;
+        Ok(self.inner.store.get_session(id).await?)
+    }
+
+    /// Checks a session request against the cell (also used for schedules' plans).
+    pub(crate) fn check_session_request(&self, r: &SessionRequest) -> Result<(), ServiceError> {
         let invalid = |reason: String| ServiceError::Invalid {
             what: "new session".into(),
             reason,
@@ -430,33 +494,7 @@ impl Service {
                 )));
             }
         }
-        let info = self.inner.camera.info();
-        let plan = SessionPlan {
-            placements: r.placements,
-            poses_per_placement: r.poses_per_placement,
-            test_poses: r.test_poses,
-            seed: r.seed,
-        };
-        let parameters = serde_json::to_value(&plan)
-            .map_err(|e| ServiceError::Internal(format!("encoding a session plan: {e}")))?;
-        let id = self
-            .inner
-            .store
-            .create_session(NewSession {
-                name: r
-                    .name
-                    .filter(|n| !n.trim().is_empty())
-                    .unwrap_or_else(|| "session".into()),
-                robot: self.inner.robot_name.clone(),
-                board: self.inner.board,
-                camera: ImageSize {
-                    width: info.width,
-                    height: info.height,
-                },
-                parameters,
-            })
-            .await?;
-        Ok(self.inner.store.get_session(id).await?)
+        Ok(())
     }
 
     /// A session with its progress.

@@ -6,11 +6,39 @@ use super::{Service, ServiceError, ServiceEvent, SolveProgress};
 use crate::calib::{Calibration, Method, Problem, SolveOptions, solve};
 use crate::dataset::{Capture, DATASET_FORMAT, Dataset};
 use crate::kinematics::RobotModel;
-use crate::store::{NewCalibration, SolveId, SolveOutcome, SolveStatus};
+use crate::store::{CaptureRecord, NewCalibration, Session, SolveId, SolveOutcome, SolveStatus};
 use std::time::{Duration, Instant};
 
 /// Least time between two progress events of one solve.
 const PROGRESS_PERIOD: Duration = Duration::from_millis(100);
+
+/// The dataset of a session's stored captures (corners from their detections; images
+/// are not read).
+pub(super) fn session_dataset(session: &Session, captures: &[CaptureRecord]) -> Dataset {
+    Dataset {
+        format: DATASET_FORMAT.into(),
+        robot: session.robot.clone(),
+        board: session.board,
+        camera: session.camera,
+        captures: captures
+            .iter()
+            .map(|c| Capture {
+                id: c.key.clone(),
+                placement: c.placement,
+                split: c.split,
+                joints: c.joints.clone(),
+                flange_pose: c.flange_pose,
+                image: c.image_path.clone(),
+                depth: None,
+                corners: c
+                    .detection
+                    .as_ref()
+                    .filter(|d| d.found)
+                    .and_then(|d| d.corners.clone()),
+            })
+            .collect(),
+    }
+}
 
 pub(super) async fn run(svc: Service, id: SolveId) {
     if let Err(e) = run_inner(&svc, id).await {
@@ -55,29 +83,7 @@ async fn run_inner(svc: &Service, id: SolveId) -> Result<(), ServiceError> {
         what: format!("solve {id}"),
         reason: format!("robot model '{}': {e}", session.robot),
     })?;
-    let ds = Dataset {
-        format: DATASET_FORMAT.into(),
-        robot: session.robot.clone(),
-        board: session.board,
-        camera: session.camera,
-        captures: captures
-            .iter()
-            .map(|c| Capture {
-                id: c.key.clone(),
-                placement: c.placement,
-                split: c.split,
-                joints: c.joints.clone(),
-                flange_pose: c.flange_pose,
-                image: c.image_path.clone(),
-                depth: None,
-                corners: c
-                    .detection
-                    .as_ref()
-                    .filter(|d| d.found)
-                    .and_then(|d| d.corners.clone()),
-            })
-            .collect(),
-    };
+    let ds = session_dataset(&session, &captures);
     store
         .append_solve_log(
             id,

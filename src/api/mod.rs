@@ -12,6 +12,7 @@ pub mod error;
 mod kinematics;
 pub mod openapi;
 mod routes;
+mod schedules;
 mod validations;
 mod web;
 mod whoami;

@@ -138,7 +138,7 @@ routes!(
         "get",
         "/api/v1/events",
         "viewer",
-        "Server-sent events: session, solve, robot"
+        "Server-sent events: session, solve, validation, robot, schedule"
     ),
     (
         "post",
@@ -175,6 +175,48 @@ routes!(
         "/api/v1/kinematics/ik",
         "viewer",
         "Joints reaching a flange pose under the active calibration: {t_base_ee, seed?}"
+    ),
+    (
+        "get",
+        "/api/v1/schedules",
+        "viewer",
+        "Scheduled re-calibrations with their last run (time, verdict, drift mm)"
+    ),
+    (
+        "post",
+        "/api/v1/schedules",
+        "admin",
+        "Add a schedule: {name, cron (UTC; 5 fields or 6 with seconds), method?, placements?, poses_per_placement?, test_poses?, enabled?, auto_activate?}"
+    ),
+    (
+        "get",
+        "/api/v1/schedules/{id}",
+        "viewer",
+        "A schedule with its plan, next due time and last run"
+    ),
+    (
+        "put",
+        "/api/v1/schedules/{id}",
+        "admin",
+        "Change a schedule: any of the fields of POST /schedules"
+    ),
+    (
+        "delete",
+        "/api/v1/schedules/{id}",
+        "admin",
+        "Delete a schedule and its runs"
+    ),
+    (
+        "post",
+        "/api/v1/schedules/{id}/run",
+        "admin",
+        "Run a schedule now (capture, solve, compare with the active calibration); 202"
+    ),
+    (
+        "get",
+        "/api/v1/schedules/{id}/runs",
+        "viewer",
+        "Runs of a schedule, newest first (?limit=N): verdict, drift and error (mm), webhook delivery"
     ),
     (
         "get",
@@ -231,10 +273,12 @@ pub fn document() -> Value {
                 query("seed", false, json!({"type": "integer"})),
             ]);
         }
-        if r.method == "post"
+        if (r.method == "post"
             && (r.path.ends_with("/sessions")
                 || r.path.ends_with("/solves")
-                || r.path.ends_with("/rollback"))
+                || r.path.ends_with("/rollback")
+                || r.path.ends_with("/schedules")))
+            || r.method == "put"
         {
             op["requestBody"] = json!({"required": true, "content": {"application/json": {"schema": {"type": "object"}}}});
         }

@@ -59,6 +59,7 @@ pub(super) fn router() -> Router<AppState> {
         .merge(super::validations::router())
         .merge(super::kinematics::router())
         .merge(super::calibrations::router())
+        .merge(super::schedules::router())
         .route("/whoami", get(super::whoami::whoami))
         .fallback(not_found)
 }

@@ -49,7 +49,12 @@ pub struct Server {
 
 impl Server {
     pub async fn start(data: &Path, auth: bool) -> Server {
-        let service = Service::start_with(options(data)).await.expect("service");
+        Self::start_with(options(data), auth).await
+    }
+
+    /// [`Server::start`] with other service options (e.g. a changed configuration).
+    pub async fn start_with(opts: ServiceOptions, auth: bool) -> Server {
+        let service = Service::start_with(opts).await.expect("service");
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
             .await
             .expect("bind");

@@ -282,7 +282,9 @@ function describeRun(run) {
   const parts = [];
   const at = run.at_ms ?? run.finished_at_ms ?? run.started_at_ms ?? run.at;
   if (at != null) parts.push(typeof at === "number" ? when(at) : String(at));
-  if (run.status) parts.push(String(run.status));
+  if (run.verdict) parts.push(String(run.verdict));
+  else if (run.status) parts.push(String(run.status));
+  else if (run.finished_at_ms === null) parts.push("running");
   if (run.drift_mm != null) parts.push("drift " + num(run.drift_mm, 2) + " mm");
   if (run.rms_px != null) parts.push("RMS " + num(run.rms_px) + " px");
   if (run.message) parts.push(String(run.message));
@@ -300,7 +302,7 @@ async function refreshDrift() {
   const stamp = (s) => (typeof s.last_run === "number" ? s.last_run : s.last_run.at_ms ?? s.last_run.finished_at_ms ?? 0);
   runs.sort((x, y) => stamp(y) - stamp(x));
   const r = runs[0];
-  const bad = r.last_run && (r.last_run.status === "failed" || r.last_run.drift === true || r.last_run.ok === false);
+  const bad = r.last_run && (r.last_run.status === "failed" || r.last_run.verdict === "failed" || r.last_run.verdict === "drift" || r.last_run.drift === true || r.last_run.ok === false);
   pill(p, r.name + ": " + describeRun(r.last_run), bad ? "bad" : "ok");
 }
 

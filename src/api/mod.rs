@@ -13,6 +13,7 @@ mod kinematics;
 mod metrics;
 pub mod openapi;
 mod routes;
+mod schedules;
 mod validations;
 mod web;
 mod whoami;

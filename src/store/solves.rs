@@ -129,41 +129,52 @@ impl Store {
         result: Option<String>,
         error: Option<String>,
     ) -> Result<Solve, StoreError> {
-        let current = self.get_solve(id).await?;
-        let refuse = |from: SolveStatus| StoreError::InvalidTransition {
+        // Compare-and-set; a concurrent change (a worker starting the solve while it is
+        // being cancelled) makes the update miss, so re-read and try again.
+        for _ in 0..3 {
+            let current = self.get_solve(id).await?;
+            let refuse = |from: SolveStatus| StoreError::InvalidTransition {
+                what: "solve",
+                id: id.0,
+                from: from.to_string(),
+                to: to.to_string(),
+                allowed: list_states(from.next()),
+            };
+            if !current.status.next().contains(&to) {
+                return Err(refuse(current.status));
+            }
+            let now = now_ms();
+            let (started, finished) = match to {
+                SolveStatus::Running => (Some(now), None),
+                _ => (current.started_at_ms, Some(now)),
+            };
+            let n = sqlx::query(
+                "UPDATE solves SET status = ?, result_json = ?, error = ?, started_at_ms = ?, finished_at_ms = ?
+                 WHERE id = ? AND status = ?",
+            )
+            .bind(to.as_str())
+            .bind(&result)
+            .bind(&error)
+            .bind(started)
+            .bind(finished)
+            .bind(id.0)
+            .bind(current.status.as_str())
+            .execute(&self.pool)
+            .await
+            .map_err(db("changing a solve's status"))?
+            .rows_affected();
+            if n == 1 {
+                return self.get_solve(id).await;
+            }
+        }
+        let now = self.get_solve(id).await?.status;
+        Err(StoreError::InvalidTransition {
             what: "solve",
             id: id.0,
-            from: from.to_string(),
+            from: now.to_string(),
             to: to.to_string(),
-            allowed: list_states(from.next()),
-        };
-        if !current.status.next().contains(&to) {
-            return Err(refuse(current.status));
-        }
-        let now = now_ms();
-        let (started, finished) = match to {
-            SolveStatus::Running => (Some(now), None),
-            _ => (current.started_at_ms, Some(now)),
-        };
-        let n = sqlx::query(
-            "UPDATE solves SET status = ?, result_json = ?, error = ?, started_at_ms = ?, finished_at_ms = ?
-             WHERE id = ? AND status = ?",
-        )
-        .bind(to.as_str())
-        .bind(result)
-        .bind(error)
-        .bind(started)
-        .bind(finished)
-        .bind(id.0)
-        .bind(current.status.as_str())
-        .execute(&self.pool)
-        .await
-        .map_err(db("changing a solve's status"))?
-        .rows_affected();
-        if n == 0 {
-            return Err(refuse(self.get_solve(id).await?.status));
-        }
-        self.get_solve(id).await
+            allowed: list_states(now.next()),
+        })
     }
 
     /// Marks a queued solve as running (a worker took it).

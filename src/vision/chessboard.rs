@@ -495,7 +495,7 @@ pub fn refine_corners_subpixel(
 }
 
 /// Refines each corner on a local patch of `img`, smoothed by `passes` [1 2 1] blurs.
-fn refine_many(
+pub(super) fn refine_many(
     img: &GrayImage,
     corners: &mut [[f64; 2]],
     halves: &[usize],
@@ -676,7 +676,7 @@ fn blur_col(tmp: &[f32], w: usize, h: usize, y: usize, out: &mut [f32]) {
 }
 
 /// Separable [1 2 1] / 4 blur with edge replication (rows in parallel).
-fn blur121(src: &[f32], w: usize, h: usize) -> Vec<f32> {
+pub(super) fn blur121(src: &[f32], w: usize, h: usize) -> Vec<f32> {
     if w == 0 || h == 0 || src.len() != w * h {
         return src.to_vec();
     }
@@ -708,7 +708,7 @@ fn blur121_seq(src: &[f32], w: usize, h: usize) -> Vec<f32> {
 }
 
 /// Box downscale by integer factor `s` to f32 (partial blocks at the right/bottom are dropped).
-fn downscale(src: &[u8], w: usize, h: usize, s: usize) -> (Vec<f32>, usize, usize) {
+pub(super) fn downscale(src: &[u8], w: usize, h: usize, s: usize) -> (Vec<f32>, usize, usize) {
     if s <= 1 {
         return (src.iter().map(|&v| v as f32).collect(), w, h);
     }

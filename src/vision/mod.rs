@@ -14,10 +14,14 @@
 //! Invariants: only complete boards are reported (`found == true` implies exactly
 //! `cols * rows` corners); no input makes these functions panic; work is bounded by
 //! [`DetectOptions::max_candidates`] and [`DetectOptions::time_budget_ms`].
+//!
+//! Partial views: [`refine_predicted_corners`] finds and refines individual corners near
+//! predicted positions (e.g. from a calibration) when the whole board is not in view.
 
 mod chessboard;
 mod error;
 pub mod grid;
+mod predicted;
 pub mod saddle;
 pub mod subpix;
 
@@ -26,4 +30,5 @@ pub use chessboard::{
     detect_chessboard_dynamic, dynamic_to_gray, refine_corners_subpixel,
 };
 pub use error::VisionError;
+pub use predicted::{PredictedCornerOptions, refine_predicted_corners};
 pub use subpix::SubpixOptions;

@@ -173,7 +173,7 @@ pub fn candidates(
 }
 
 /// Offset of the vertex of the parabola through (-1, a), (0, b), (1, c), clamped to [-0.5, 0.5].
-fn quad_peak(a: f32, b: f32, c: f32) -> f32 {
+pub(super) fn quad_peak(a: f32, b: f32, c: f32) -> f32 {
     let d = a - 2.0 * b + c;
     if d.abs() < 1e-12 {
         return 0.0;

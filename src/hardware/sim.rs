@@ -25,8 +25,9 @@
 //! * **Camera.** [`Camera::grab`] exposes a frame after the call starts, at the arm's
 //!   true pose at that moment, and delivers it [`SimOptions::camera_latency`] later. It
 //!   renders the nearest board whose inner corners all project inside the image with
-//!   [`render_board`] (and [`render_depth`] when [`SimOptions::depth`] is set), or an
-//!   empty background frame when no board is wholly in view. Frames are 8-bit grey.
+//!   [`render_board`] (and [`render_depth`] when [`SimOptions::depth`] is set); when no
+//!   board is wholly in view, the nearest board with some inner corner in view (a close
+//!   look at part of a board), else an empty background frame. Frames are 8-bit grey.
 //!   Everything is seeded: the same world, options and call sequence give the same bytes.
 //!
 //! ```
@@ -910,7 +911,7 @@ pub struct BoardInView {
 
 impl SimCamera {
     /// The board a frame taken at joints `q` shows: the nearest one whose inner corners
-    /// all project inside the image (None = an empty background frame).
+    /// all project inside the image (None: the frame shows part of a board or none).
     pub fn board_in_view(&self, q: &[f64]) -> Option<BoardInView> {
         board_in_view(&self.shared.world, q).map(|(b, _)| b)
     }
@@ -919,7 +920,7 @@ impl SimCamera {
         let w = &self.shared.world;
         let opts = &self.shared.opts;
         let size = w.image;
-        match board_in_view(w, q) {
+        match board_in_view(w, q).or_else(|| board_in_part(w, q)) {
             Some((_, t_cam_board)) => {
                 let img = render_board(
                     &w.intrinsics,
@@ -960,6 +961,49 @@ impl SimCamera {
             }
         }
     }
+}
+
+/// Nearest board with at least one inner corner in view at joints `q` (in front of the
+/// camera, projecting inside the image), with its `t_cam_board`: what a camera close to a
+/// board sees when no board is wholly in view.
+fn board_in_part(w: &World, q: &[f64]) -> Option<(BoardInView, Pose)> {
+    let t_base_cam = w.t_base_cam(q).ok()?;
+    let (width, height) = (w.image.width as f64, w.image.height as f64);
+    let k = &w.intrinsics;
+    let mut best: Option<(BoardInView, Pose)> = None;
+    for (placement, board) in w.boards.iter().enumerate() {
+        let t_cam_board = t_base_cam.inverse() * board;
+        let mut distance = f64::INFINITY;
+        for p in w.board.object_points() {
+            let pc = t_cam_board * p;
+            if !(pc.z > 1e-3) {
+                continue;
+            }
+            // Within the undistorted field of view too (no folded-back points).
+            let (up, vp) = (k.fx * pc.x / pc.z + k.cx, k.fy * pc.y / pc.z + k.cy);
+            if !(up > -0.5 * width && up < 1.5 * width && vp > -0.5 * height && vp < 1.5 * height) {
+                continue;
+            }
+            if let Ok(px) = k.project(&pc.coords)
+                && px.x >= 0.0
+                && px.x <= width - 1.0
+                && px.y >= 0.0
+                && px.y <= height - 1.0
+            {
+                distance = distance.min(pc.coords.norm());
+            }
+        }
+        if distance.is_finite() && best.as_ref().is_none_or(|(b, _)| distance < b.distance) {
+            best = Some((
+                BoardInView {
+                    placement,
+                    distance,
+                },
+                t_cam_board,
+            ));
+        }
+    }
+    best
 }
 
 /// Nearest board wholly in view at joints `q`, with its `t_cam_board`.
@@ -1461,10 +1505,8 @@ mod tests {
         });
         let (r, cam) = (c.robot(), c.camera());
         let empty = cam.grab().unwrap();
-        assert!(
-            cam.board_in_view(&r.joint_state().unwrap().positions)
-                .is_none()
-        );
+        let home = r.joint_state().unwrap().positions;
+        assert!(cam.board_in_view(&home).is_none());
         let (q, px) = view(&c);
         r.move_joints(&q, &fast()).unwrap();
         assert_eq!(cam.board_in_view(&q).map(|b| b.placement), Some(0));
@@ -1495,13 +1537,20 @@ mod tests {
                 .fold((255u8, 0u8), |(l, h), v| (l.min(*v), h.max(*v)));
             hi as i32 - lo as i32
         };
-        assert!(spread(&f.data) > spread(&empty.data) + 80);
+        // At the start pose the camera may look at part of a board (rendered since the
+        // close views of the validation move need it); otherwise the frame is empty.
+        let part = board_in_part(c.world(), &home);
+        if part.is_none() {
+            assert!(spread(&f.data) > spread(&empty.data) + 80);
+        }
         let depth = f.depth.as_ref().unwrap();
         let cx = px.iter().map(|p| p[0]).sum::<f64>() / px.len() as f64;
         let cy = px.iter().map(|p| p[1]).sum::<f64>() / px.len() as f64;
         let z = depth.data_mm[cy.round() as usize * w + cx.round() as usize];
         assert!(z > 200 && z < 1500, "depth {z} mm");
-        assert!(empty.depth.unwrap().data_mm.iter().all(|v| *v == 0));
+        if part.is_none() {
+            assert!(empty.depth.unwrap().data_mm.iter().all(|v| *v == 0));
+        }
     }
 
     #[test]

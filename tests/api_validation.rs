@@ -1,7 +1,9 @@
 //! The approach validation move (paper Fig. 7) and the kinematics routes over real
 //! HTTP on the simulated cell: a good calibration puts the tool centre within 0.5 mm of
 //! the board's normal line, nominal kinematics (hand-eye only) clearly farther; FK and
-//! IK under the active calibration; bad inputs are 4xx with a message.
+//! IK under the active calibration; bad inputs are 4xx with a message. At the end pose
+//! the camera sees only part of the board; with `ba` its reading (corners found near the
+//! calibration's prediction) agrees with the truth and the move passes.
 
 mod common;
 use common::*;
@@ -58,6 +60,22 @@ async fn validation_move_and_kinematics_under_the_active_calibration() {
                 continue;
             }
             let height = v["result"]["truth"]["height_mm"].as_f64().unwrap();
+            // The camera's reading at the end pose, from the part of the board in view.
+            let camera = &v["result"]["camera"];
+            eprintln!(
+                "{} placement {placement}: {} truth {} camera {camera}",
+                if cal == ba { "ba" } else { "hand-eye" },
+                v["status"],
+                v["result"]["truth"]
+            );
+            if cal == ba {
+                let cam = camera["from_normal_mm"]
+                    .as_f64()
+                    .unwrap_or_else(|| panic!("no camera reading in {v}"));
+                assert!((cam - truth_from_normal(&v)).abs() < 0.5, "{v}");
+                assert!(camera["corners_used"].as_u64().unwrap() >= 6, "{v}");
+                assert_eq!(v["status"], "passed", "{v}");
+            }
             assert!((height - 50.0).abs() < 5.0, "{v}");
             worst = worst.max(truth_from_normal(&v));
             let (s, again) = srv.get(&format!("/validations/{}", v["id"])).await;

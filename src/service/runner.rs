@@ -357,21 +357,11 @@ pub(super) fn encode_and_detect(
     frame: Frame,
     board: BoardSpec,
 ) -> Result<(Vec<u8>, Detection), String> {
-    let (w, h) = (frame.width, frame.height);
-    let img = match frame.format {
-        PixelFormat::Gray8 => {
-            image::GrayImage::from_raw(w, h, frame.data).map(image::DynamicImage::ImageLuma8)
-        }
-        PixelFormat::Rgb8 => {
-            image::RgbImage::from_raw(w, h, frame.data).map(image::DynamicImage::ImageRgb8)
-        }
-        PixelFormat::Mjpeg => image::load_from_memory(&frame.data).ok(),
-        PixelFormat::Yuyv => return Err("YUYV frames are not supported by the runner yet".into()),
-    }
-    .ok_or_else(|| format!("frame {} has the wrong size for {w}x{h}", frame.sequence))?;
+    let sequence = frame.sequence;
+    let img = frame_to_image(frame)?;
     let mut png = std::io::Cursor::new(Vec::new());
     img.write_to(&mut png, image::ImageFormat::Png)
-        .map_err(|e| format!("encoding frame {} as PNG: {e}", frame.sequence))?;
+        .map_err(|e| format!("encoding frame {sequence} as PNG: {e}"))?;
     let size = BoardSize {
         cols: board.cols,
         rows: board.rows,
@@ -387,4 +377,20 @@ pub(super) fn encode_and_detect(
         },
     };
     Ok((png.into_inner(), detection))
+}
+
+/// Decodes a camera frame (grey, RGB or MJPEG) into an image; `Err` says why not.
+pub(super) fn frame_to_image(frame: Frame) -> Result<image::DynamicImage, String> {
+    let (w, h) = (frame.width, frame.height);
+    match frame.format {
+        PixelFormat::Gray8 => {
+            image::GrayImage::from_raw(w, h, frame.data).map(image::DynamicImage::ImageLuma8)
+        }
+        PixelFormat::Rgb8 => {
+            image::RgbImage::from_raw(w, h, frame.data).map(image::DynamicImage::ImageRgb8)
+        }
+        PixelFormat::Mjpeg => image::load_from_memory(&frame.data).ok(),
+        PixelFormat::Yuyv => return Err("YUYV frames are not supported by the runner yet".into()),
+    }
+    .ok_or_else(|| format!("frame {} has the wrong size for {w}x{h}", frame.sequence))
 }

@@ -2,20 +2,28 @@
 //! calibration, locate the board in the current view, move the tool centre `standoff`
 //! above its origin along the normal on a collision-checked path, grab an image at the
 //! end pose and measure the tool centre's offsets from the normal line and the target
-//! as the camera sees them (plus the true offsets when the cell is simulated).
+//! as the camera sees them (plus the true offsets when the cell is simulated). Close to
+//! the board the camera sees only part of it: the corners are then looked for where the
+//! calibration predicts them ([`crate::vision::refine_predicted_corners`]) and the board
+//! pose is a PnP on those found ([`crate::validation::measure_partial_view`]).
 //! The math is [`crate::validation`]; this module moves, grabs and stores.
 
-use super::runner::{blocking, encode_and_detect};
+use super::runner::{blocking, encode_and_detect, frame_to_image};
 use super::{Service, ServiceError, ServiceEvent};
 use crate::calib::CameraArm;
-use crate::geometry::pose_to_rows;
+use crate::dataset::{BoardSpec, ImageSize};
+use crate::geometry::{Pose, pose_to_rows};
 use crate::hardware::RobotError;
 use crate::kinematics::{RobotModel, fk};
 use crate::planner::{Checker, CollisionModel, Environment};
 use crate::store::{Validation, ValidationStatus};
 use crate::validation::{
-    ApproachOffsets, approach_offsets, board_in_camera, camera_measured_offsets, locate_board,
-    plan_approach, same_numbering,
+    ApproachOffsets, ApproachView, approach_offsets, board_in_camera, camera_measured_offsets,
+    locate_board, measure_partial_view, plan_approach_in_view, predict_corners, same_numbering,
+};
+use crate::vision::{
+    BoardSize, DetectOptions, PredictedCornerOptions, detect_chessboard, dynamic_to_gray,
+    refine_predicted_corners,
 };
 use nalgebra::{Point3, Vector3};
 use rand::SeedableRng;
@@ -80,6 +88,73 @@ async fn joints(svc: &Service) -> Result<Vec<f64>, ServiceError> {
         .await?
         .map_err(|e| ServiceError::Robot(e.to_string()))?
         .positions)
+}
+
+/// The camera's reading at the end pose from one grey image, with details for the
+/// metrics: the whole-board detector if the board is wholly in view (its numbering turned
+/// to match the located board's when the board is symmetric), else the corners found
+/// near the calibration's prediction (`joints`: the end pose, `t_base_board`: the board
+/// located before the move). `Err` says why there is no reading.
+fn end_pose_reading(
+    cal: &CameraArm,
+    board: &BoardSpec,
+    gray: &image::GrayImage,
+    joints: &[f64],
+    t_base_board: &Pose,
+    tool: &Vector3<f64>,
+    standoff: f64,
+) -> Result<(ApproachOffsets, Value), String> {
+    let predicted = predict_corners(cal, board, joints, t_base_board).map_err(|e| e.to_string())?;
+    let size = BoardSize {
+        cols: board.cols,
+        rows: board.rows,
+    };
+    let whole =
+        detect_chessboard(gray, size, &DetectOptions::default()).map_err(|e| e.to_string())?;
+    if whole.found && whole.corners.len() == board.corner_count() {
+        let mut corners = whole.corners;
+        // Number the corners like the located board: a symmetric board may be detected
+        // from the opposite corner.
+        let d = |a: [f64; 2], b: &Option<[f64; 2]>| {
+            b.map_or(f64::INFINITY, |b| (a[0] - b[0]).hypot(a[1] - b[1]))
+        };
+        if let (Some(first), Some(last)) = (corners.first(), corners.last())
+            && d(*last, &predicted[0]) < d(*first, &predicted[0])
+        {
+            corners.reverse();
+        }
+        let t = board_in_camera(cal, board, &corners).map_err(|e| e.to_string())?;
+        let details = json!({"method": "whole_board", "corners_used": corners.len()});
+        return Ok((camera_measured_offsets(cal, &t, tool, standoff), details));
+    }
+    let prior: Vec<[f64; 2]> = predicted
+        .iter()
+        .map(|c| c.unwrap_or([f64::NAN; 2]))
+        .collect();
+    let refined = refine_predicted_corners(gray, &prior, &PredictedCornerOptions::default())
+        .map_err(|e| e.to_string())?;
+    let in_view = prior
+        .iter()
+        .filter(|p| {
+            p[0] >= 0.0
+                && p[1] >= 0.0
+                && p[0] <= gray.width() as f64 - 1.0
+                && p[1] <= gray.height() as f64 - 1.0
+        })
+        .count();
+    let m = measure_partial_view(cal, board, joints, t_base_board, &refined, tool, standoff)
+        .map_err(|e| {
+            format!("{e} (part of the board in view: {in_view} corners predicted in the image)")
+        })?;
+    let details = json!({
+        "method": "predicted_corners",
+        "corners_used": m.view.corners_used.len(),
+        "corners_found": m.view.corners_found,
+        "corners_predicted_in_image": in_view,
+        "rms_px": m.view.rms_px,
+        "prior_error_mm": m.view.prior_error_mm,
+    });
+    Ok((m.offsets, details))
 }
 
 fn offsets_json(o: &ApproachOffsets) -> Value {
@@ -175,8 +250,10 @@ impl Service {
             }
         };
         if let Ok(None) = outcome {
-            metrics["error"] =
-                json!("the camera did not see the whole board at the end pose; no measurement");
+            let why = metrics["camera_error"].as_str().unwrap_or("no reading");
+            metrics["error"] = json!(format!(
+                "the camera could not measure the board at the end pose: {why}"
+            ));
         }
         // A robot failure is reported as such after the record is written.
         let id = self
@@ -234,8 +311,17 @@ impl Service {
         metrics["board_in_base"] = json!(pose_to_rows(&t_base_board));
         let checker = self.validation_checker(model);
         let (m, c, board_q0, tool_c) = (model.clone(), cal.clone(), q0.clone(), *tool);
+        let info = self.inner.camera.info();
+        // The yaw about the normal is chosen so the camera sees the board at the end.
+        let view = ApproachView {
+            board: self.inner.board,
+            image: ImageSize {
+                width: info.width,
+                height: info.height,
+            },
+        };
         let plan = blocking(move || {
-            plan_approach(
+            plan_approach_in_view(
                 &m,
                 &c,
                 &t_base_board,
@@ -243,6 +329,7 @@ impl Service {
                 &tool_c,
                 standoff,
                 checker.as_ref(),
+                Some(&view),
             )
         })
         .await?
@@ -269,16 +356,42 @@ impl Service {
                 metrics["truth"] = offsets_json(&truth);
             }
         }
-        let camera = match grab_corners(self).await {
-            Ok(c) => board_in_camera(cal, &self.inner.board, &c)
-                .ok()
-                .map(|t| camera_measured_offsets(cal, &t, tool, standoff)),
-            Err(_) => None,
+        let camera = self.grab_gray().await;
+        let (board, c, tool_c) = (self.inner.board, cal.clone(), *tool);
+        let reading = match camera {
+            Ok(gray) => blocking(move || {
+                end_pose_reading(&c, &board, &gray, &q1, &t_base_board, &tool_c, standoff)
+            })
+            .await?
+            .map_err(|e| e.to_string()),
+            Err(e) => Err(e),
         };
-        if let Some(c) = &camera {
-            metrics["camera"] = offsets_json(c);
+        match reading {
+            Ok((offsets, details)) => {
+                let mut j = offsets_json(&offsets);
+                if let (Some(j), Value::Object(d)) = (j.as_object_mut(), details) {
+                    j.extend(d);
+                }
+                metrics["camera"] = j;
+                Ok(Some(offsets))
+            }
+            Err(e) => {
+                metrics["camera_error"] = json!(e);
+                Ok(None)
+            }
         }
-        Ok(camera)
+    }
+
+    /// Grabs a frame and converts it to 8-bit grey.
+    async fn grab_gray(&self) -> Result<image::GrayImage, String> {
+        let camera = self.inner.camera.clone();
+        let frame = blocking(move || camera.grab())
+            .await
+            .map_err(|e| e.to_string())?
+            .map_err(|e| format!("grabbing a frame: {e}"))?;
+        blocking(move || frame_to_image(frame).map(|img| dynamic_to_gray(&img)))
+            .await
+            .map_err(|e| e.to_string())?
     }
 
     /// The collision checker of the validation path: the robot's capsules and the table

@@ -124,25 +124,36 @@ fn files_under(dir: &Path) -> Vec<PathBuf> {
     out
 }
 
-#[test]
-fn kill_9_during_capture_loses_and_duplicates_nothing() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let data = dir.path().join("data");
-    let config = dir.path().join("armcal.toml");
+/// A config for the simulated cell in `dir` (data in `dir/data`); returns (data, config).
+fn sim_config(dir: &Path, seed: u64, time_scale: f64) -> (PathBuf, PathBuf) {
+    let data = dir.join("data");
+    let config = dir.join("armcal.toml");
     std::fs::write(
         &config,
         format!(
-            "[sim]\nseed = 3\ntime_scale = 0.02\nplacements = 2\n\n[data]\ndir = \"{}\"\n",
+            "[sim]\nseed = {seed}\ntime_scale = {time_scale}\nplacements = 2\n\n[data]\ndir = \"{}\"\n",
             data.display().to_string().replace('\\', "\\\\")
         ),
     )
     .expect("config");
+    (data, config)
+}
+
+/// The kill-moment generator: `ARMCAL_CRASH_SEED` or `default` (printed, to replay).
+fn kill_rng(what: &str, default: u64) -> rand_chacha::ChaCha8Rng {
     let seed: u64 = std::env::var("ARMCAL_CRASH_SEED")
         .ok()
         .and_then(|s| s.parse().ok())
-        .unwrap_or(20261213);
-    eprintln!("crash test: kill moments from seed {seed} (ARMCAL_CRASH_SEED)");
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        .unwrap_or(default);
+    eprintln!("{what}: kill moments from seed {seed} (ARMCAL_CRASH_SEED)");
+    rand_chacha::ChaCha8Rng::seed_from_u64(seed)
+}
+
+#[test]
+fn kill_9_during_capture_loses_and_duplicates_nothing() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (data, config) = sim_config(dir.path(), 3, 0.02);
+    let mut rng = kill_rng("crash test", 20261213);
 
     let mut daemon = start(&config);
     let mut sessions = vec![new_session(&daemon.base)];
@@ -262,22 +273,8 @@ fn wait_solves_settled(base: &str) {
 fn kill_9_during_solves_leaves_no_half_written_calibration() {
     use armcal::store::SolveStatus;
     let dir = tempfile::tempdir().expect("tempdir");
-    let data = dir.path().join("data");
-    let config = dir.path().join("armcal.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "[sim]\nseed = 5\ntime_scale = 0.01\nplacements = 2\n\n[data]\ndir = \"{}\"\n",
-            data.display().to_string().replace('\\', "\\\\")
-        ),
-    )
-    .expect("config");
-    let seed: u64 = std::env::var("ARMCAL_CRASH_SEED")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(20261214);
-    eprintln!("solve crash test: kill moments from seed {seed} (ARMCAL_CRASH_SEED)");
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let (data, config) = sim_config(dir.path(), 5, 0.01);
+    let mut rng = kill_rng("solve crash test", 20261214);
     let mut daemon = start(&config);
     let session = new_session(&daemon.base);
     let deadline = Instant::now() + Duration::from_secs(600);

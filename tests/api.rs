@@ -82,6 +82,27 @@ async fn whole_session_solve_activate_over_http() {
         assert_eq!(r.headers()["content-type"], "image/png");
         let img = image::load_from_memory(&r.bytes().await.unwrap()).expect("decodes");
         assert_eq!((img.width(), img.height()), (IMAGE.width, IMAGE.height));
+        // The thumbnail: scaled, with the corners drawn in colour on the grey image.
+        let id = c["id"].as_i64().unwrap();
+        let url = format!(
+            "http://{}/api/v1/captures/{id}/thumbnail?width=200",
+            srv.addr
+        );
+        let r = reqwest::get(url).await.unwrap();
+        assert_eq!(r.status(), 200);
+        let thumb = image::load_from_memory(&r.bytes().await.unwrap())
+            .expect("decodes")
+            .to_rgb8();
+        assert_eq!(thumb.width(), 200);
+        let coloured = thumb
+            .pixels()
+            .filter(|p| p[0] != p[1] || p[1] != p[2])
+            .count();
+        if c["detection"]["found"] == true {
+            assert!(coloured > 50, "corners drawn: {coloured} coloured pixels");
+        }
+        let url = format!("http://{}/api/v1/captures/{id}/thumbnail?width=5", srv.addr);
+        assert_eq!(reqwest::get(url).await.unwrap().status(), 400);
     }
 
     let (s, solve) = srv

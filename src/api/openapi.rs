@@ -93,6 +93,12 @@ routes!(
         "The capture's image (PNG)"
     ),
     (
+        "get",
+        "/api/v1/captures/{id}/thumbnail",
+        "viewer",
+        "The capture scaled to ?width= (default 320 px) with the detected corners drawn (PNG)"
+    ),
+    (
         "post",
         "/api/v1/solves",
         "operator",

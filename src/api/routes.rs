@@ -49,6 +49,7 @@ pub(super) fn router() -> Router<AppState> {
         .route("/sessions/{id}/abort", post(abort_session))
         .route("/sessions/{id}/captures", get(list_captures))
         .route("/captures/{id}/image", get(capture_image))
+        .route("/captures/{id}/thumbnail", get(capture_thumbnail))
         .route("/solves", post(create_solve))
         .route("/solves/{id}", get(get_solve))
         .route("/solves/{id}/cancel", post(cancel_solve))
@@ -234,6 +235,75 @@ async fn capture_image(
             ),
         ],
         bytes,
+    )
+        .into_response())
+}
+
+/// Widths a thumbnail may have, px.
+const THUMBNAIL_WIDTHS: std::ops::RangeInclusive<u32> = 32..=1920;
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ThumbnailQuery {
+    width: Option<u32>,
+}
+
+/// The capture scaled to `?width=` (default 320 px) as PNG, with the detected corners
+/// drawn (order line green, corners red, row starts blue, the first corner yellow).
+async fn capture_thumbnail(
+    _: Viewer,
+    State(st): State<AppState>,
+    ApiPath(id): ApiPath<i64>,
+    ApiQuery(q): ApiQuery<ThumbnailQuery>,
+) -> ApiResult<Response> {
+    let width = q.width.unwrap_or(320);
+    if !THUMBNAIL_WIDTHS.contains(&width) {
+        return Err(ApiError::new(
+            StatusCode::BAD_REQUEST,
+            "invalid_query",
+            format!(
+                "width {width} is outside {}..={} px",
+                THUMBNAIL_WIDTHS.start(),
+                THUMBNAIL_WIDTHS.end()
+            ),
+        ));
+    }
+    let store = st.service.store();
+    let c = store.get_capture(CaptureId(id)).await?;
+    let session = store.get_session(c.session).await?;
+    let path = store.file_path(&c.image_path);
+    let png = tokio::task::spawn_blocking(move || -> Result<Vec<u8>, String> {
+        let bytes = std::fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let img = image::load_from_memory(&bytes).map_err(|e| format!("decoding: {e}"))?;
+        let scale = f64::from(width) / f64::from(img.width().max(1));
+        let height = ((f64::from(img.height()) * scale).round() as u32).max(1);
+        let small = img.resize_exact(width, height, image::imageops::FilterType::Triangle);
+        let corners: Vec<[f64; 2]> = c
+            .detection
+            .as_ref()
+            .and_then(|d| d.corners.as_ref())
+            .map(|cs| {
+                cs.iter()
+                    .map(|p| [(p[0] + 0.5) * scale - 0.5, (p[1] + 0.5) * scale - 0.5])
+                    .collect()
+            })
+            .unwrap_or_default();
+        let drawn = crate::vision::draw_corners(&small, &corners, session.board.cols);
+        let mut out = std::io::Cursor::new(Vec::new());
+        drawn
+            .write_to(&mut out, image::ImageFormat::Png)
+            .map_err(|e| format!("encoding: {e}"))?;
+        Ok(out.into_inner())
+    })
+    .await
+    .map_err(ApiError::internal)?
+    .map_err(ApiError::internal)?;
+    Ok((
+        [
+            (header::CONTENT_TYPE, "image/png".to_string()),
+            (header::CACHE_CONTROL, "private, max-age=3600".into()),
+        ],
+        png,
     )
         .into_response())
 }

@@ -5,7 +5,6 @@ use armcal::vision::{
     BoardSize, DetectOptions, Detection, decode_image, detect_chessboard_dynamic,
 };
 use clap::Args;
-use image::{Rgb, RgbImage};
 use std::path::{Path, PathBuf};
 
 #[derive(Args)]
@@ -98,7 +97,7 @@ pub fn run(a: DetectArgs) -> anyhow::Result<()> {
                         .map(|s| s.to_string_lossy().to_string())
                         .unwrap_or_else(|| "image".into());
                     let out = dir.join(format!("{name}.overlay.png"));
-                    draw_overlay(&img, &det, size)
+                    armcal::vision::draw_corners(&img, &det.corners, size.cols)
                         .save(&out)
                         .map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
                 }
@@ -123,51 +122,4 @@ pub fn run(a: DetectArgs) -> anyhow::Result<()> {
         ));
     }
     Ok(())
-}
-
-/// The image with the corners drawn: a line through them in order (green), each
-/// corner a cross (red), the first corner a larger yellow square.
-fn draw_overlay(img: &image::DynamicImage, det: &Detection, size: BoardSize) -> RgbImage {
-    let mut out = img.to_rgb8();
-    let (w, h) = (out.width() as i64, out.height() as i64);
-    let put = |x: i64, y: i64, c: Rgb<u8>, out: &mut RgbImage| {
-        if x >= 0 && y >= 0 && x < w && y < h {
-            out.put_pixel(x as u32, y as u32, c);
-        }
-    };
-    for pair in det.corners.windows(2) {
-        let (a, b) = (pair[0], pair[1]);
-        let steps = ((b[0] - a[0]).abs().max((b[1] - a[1]).abs()).ceil() as usize).max(1);
-        for s in 0..=steps {
-            let t = s as f64 / steps as f64;
-            put(
-                (a[0] + t * (b[0] - a[0])).round() as i64,
-                (a[1] + t * (b[1] - a[1])).round() as i64,
-                Rgb([0, 200, 0]),
-                &mut out,
-            );
-        }
-    }
-    for (k, c) in det.corners.iter().enumerate() {
-        let (x, y) = (c[0].round() as i64, c[1].round() as i64);
-        let r = if k == 0 { 6 } else { 3 };
-        let colour = if k == 0 {
-            Rgb([255, 220, 0])
-        } else if k % size.cols == 0 {
-            Rgb([0, 120, 255])
-        } else {
-            Rgb([255, 0, 0])
-        };
-        for d in -r..=r {
-            put(x + d, y, colour, &mut out);
-            put(x, y + d, colour, &mut out);
-            if k == 0 {
-                put(x + d, y - r, colour, &mut out);
-                put(x + d, y + r, colour, &mut out);
-                put(x - r, y + d, colour, &mut out);
-                put(x + r, y + d, colour, &mut out);
-            }
-        }
-    }
-    out
 }

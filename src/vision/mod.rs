@@ -21,6 +21,7 @@
 mod chessboard;
 mod error;
 pub mod grid;
+mod overlay;
 mod predicted;
 pub mod saddle;
 pub mod subpix;
@@ -30,5 +31,6 @@ pub use chessboard::{
     detect_chessboard_dynamic, dynamic_to_gray, refine_corners_subpixel,
 };
 pub use error::VisionError;
+pub use overlay::draw_corners;
 pub use predicted::{PredictedCornerOptions, refine_predicted_corners};
 pub use subpix::SubpixOptions;

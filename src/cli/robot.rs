@@ -58,15 +58,17 @@ pub fn run(cmd: RobotCommand) -> anyhow::Result<()> {
 }
 
 fn load(c: &ConfigArg) -> anyhow::Result<ArmcalConfig> {
-    ArmcalConfig::load_or_default(c.config.as_deref()).map_err(|e| {
-        let h = match e {
-            ConfigError::Read { .. } => {
-                "pass an existing file with --config (or unset ARMCAL_CONFIG)"
-            }
-            _ => "fix the key named above; config/armcal.example.toml documents every key",
-        };
-        hint(e, h)
-    })
+    ArmcalConfig::load_or_default(c.config.as_deref())
+        .and_then(|cfg| cfg.with_env_overrides(std::env::vars()))
+        .map_err(|e| {
+            let h = match e {
+                ConfigError::Read { .. } => {
+                    "pass an existing file with --config (or unset ARMCAL_CONFIG)"
+                }
+                _ => "fix the key named above; config/armcal.example.toml documents every key",
+            };
+            hint(e, h)
+        })
 }
 
 fn open(cfg: &ArmcalConfig) -> anyhow::Result<Box<dyn Robot>> {

@@ -44,6 +44,12 @@ pub fn run(a: ServeArgs) -> anyhow::Result<()> {
     if a.config.is_none() {
         cfg.sim.time_scale = DEFAULT_SIM_TIME_SCALE;
     }
+    let mut cfg = cfg.with_env_overrides(std::env::vars()).map_err(|e| {
+        hint(
+            e,
+            "fix or unset the ARMCAL__SECTION__KEY variable named above",
+        )
+    })?;
     if let Some(d) = a.data {
         cfg.data.dir = d;
     }

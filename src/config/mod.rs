@@ -367,6 +367,70 @@ impl ArmcalConfig {
         }
     }
 
+    /// Applies environment overrides `ARMCAL__SECTION__KEY=value` (double underscores,
+    /// e.g. `ARMCAL__ROBOT__HOST=192.168.1.10`, `ARMCAL__SIM__TIME_SCALE=0.1`), then
+    /// validates. Values are read as TOML (`0.1`, `true`, `[0, 0, 0.1]`), else taken as a
+    /// string. Other variables are ignored; an override naming an unknown key is an
+    /// error that names the variable. The caller passes the variables (the binary:
+    /// `std::env::vars()`), so this stays testable.
+    pub fn with_env_overrides(
+        self,
+        vars: impl IntoIterator<Item = (String, String)>,
+    ) -> Result<Self, ConfigError> {
+        const PREFIX: &str = "ARMCAL__";
+        let overrides: Vec<(String, String)> = vars
+            .into_iter()
+            .filter(|(k, _)| k.starts_with(PREFIX))
+            .collect();
+        if overrides.is_empty() {
+            return Ok(self);
+        }
+        let parse_error = |var: &str, message: String| ConfigError::Parse {
+            origin: format!("environment variable {var}"),
+            line: 0,
+            key: None,
+            message,
+        };
+        let mut root =
+            toml::Value::try_from(&self).map_err(|e| parse_error("(all)", e.to_string()))?;
+        for (var, raw) in &overrides {
+            let path: Vec<String> = var[PREFIX.len()..]
+                .split("__")
+                .map(|p| p.to_ascii_lowercase())
+                .collect();
+            let [section, key] = path.as_slice() else {
+                return Err(parse_error(
+                    var,
+                    "expected ARMCAL__SECTION__KEY, e.g. ARMCAL__ROBOT__HOST".into(),
+                ));
+            };
+            let value = toml::from_str::<toml::Table>(&format!("v = {raw}"))
+                .ok()
+                .and_then(|mut t| t.remove("v"))
+                .unwrap_or_else(|| toml::Value::String(raw.clone()));
+            let Some(table) = root
+                .as_table_mut()
+                .and_then(|t| t.get_mut(section.as_str()))
+                .and_then(|s| s.as_table_mut())
+            else {
+                return Err(parse_error(var, format!("there is no [{section}] section")));
+            };
+            table.insert(key.clone(), value);
+        }
+        let cfg: ArmcalConfig = root.try_into().map_err(|e: toml::de::Error| {
+            parse_error(
+                &overrides
+                    .iter()
+                    .map(|(k, _)| k.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                e.message().trim().replace('\n', " "),
+            )
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
     /// Check every value; the error names the first bad key.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let invalid = |key: &'static str, value: &dyn std::fmt::Debug, reason: &str| {
@@ -757,6 +821,42 @@ mod tests {
         assert_eq!(d.server.listen, "127.0.0.1:8080");
         d.validate().unwrap();
         assert_eq!(ArmcalConfig::load_or_default(None).unwrap(), d);
+    }
+
+    #[test]
+    fn environment_overrides_set_keys_and_name_bad_variables() {
+        let env = |pairs: &[(&str, &str)]| -> Vec<(String, String)> {
+            pairs
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect()
+        };
+        let cfg = ArmcalConfig::default()
+            .with_env_overrides(env(&[
+                ("ARMCAL__ROBOT__HOST", "192.168.1.10"),
+                ("ARMCAL__SIM__TIME_SCALE", "0.1"),
+                ("ARMCAL__VALIDATION__TOOL_CENTRE_M", "[0.0, 0.0, 0.2]"),
+                ("ARMCAL_DATA", "ignored: not an override"),
+            ]))
+            .unwrap();
+        assert_eq!(cfg.robot.host.as_deref(), Some("192.168.1.10"));
+        assert_eq!(cfg.sim.time_scale, 0.1);
+        assert_eq!(cfg.validation.tool_centre_m, Some([0.0, 0.0, 0.2]));
+        for (bad, needle) in [
+            (("ARMCAL__ROBOT__HOSTNAME", "x"), "ARMCAL__ROBOT__HOSTNAME"),
+            (("ARMCAL__NOPE__X", "1"), "no [nope] section"),
+            (("ARMCAL__ROBOT", "1"), "ARMCAL__SECTION__KEY"),
+            (
+                ("ARMCAL__ROBOT__SPEED_FRACTION", "2.0"),
+                "robot.speed_fraction",
+            ),
+        ] {
+            let e = ArmcalConfig::default()
+                .with_env_overrides(env(&[bad]))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(needle), "{e}");
+        }
     }
 
     #[test]

@@ -356,6 +356,7 @@ async fn a_running_session_resumes_after_a_restart_without_repeating_captures() 
         poses_per_placement: 4,
         test_poses: 0,
         seed: 3,
+        confirm_placements: false,
     };
     let first_sha;
     let id;
@@ -426,7 +427,7 @@ async fn every_documented_route_answers_and_metrics_count_them() {
             r.method,
             r.path
         );
-        let path = r.path.replace("{id}", "1");
+        let path = r.path.replace("{id}", "1").replace("{placement}", "0");
         let url = format!("http://{}{path}", srv.addr);
         let method = reqwest::Method::from_bytes(r.method.to_uppercase().as_bytes()).unwrap();
         let mut req = srv.http.request(method.clone(), url);
@@ -554,7 +555,7 @@ async fn auth_matrix_every_route_and_role() {
         if r.path.ends_with("/events") {
             continue; // a stream: its auth is checked in auth_matrix
         }
-        let path = r.path.replace("{id}", "1");
+        let path = r.path.replace("{id}", "1").replace("{placement}", "0");
         for (rank, token) in &tokens {
             srv.token = token.clone();
             let method = reqwest::Method::from_bytes(r.method.to_uppercase().as_bytes()).unwrap();
@@ -586,5 +587,78 @@ async fn auth_matrix_every_route_and_role() {
         }
     }
     assert!(checked >= 4 * 25, "{checked} checks");
+    srv.stop().await;
+}
+
+/// A session that asks for the technician's confirmation waits at each placement
+/// (progress says which), captures after the confirmation, and refuses bad ones.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn placements_wait_for_the_technicians_confirmation() {
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(&dir.path().join("data"), false).await;
+    let (s, v) = srv
+        .post(
+            "/sessions",
+            json!({"placements": 2, "poses_per_placement": 2, "confirm_placements": true}),
+        )
+        .await;
+    assert_eq!(s, 201, "{v}");
+    let id = v["id"].as_i64().unwrap();
+    let (s, v) = srv
+        .post(&format!("/sessions/{id}/placements/5/confirm"), json!({}))
+        .await;
+    assert_error(s, &v, 422, "invalid_request");
+    let (s, v) = srv.post(&format!("/sessions/{id}/start"), json!({})).await;
+    assert_eq!(s, 200, "{v}");
+    let waiting = srv
+        .wait_session(
+            id,
+            |v| v["progress"]["awaiting_placement"] == 0,
+            "the first prompt",
+        )
+        .await;
+    assert_eq!(waiting["progress"]["captured"], 0, "{waiting}");
+    assert!(
+        waiting["progress"]["message"]
+            .as_str()
+            .is_some_and(|m| m.contains("position 1")),
+        "{waiting}"
+    );
+    let (s, v) = srv
+        .post(&format!("/sessions/{id}/placements/0/confirm"), json!({}))
+        .await;
+    assert_eq!(s, 200, "{v}");
+    let second = srv
+        .wait_session(
+            id,
+            |v| v["progress"]["awaiting_placement"] == 1,
+            "the second prompt",
+        )
+        .await;
+    assert_eq!(second["progress"]["captured"], 2, "{second}");
+    let (s, v) = srv
+        .post(&format!("/sessions/{id}/placements/1/confirm"), json!({}))
+        .await;
+    assert_eq!(s, 200, "{v}");
+    let done = srv
+        .wait_session(id, |v| v["state"] != "running", "the session to end")
+        .await;
+    assert_eq!(done["state"], "done", "{done}");
+    assert_eq!(done["progress"]["captured"], 4, "{done}");
+    // Fixed-board sessions ask nothing and refuse confirmations.
+    let (_, v) = srv
+        .post(
+            "/sessions",
+            json!({"placements": 1, "poses_per_placement": 2}),
+        )
+        .await;
+    let other = v["id"].as_i64().unwrap_or_else(|| panic!("{v}"));
+    let (s, v) = srv
+        .post(
+            &format!("/sessions/{other}/placements/0/confirm"),
+            json!({}),
+        )
+        .await;
+    assert_error(s, &v, 409, "conflict");
     srv.stop().await;
 }

@@ -390,6 +390,14 @@ function renderSession() {
   if (state === "done") words += ": " + app.captures.length + " pictures" + (skipped.size ? ", " + skipped.size + " skipped" : "");
   if (p && p.message) words += " — " + p.message;
   stateEl.textContent = words;
+  // The technician's prompt: place the board, then confirm.
+  const waiting = p && p.awaiting_placement != null && state === "running";
+  $("placement-prompt").hidden = !waiting;
+  if (waiting) {
+    $("placement-prompt-text").textContent =
+      "Place the board at position " + (p.awaiting_placement + 1) + " so the camera can see it, then press the button.";
+    $("confirm-placement").dataset.placement = String(p.awaiting_placement);
+  }
   const progress = $("session-progress");
   progress.max = Math.max(total, 1);
   progress.value = Math.min(app.captures.length + skipped.size, total);
@@ -479,6 +487,7 @@ $("new-session").addEventListener("submit", (ev) => {
       placements: Number(f.get("placements")),
       poses_per_placement: Number(f.get("poses_per_placement")),
       test_poses: Number(f.get("test_poses") || 0),
+      confirm_placements: f.get("confirm_placements") === "on",
     };
     const s = await api("POST", "/sessions", body);
     app.sessionView = s; app.progress = null; app.captures = []; app.shownCapture = null;
@@ -487,6 +496,15 @@ $("new-session").addEventListener("submit", (ev) => {
     refreshCell();
   });
 });
+
+$("confirm-placement").addEventListener("click", (ev) => act(ev.currentTarget, async () => {
+  if (!app.sessionView) return;
+  const n = ev.currentTarget.dataset.placement;
+  const v = await api("POST", "/sessions/" + app.sessionView.id + "/placements/" + n + "/confirm");
+  app.sessionView = v;
+  app.progress = v.progress || app.progress;
+  renderSession();
+}));
 
 for (const action of ["pause", "resume", "abort"]) {
   $(action).addEventListener("click", (ev) => act(ev.currentTarget, async () => {

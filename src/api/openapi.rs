@@ -87,6 +87,12 @@ routes!(
         "Captures of a session in order"
     ),
     (
+        "post",
+        "/api/v1/sessions/{id}/placements/{placement}/confirm",
+        "operator",
+        "The board is at position {placement} (0-based): the session locates it and goes on"
+    ),
+    (
         "get",
         "/api/v1/captures/{id}/image",
         "viewer",

@@ -48,6 +48,10 @@ pub(super) fn router() -> Router<AppState> {
         .route("/sessions/{id}/resume", post(resume_session))
         .route("/sessions/{id}/abort", post(abort_session))
         .route("/sessions/{id}/captures", get(list_captures))
+        .route(
+            "/sessions/{id}/placements/{placement}/confirm",
+            post(confirm_placement),
+        )
         .route("/captures/{id}/image", get(capture_image))
         .route("/captures/{id}/thumbnail", get(capture_thumbnail))
         .route("/solves", post(create_solve))
@@ -155,6 +159,18 @@ async fn control(st: &AppState, caller: &Caller, id: i64, action: &str) -> ApiRe
     )
     .await;
     Ok(Json(json!(svc.session(id).await?)))
+}
+
+async fn confirm_placement(
+    Operator(c): Operator,
+    State(st): State<AppState>,
+    ApiPath((id, placement)): ApiPath<(i64, usize)>,
+) -> ApiResult<Json<Value>> {
+    st.service
+        .confirm_placement(SessionId(id), placement, &c.name)
+        .await?;
+    let view = st.service.session(SessionId(id)).await?;
+    Ok(Json(json!(view)))
 }
 
 async fn start_session(

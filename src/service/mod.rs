@@ -103,6 +103,8 @@ pub struct SessionProgress {
     pub last_capture: Option<crate::store::CaptureId>,
     /// Last error or note.
     pub message: Option<String>,
+    /// Placement the runner waits for the technician to place and confirm.
+    pub awaiting_placement: Option<usize>,
 }
 
 /// Progress of a solve.
@@ -171,6 +173,11 @@ pub struct SessionRequest {
     /// Seed of the pose sampler (default 0).
     #[serde(default)]
     pub seed: u64,
+    /// Ask the technician to place the board at each position and confirm
+    /// (`POST /sessions/{id}/placements/{n}/confirm`) before it is located (default
+    /// false: boards mounted at fixed places, like the simulated cell's).
+    #[serde(default)]
+    pub confirm_placements: bool,
 }
 
 /// Robot, camera and active calibration.
@@ -269,6 +276,8 @@ pub(crate) struct Inner {
     pub(crate) runners: Mutex<HashMap<SessionId, watch::Sender<u64>>>,
     pub(crate) progress: Mutex<HashMap<SessionId, SessionProgress>>,
     pub(crate) solves: Mutex<HashMap<SolveId, SolveProgress>>,
+    /// Placements confirmed by the technician: (session, placement index).
+    pub(crate) confirmed: Mutex<std::collections::HashSet<(SessionId, usize)>>,
     pub(crate) events: broadcast::Sender<ServiceEvent>,
     pub(crate) tasks: Mutex<Vec<tokio::task::JoinHandle<()>>>,
     /// `[schedules]` of the configuration.
@@ -339,6 +348,7 @@ impl Service {
                 runners: Mutex::new(HashMap::new()),
                 progress: Mutex::new(HashMap::new()),
                 solves: Mutex::new(HashMap::new()),
+                confirmed: Mutex::new(std::collections::HashSet::new()),
                 events,
                 tasks: Mutex::new(Vec::new()),
                 schedules: opts.config.schedules.clone(),
@@ -444,6 +454,7 @@ impl Service {
             poses_per_placement: r.poses_per_placement,
             test_poses: r.test_poses,
             seed: r.seed,
+            confirm_placements: r.confirm_placements,
         };
         let parameters = serde_json::to_value(&plan)
             .map_err(|e| ServiceError::Internal(format!("encoding a session plan: {e}")))?;
@@ -579,6 +590,58 @@ impl Service {
         }
         self.wake(id);
         Ok(s)
+    }
+
+    /// The technician placed the board at position `placement` (0-based) of a session
+    /// that asks for confirmations; its runner goes on to locate it.
+    pub async fn confirm_placement(
+        &self,
+        id: SessionId,
+        placement: usize,
+        actor: &str,
+    ) -> Result<(), ServiceError> {
+        let s = self.inner.store.get_session(id).await?;
+        let plan: SessionPlan =
+            serde_json::from_value(s.parameters.clone()).map_err(|e| ServiceError::Invalid {
+                what: format!("session {id}"),
+                reason: format!("its parameters are not a capture plan ({e})"),
+            })?;
+        if placement >= plan.placements {
+            return Err(ServiceError::Invalid {
+                what: format!("confirming placement {placement} of session {id}"),
+                reason: format!(
+                    "the session has placements 0..{}; confirm one of those",
+                    plan.placements
+                ),
+            });
+        }
+        if !plan.confirm_placements {
+            return Err(ServiceError::Conflict {
+                what: format!("confirming placement {placement} of session {id}"),
+                reason: "this session uses fixed boards and asks for no confirmation".into(),
+            });
+        }
+        if matches!(
+            s.state,
+            SessionState::Done | SessionState::Aborted | SessionState::Failed
+        ) {
+            return Err(ServiceError::Conflict {
+                what: format!("confirming placement {placement} of session {id}"),
+                reason: format!("the session is '{}'", s.state),
+            });
+        }
+        lock(&self.inner.confirmed).insert((id, placement));
+        self.inner
+            .store
+            .audit(
+                actor,
+                "placement.confirm",
+                Some(&format!("session/{id}")),
+                serde_json::json!({"placement": placement}),
+            )
+            .await?;
+        self.wake(id);
+        Ok(())
     }
 
     /// Stops the arm at once, then pauses the session that owned it.
@@ -771,8 +834,6 @@ impl Service {
         }
     }
 
-    /// Takes the arm for session `id` (the one motion owner); released when the
-    /// runner it is given to ends.
     /// Ownership of the arm for a one-off motion (no session), or a conflict.
     fn take_arm_for(&self, what: &str) -> Result<Arm, ServiceError> {
         let guard =
@@ -792,6 +853,8 @@ impl Service {
         Ok(Arm(guard))
     }
 
+    /// Takes the arm for session `id` (the one motion owner); released when the
+    /// runner it is given to ends.
     fn take_arm(&self, id: SessionId) -> Result<Arm, ServiceError> {
         let guard =
             self.inner

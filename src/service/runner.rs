@@ -33,6 +33,9 @@ pub struct SessionPlan {
     pub test_poses: usize,
     /// Seed of the pose sampler.
     pub seed: u64,
+    /// Wait for the technician's confirmation before locating each placement's board.
+    #[serde(default)]
+    pub confirm_placements: bool,
 }
 
 impl SessionPlan {
@@ -123,6 +126,7 @@ fn empty_progress(id: SessionId) -> SessionProgress {
         current: None,
         last_capture: None,
         message: None,
+        awaiting_placement: None,
     }
 }
 
@@ -195,6 +199,31 @@ async fn run_inner(
         let key = SessionPlan::key(placement, index);
         progress.current = Some(key.clone());
         svc.publish(ServiceEvent::Session(progress.clone()));
+        if plan.confirm_placements
+            && !plans.contains_key(&placement)
+            && !super::lock(&svc.inner.confirmed).contains(&(id, placement))
+            && !store
+                .list_placements(id)
+                .await?
+                .iter()
+                .any(|pl| pl.index == placement && pl.board_pose.is_some())
+        {
+            // Ask, then wait for the confirmation (or a pause/abort) to wake us.
+            progress.awaiting_placement = Some(placement);
+            progress.current = None;
+            progress.message = Some(format!(
+                "place the board at position {} so the camera sees it, then confirm",
+                placement + 1
+            ));
+            svc.publish(ServiceEvent::Session(progress.clone()));
+            if wake.changed().await.is_err() {
+                return Ok(());
+            }
+            continue;
+        }
+        if progress.awaiting_placement.take().is_some() {
+            progress.message = None;
+        }
         if let std::collections::hash_map::Entry::Vacant(slot) = plans.entry(placement) {
             let per = plan.poses_per_placement + plan.test_poses;
             let planned =

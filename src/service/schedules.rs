@@ -254,6 +254,7 @@ impl Service {
             poses_per_placement: plan.poses_per_placement,
             test_poses: plan.test_poses,
             seed: 0,
+            confirm_placements: false,
         })
     }
 
@@ -604,6 +605,8 @@ impl Service {
                 poses_per_placement: plan.poses_per_placement,
                 test_poses: plan.test_poses,
                 seed: run.id.0 as u64,
+                // Unattended: scheduled runs use the boards where they are.
+                confirm_placements: false,
             })
             .await?;
         o.session = Some(session.id);

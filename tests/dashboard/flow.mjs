@@ -267,6 +267,21 @@ async function main() {
 
   check(pageErrors.length === 0, "no uncaught errors in the page: " + pageErrors.join(" | "));
 
+  // --- a session that asks the technician to place the board
+  await page.click("nav a[data-page='session']");
+  await page.getByLabel("Board positions", { exact: true }).fill("1");
+  await page.getByLabel("Pictures per position", { exact: true }).fill("2");
+  await page.getByLabel("Extra check pictures per position", { exact: true }).fill("0");
+  await page.getByLabel("Ask me to place the board at each position").check();
+  await page.getByRole("button", { name: "Start session" }).click();
+  await page.waitForSelector("#placement-prompt:not([hidden])", { timeout: 60000 });
+  check(/position 1/.test(await page.textContent("#placement-prompt-text")), "the prompt names the position");
+  await screenshot("placement-prompt");
+  await page.getByRole("button", { name: "The board is in place" }).click();
+  await page.waitForSelector("#session-state[data-state='done']", { timeout: 120000 });
+  check(await page.isHidden("#placement-prompt"), "the prompt is gone once confirmed");
+  log("confirmed session done:", await page.textContent("#session-state"));
+
   // --- the interactive API docs (Swagger UI from the binary) render every route
   await page.getByRole("link", { name: "API documentation" }).click();
   await page.waitForSelector(".opblock-summary-path", { timeout: 30000 });

@@ -56,7 +56,7 @@ fn compare(path: &str, want: &Value, got: &Value, worst: &mut (f64, String)) {
                 b.as_f64().unwrap_or(f64::NAN),
             );
             let d = (a - b).abs();
-            if !(d <= worst.0) {
+            if d.is_nan() || d > worst.0 {
                 *worst = (d, format!("{path}: stored {a}, now {b}"));
             }
         }

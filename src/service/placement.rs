@@ -165,8 +165,7 @@ async fn locate(
         )));
     }
     tokio::time::sleep(svc.inner.settle).await;
-    let camera = svc.inner.camera.clone();
-    let frame = match blocking(move || camera.grab()).await? {
+    let frame = match super::runner::grab_retrying(svc).await? {
         Ok(f) => f,
         Err(e) => return Ok(Err(format!("grabbing the seed view of placement {p}: {e}"))),
     };

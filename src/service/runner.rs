@@ -320,28 +320,9 @@ async fn capture_one(
     // Settle.
     tokio::time::sleep(svc.inner.settle).await;
     // Grab, retrying once.
-    let mut first_error = None;
-    let mut frame = None;
-    for _ in 0..2 {
-        let camera = svc.inner.camera.clone();
-        match blocking(move || camera.grab()).await? {
-            Ok(f) => {
-                frame = Some(f);
-                break;
-            }
-            Err(e) => {
-                if first_error.is_some() {
-                    return Ok(Step::Skipped(format!(
-                        "grab failed twice: {}; then {e}",
-                        first_error.unwrap_or_default()
-                    )));
-                }
-                first_error = Some(e.to_string());
-            }
-        }
-    }
-    let Some(frame) = frame else {
-        return Ok(Step::Skipped("no frame".into()));
+    let frame = match grab_retrying(svc).await? {
+        Ok(f) => f,
+        Err(reason) => return Ok(Step::Skipped(reason)),
     };
     // Where the arm is (at rest after the move).
     let robot = svc.inner.robot.clone();
@@ -374,6 +355,23 @@ async fn capture_one(
         Err(StoreError::NotAcceptingCaptures { .. }) => Ok(Step::Interrupted),
         Err(e) => Err(e.into()),
     }
+}
+
+/// Grabs a frame, once more if the first grab fails (a corrupt or late frame);
+/// `Ok(Err(reason))` when both failed.
+pub(super) async fn grab_retrying(svc: &Service) -> Result<Result<Frame, String>, ServiceError> {
+    let mut first_error: Option<String> = None;
+    for _ in 0..2 {
+        let camera = svc.inner.camera.clone();
+        match blocking(move || camera.grab()).await? {
+            Ok(f) => return Ok(Ok(f)),
+            Err(e) => match &first_error {
+                Some(first) => return Ok(Err(format!("grab failed twice: {first}; then {e}"))),
+                None => first_error = Some(e.to_string()),
+            },
+        }
+    }
+    Ok(Err("no frame".into()))
 }
 
 /// The model's home pose (the planner's start).

@@ -128,15 +128,7 @@ pub fn validation_moves(
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7a11_da7e_5c30_0001);
     let noise = Normal::new(0.0, noise_px.max(0.0)).ok();
     let tool = Vector3::from(SIM_TOOL_IN_EE);
-    let checker = crate::planner::CollisionModel::for_robot(&world.model, None)
-        .ok()
-        .map(|m| {
-            let env = crate::planner::Environment {
-                table_z: Some(world.table_z),
-                boxes: Vec::new(),
-            };
-            crate::planner::Checker::new(m, env, 0.005, 0.005)
-        });
+    let checker = crate::validation::approach_checker(&world.model, world.table_z);
     let noisy = |c: Vec<[f64; 2]>, rng: &mut ChaCha8Rng| -> Vec<[f64; 2]> {
         c.into_iter()
             .map(|p| match &noise {

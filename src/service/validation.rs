@@ -15,7 +15,6 @@ use crate::dataset::{BoardSpec, ImageSize};
 use crate::geometry::{Pose, pose_to_rows};
 use crate::hardware::RobotError;
 use crate::kinematics::{RobotModel, fk};
-use crate::planner::{Checker, CollisionModel, Environment};
 use crate::store::{Validation, ValidationStatus};
 use crate::validation::{
     ApproachOffsets, ApproachView, approach_offsets, board_in_camera, camera_measured_offsets,
@@ -46,8 +45,7 @@ pub struct ValidationRequest {
 
 /// Grabs a frame and detects the board; `Err` says why not.
 async fn grab_corners(svc: &Service) -> Result<Vec<[f64; 2]>, String> {
-    let camera = svc.inner.camera.clone();
-    let frame = blocking(move || camera.grab())
+    let frame = super::runner::grab_retrying(svc)
         .await
         .map_err(|e| e.to_string())?
         .map_err(|e| format!("grabbing a frame: {e}"))?;
@@ -309,7 +307,10 @@ impl Service {
         let t_base_board = locate_board(cal, &self.inner.board, &q0, &corners)
             .map_err(|e| failed(e.to_string()))?;
         metrics["board_in_base"] = json!(pose_to_rows(&t_base_board));
-        let checker = self.validation_checker(model);
+        let table_z = self.sim().map_or(0.0, |c| c.world().table_z);
+        let checker = crate::validation::approach_checker(model, table_z);
+        // Without a collision model the path is not checked; the record says so.
+        metrics["path_checked"] = json!(checker.is_some());
         let (m, c, board_q0, tool_c) = (model.clone(), cal.clone(), q0.clone(), *tool);
         let info = self.inner.camera.info();
         // The yaw about the normal is chosen so the camera sees the board at the end.
@@ -384,31 +385,12 @@ impl Service {
 
     /// Grabs a frame and converts it to 8-bit grey.
     async fn grab_gray(&self) -> Result<image::GrayImage, String> {
-        let camera = self.inner.camera.clone();
-        let frame = blocking(move || camera.grab())
+        let frame = super::runner::grab_retrying(self)
             .await
             .map_err(|e| e.to_string())?
             .map_err(|e| format!("grabbing a frame: {e}"))?;
         blocking(move || frame_to_image(frame).map(|img| dynamic_to_gray(&img)))
             .await
             .map_err(|e| e.to_string())?
-    }
-
-    /// The collision checker of the validation path: the robot's capsules and the table
-    /// (of the simulated world, else z = 0 in the base frame); `None` when the robot has
-    /// no collision model (the path is then not checked, and the metrics say so).
-    fn validation_checker(&self, model: &RobotModel) -> Option<Checker> {
-        let table_z = self.sim().map_or(0.0, |c| c.world().table_z);
-        CollisionModel::for_robot(model, None).ok().map(|m| {
-            Checker::new(
-                m,
-                Environment {
-                    table_z: Some(table_z),
-                    boxes: Vec::new(),
-                },
-                0.005,
-                0.005,
-            )
-        })
     }
 }

@@ -117,6 +117,24 @@ pub fn board_in_camera(
     Ok(pnp.pose)
 }
 
+/// Clearance of the approach checks from the table and between capsules, metres (the
+/// tool is meant to come close to the board, so less than the planner's).
+pub const APPROACH_CLEARANCE_M: f64 = 0.005;
+
+/// The collision checker of an approach: the robot's capsules and a table at `table_z`
+/// (base frame, metres); `None` when the robot has no collision model.
+pub fn approach_checker(model: &RobotModel, table_z: f64) -> Option<Checker> {
+    crate::planner::CollisionModel::for_robot(model, None)
+        .ok()
+        .map(|m| {
+            let env = crate::planner::Environment {
+                table_z: Some(table_z),
+                boxes: Vec::new(),
+            };
+            Checker::new(m, env, APPROACH_CLEARANCE_M, APPROACH_CLEARANCE_M)
+        })
+}
+
 /// Plans the approach: target `standoff_m` above the board origin along the visible
 /// normal, tool z axis pointing into the board, the rotation about the normal kept as
 /// close as possible to the flange's at `seed` (so the wrist turns little), and joints

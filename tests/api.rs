@@ -412,6 +412,27 @@ async fn a_running_session_resumes_after_a_restart_without_repeating_captures() 
     srv.stop().await;
 }
 
+/// A request to a documented route with its ids filled in (`{id}` = 1, `{placement}`
+/// = 0), an empty JSON body where the method takes one, and `token` when given.
+fn route_request(
+    srv: &Server,
+    r: &api::openapi::RouteDoc,
+    token: Option<&str>,
+) -> reqwest::RequestBuilder {
+    let path = r.path.replace("{id}", "1").replace("{placement}", "0");
+    let method = reqwest::Method::from_bytes(r.method.to_uppercase().as_bytes()).unwrap();
+    let mut req = srv
+        .http
+        .request(method.clone(), format!("http://{}{path}", srv.addr));
+    if let Some(t) = token {
+        req = req.bearer_auth(t);
+    }
+    if method != reqwest::Method::GET && method != reqwest::Method::DELETE {
+        req = req.json(&json!({}));
+    }
+    req
+}
+
 /// The OpenAPI route table and the router agree: every documented route answers
 /// (anything but the router's own `no_route` 404), the document lists each of them,
 /// and `/metrics` speaks Prometheus text with the request just made.
@@ -427,17 +448,10 @@ async fn every_documented_route_answers_and_metrics_count_them() {
             r.method,
             r.path
         );
-        let path = r.path.replace("{id}", "1").replace("{placement}", "0");
-        let url = format!("http://{}{path}", srv.addr);
-        let method = reqwest::Method::from_bytes(r.method.to_uppercase().as_bytes()).unwrap();
-        let mut req = srv.http.request(method.clone(), url);
-        if method != reqwest::Method::GET && method != reqwest::Method::DELETE {
-            req = req.json(&json!({}));
-        }
         if r.path.ends_with("/events") {
             continue; // a stream; covered by the session test
         }
-        let resp = req.send().await.unwrap();
+        let resp = route_request(&srv, r, None).send().await.unwrap();
         let status = resp.status().as_u16();
         let body: serde_json::Value = resp.json().await.unwrap_or_default();
         assert!(
@@ -533,7 +547,7 @@ async fn auth_failures_are_rate_limited_and_paths_do_not_traverse() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn auth_matrix_every_route_and_role() {
     let dir = tempfile::tempdir().unwrap();
-    let mut srv = Server::start(&dir.path().join("data"), true).await;
+    let srv = Server::start(&dir.path().join("data"), true).await;
     let store = srv.service.store().clone();
     let mut tokens = vec![(0u8, None)];
     for (rank, name, role) in [
@@ -555,19 +569,11 @@ async fn auth_matrix_every_route_and_role() {
         if r.path.ends_with("/events") {
             continue; // a stream: its auth is checked in auth_matrix
         }
-        let path = r.path.replace("{id}", "1").replace("{placement}", "0");
         for (rank, token) in &tokens {
-            srv.token = token.clone();
-            let method = reqwest::Method::from_bytes(r.method.to_uppercase().as_bytes()).unwrap();
-            let url = format!("http://{}{path}", srv.addr);
-            let mut req = srv.http.request(method.clone(), url);
-            if let Some(t) = token {
-                req = req.bearer_auth(t);
-            }
-            if method != reqwest::Method::GET && method != reqwest::Method::DELETE {
-                req = req.json(&json!({}));
-            }
-            let resp = req.send().await.unwrap();
+            let resp = route_request(&srv, r, token.as_deref())
+                .send()
+                .await
+                .unwrap();
             let status = resp.status().as_u16();
             let want = need(r.role);
             let what = format!(

@@ -28,15 +28,8 @@ async fn session_survives_frame_faults_and_reports_a_protective_stop() {
 
     // A camera that times out: each pose is skipped with the reason, the session ends.
     faults.inject(SimFault::CameraTimeout);
-    let (s, v) = srv
-        .post(
-            "/sessions",
-            json!({"placements": 1, "poses_per_placement": 2}),
-        )
-        .await;
-    assert_eq!(s, 201, "{v}");
-    let timeouts = v["id"].as_i64().unwrap();
-    srv.post(&format!("/sessions/{timeouts}/start"), json!({}))
+    let timeouts = srv
+        .start_session(json!({"placements": 1, "poses_per_placement": 2}))
         .await;
     let v = srv
         .wait_session(timeouts, |v| v["state"] != "running", "the session to end")
@@ -53,14 +46,8 @@ async fn session_survives_frame_faults_and_reports_a_protective_stop() {
 
     // A protective stop mid-session: the session fails and says why; what was stored
     // before stays, byte for byte.
-    let (_, v) = srv
-        .post(
-            "/sessions",
-            json!({"placements": 2, "poses_per_placement": 4}),
-        )
-        .await;
-    let stopped = v["id"].as_i64().unwrap();
-    srv.post(&format!("/sessions/{stopped}/start"), json!({}))
+    let stopped = srv
+        .start_session(json!({"placements": 2, "poses_per_placement": 4}))
         .await;
     srv.wait_session(
         stopped,

@@ -167,20 +167,23 @@ pub async fn read_until(s: &mut tokio::net::TcpStream, needle: &str) -> String {
 }
 
 impl Server {
-    /// Creates and runs a session to completion; returns its id.
-    pub async fn run_session(&self, placements: usize, poses: usize, test_poses: usize) -> i64 {
-        let (s, created) = self
-            .post(
-                "/sessions",
-                serde_json::json!({"placements": placements, "poses_per_placement": poses, "test_poses": test_poses}),
-            )
-            .await;
+    /// Creates a session from `body` and starts it; returns its id.
+    pub async fn start_session(&self, body: Value) -> i64 {
+        let (s, created) = self.post("/sessions", body).await;
         assert_eq!(s, 201, "{created}");
         let id = created["id"].as_i64().expect("session id");
         let (s, v) = self
             .post(&format!("/sessions/{id}/start"), serde_json::json!({}))
             .await;
         assert_eq!(s, 200, "{v}");
+        id
+    }
+
+    /// Creates and runs a session to completion; returns its id.
+    pub async fn run_session(&self, placements: usize, poses: usize, test_poses: usize) -> i64 {
+        let id = self
+            .start_session(serde_json::json!({"placements": placements, "poses_per_placement": poses, "test_poses": test_poses}))
+            .await;
         let done = self
             .wait_session(id, |v| v["state"] != "running", "the session to end")
             .await;

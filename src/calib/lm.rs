@@ -4,7 +4,9 @@
 //! term makes the step invariant to the units of each parameter (metres, radians,
 //! pixels). A step is taken only if it lowers the (robust) cost; λ shrinks after a
 //! success and grows after a failure. Cost evaluation and linearisation are separate
-//! closures so that rejected steps cost one residual pass, not a Jacobian.
+//! closures so that rejected steps cost one residual pass, not a Jacobian. The run
+//! ends when an accepted step lowers the cost by less than the tolerance (relative),
+//! when a lightly damped step is predicted to, or when no damping finds a lower cost.
 
 use nalgebra::{DMatrix, DVector};
 
@@ -99,6 +101,12 @@ pub fn minimize<S: Clone>(
             continue;
         };
         let delta = chol.solve(&(-&lin.jtr));
+        // Gauss-Newton's predicted decrease of this step. At the optimum it falls to
+        // rounding level: the step is still taken if it lowers the cost, but then the
+        // run ends instead of rejecting rounding-noise steps while λ climbs (~30
+        // cost evaluations).
+        let predicted = -delta.dot(&lin.jtr) - 0.5 * delta.dot(&(&lin.jtj * &delta));
+        let at_rounding_level = lambda <= 1.0 && predicted <= opts.cost_tolerance * current;
         let candidate = apply(&x, &delta);
         let c = cost(&candidate);
         if c.is_finite() && c < current {
@@ -107,11 +115,14 @@ pub fn minimize<S: Clone>(
             current = c;
             lambda = (lambda / 3.0).max(1e-12);
             progress(iterations, current);
-            if rel < opts.cost_tolerance {
+            if rel < opts.cost_tolerance || at_rounding_level {
                 converged = true;
                 break;
             }
             lin = linearize(&x);
+        } else if at_rounding_level {
+            converged = true;
+            break;
         } else {
             lambda *= 4.0;
             if lambda > 1e12 {

@@ -13,8 +13,9 @@ use super::state::{Layout, State};
 use crate::camera_model::Intrinsics;
 use crate::dataset::{BoardSpec, Dataset, ImageSize, Split};
 use crate::geometry::Pose;
+use crate::geometry::skew;
 use crate::kinematics::{RobotModel, fk, fk_with_jacobians};
-use nalgebra::{DMatrix, DVector, Matrix3, Point3, Vector2, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix3, Point3, SMatrix, SVector, Vector2, Vector3, Vector6};
 use rayon::prelude::*;
 use std::sync::Arc;
 
@@ -243,21 +244,6 @@ impl Loss {
 /// corner is masked out or behind the camera.
 pub type Residuals = Vec<Vec<Option<Vector2<f64>>>>;
 
-/// Derivative of `p_cam` with respect to one free column.
-#[derive(Clone, Copy)]
-enum Deriv {
-    /// Spatial twist of `t_base_ee` (kinematic parameter).
-    Twist(Vector3<f64>, Vector3<f64>),
-    /// Hand-eye rotation / translation component.
-    HeRot(usize),
-    HeTrans(usize),
-    /// Board rotation / translation component.
-    BoardRot(usize),
-    BoardTrans(usize),
-    /// Intrinsic parameter.
-    Intr(usize),
-}
-
 /// Bundle-adjustment evaluation over the given observations; `mask[o][k]` excludes
 /// corners. With `jacobian` it returns normal equations, otherwise only the cost.
 pub fn ba_evaluate(
@@ -299,14 +285,48 @@ type ObsPart = (
     Vec<Option<Vector2<f64>>>,
 );
 
+/// Size of the reduced per-corner parameter space. A corner's pixel depends on the free
+/// columns only through 27 numbers: the spatial twist of `t_base_ee` (ω, v), the
+/// hand-eye rotation and translation, the board rotation and translation (box-plus
+/// increments) and the 9 intrinsics. Every free column is a fixed linear map of these
+/// (a kinematic column is its twist, every other column picks one of them), so the
+/// normal equations are accumulated per corner in this 27-dimensional space and
+/// mapped to the layout's columns once per observation: about 2.5x fewer operations
+/// than accumulating over all ~50 columns an observation touches, in fixed-size
+/// arrays the compiler vectorises.
+const RED: usize = 27;
+/// Offsets of the blocks in the reduced space.
+const RED_HAND_EYE: usize = 6;
+const RED_BOARD: usize = 12;
+const RED_INTRINSICS: usize = 18;
+/// `d pixel / d reduced` of one corner.
+type ReducedRow = SMatrix<f64, 2, RED>;
+
 /// Per-observation quantities shared by all its corners.
 struct ObsFrame {
-    derivs: Vec<(usize, Deriv)>,
+    /// Free kinematic columns with their spatial twists `(ω, v)` of `t_base_ee`.
+    kin: Vec<(usize, Vector6<f64>)>,
+    /// Free hand-eye, board and intrinsic columns with their reduced index.
+    direct: Vec<(usize, usize)>,
     r_ec_t: Matrix3<f64>,
     chain: Matrix3<f64>,
     t_ec: Vector3<f64>,
     t_ee_base: Pose,
     board: Pose,
+}
+
+impl ObsFrame {
+    /// Number of free columns the observation touches.
+    fn width(&self) -> usize {
+        self.kin.len() + self.direct.len()
+    }
+    /// Layout column of local index `i` (kinematic columns first).
+    fn column(&self, i: usize) -> usize {
+        match self.kin.get(i) {
+            Some((c, _)) => *c,
+            None => self.direct[i - self.kin.len()].0,
+        }
+    }
 }
 
 fn obs_frame(
@@ -319,51 +339,33 @@ fn obs_frame(
     let ob = &problem.observations[o];
     let p = ob.placement;
     let (t_base_ee, twists) = match (&ob.joints, &ob.flange_pose) {
-        (Some(q), _) => {
+        (Some(q), _) if jacobian => {
             let j = fk_with_jacobians(&state.mdh, q).ok()?;
             (j.t_base_ee, j.params)
         }
+        (Some(q), _) => (fk(&state.mdh, q).ok()?, Vec::new()),
         (None, Some(f)) => (*f, Vec::new()),
         (None, None) => return None,
     };
-    let mut derivs: Vec<(usize, Deriv)> = Vec::new();
+    let mut kin = Vec::new();
+    let mut direct = Vec::new();
     if jacobian {
         for (i, c) in layout.kin_cols.iter().enumerate() {
             if let (Some(c), Some(t)) = (c, twists.get(i)) {
-                derivs.push((
-                    *c,
-                    Deriv::Twist(
-                        Vector3::new(t[0], t[1], t[2]),
-                        Vector3::new(t[3], t[4], t[5]),
-                    ),
-                ));
+                kin.push((*c, *t));
             }
         }
         for k in 0..6 {
             if let Some(c) = layout.he_cols[k] {
-                derivs.push((
-                    c,
-                    if k < 3 {
-                        Deriv::HeRot(k)
-                    } else {
-                        Deriv::HeTrans(k - 3)
-                    },
-                ));
+                direct.push((c, RED_HAND_EYE + k));
             }
             if let Some(c) = layout.board_cols[p][k] {
-                derivs.push((
-                    c,
-                    if k < 3 {
-                        Deriv::BoardRot(k)
-                    } else {
-                        Deriv::BoardTrans(k - 3)
-                    },
-                ));
+                direct.push((c, RED_BOARD + k));
             }
         }
         for k in 0..9 {
             if let Some(c) = layout.intr_cols[k] {
-                derivs.push((c, Deriv::Intr(k)));
+                direct.push((c, RED_INTRINSICS + k));
             }
         }
     }
@@ -379,7 +381,8 @@ fn obs_frame(
         .into_inner()
         .transpose();
     Some(ObsFrame {
-        derivs,
+        kin,
+        direct,
         r_ec_t,
         chain: r_ec_t * r_be_t,
         t_ec: state.t_ee_cam.translation.vector,
@@ -388,14 +391,14 @@ fn obs_frame(
     })
 }
 
-/// Residual of one corner and, if `jrow` is given, its Jacobian row pair over the
-/// frame's derivative list. `None` if the point is behind the camera.
+/// Residual of one corner and, if `jred` is given, its Jacobian in the reduced space.
+/// `None` if the point is behind the camera.
 fn corner_terms(
     f: &ObsFrame,
     k: &Intrinsics,
     x: &Point3<f64>,
     obs_px: &[f64; 2],
-    jrow: Option<&mut DMatrix<f64>>,
+    jred: Option<&mut ReducedRow>,
 ) -> Option<Vector2<f64>> {
     let rx = f.board.rotation * x.coords;
     let p_base = rx + f.board.translation.vector;
@@ -404,21 +407,63 @@ fn corner_terms(
     let p_cam = f.r_ec_t * y;
     let proj = k.project_with_jacobians(&p_cam).ok()?;
     let r = proj.pixel - Vector2::new(obs_px[0], obs_px[1]);
-    if let Some(jrow) = jrow {
-        for (col, (_, d)) in f.derivs.iter().enumerate() {
-            let j2 = match *d {
-                Deriv::Twist(om, v) => proj.d_point * (-(f.chain * (om.cross(&p_base) + v))),
-                Deriv::HeRot(i) => proj.d_point * (f.r_ec_t * y.cross(&unit(i))),
-                Deriv::HeTrans(i) => proj.d_point * (-(f.r_ec_t.column(i).into_owned())),
-                Deriv::BoardRot(i) => proj.d_point * (f.chain * unit(i).cross(&rx)),
-                Deriv::BoardTrans(i) => proj.d_point * f.chain.column(i).into_owned(),
-                Deriv::Intr(i) => proj.d_intrinsics.column(i).into_owned(),
-            };
-            jrow[(0, col)] = j2[0];
-            jrow[(1, col)] = j2[1];
-        }
+    if let Some(j) = jred {
+        // p_cam = R_ec⁻¹ (R_be⁻¹ (R_b X + t_b - t_be) - t_ec); perturbations:
+        // t_base_ee by a spatial twist (ω, v): δp_cam = -chain (ω × p_base + v);
+        // hand-eye rotation δθ (right): δp_cam = R_ec⁻¹ (y × δθ), translation: -R_ec⁻¹ δt;
+        // board rotation δφ (left): δp_cam = chain (δφ × R_b X), translation: chain δt.
+        let d_chain = proj.d_point * f.chain;
+        let d_ec = proj.d_point * f.r_ec_t;
+        j.fixed_view_mut::<2, 3>(0, 0)
+            .copy_from(&(d_chain * skew(&p_base)));
+        j.fixed_view_mut::<2, 3>(0, 3).copy_from(&(-d_chain));
+        j.fixed_view_mut::<2, 3>(0, RED_HAND_EYE)
+            .copy_from(&(d_ec * skew(&y)));
+        j.fixed_view_mut::<2, 3>(0, RED_HAND_EYE + 3)
+            .copy_from(&(-d_ec));
+        j.fixed_view_mut::<2, 3>(0, RED_BOARD)
+            .copy_from(&(-(d_chain * skew(&rx))));
+        j.fixed_view_mut::<2, 3>(0, RED_BOARD + 3)
+            .copy_from(&d_chain);
+        j.fixed_view_mut::<2, 9>(0, RED_INTRINSICS)
+            .copy_from(&proj.d_intrinsics);
     }
     Some(r)
+}
+
+/// Maps reduced normal equations (`a` symmetric, 27 x 27; `b`) of one observation to
+/// its local columns ([`ObsFrame::column`] order).
+fn local_normal_equations(
+    f: &ObsFrame,
+    a: &SMatrix<f64, RED, RED>,
+    b: &SVector<f64, RED>,
+) -> (DMatrix<f64>, DVector<f64>) {
+    let (nk, m) = (f.kin.len(), f.width());
+    // Kinematic columns: J_c = J_twist t_c, so (JᵀJ)_cd = t_cᵀ A_tt t_d, (JᵀJ)_ce = t_cᵀ A_te.
+    let a_tt = a.fixed_view::<6, 6>(0, 0);
+    let a_tt_t: Vec<Vector6<f64>> = f.kin.iter().map(|(_, t)| a_tt * t).collect();
+    let mut out = DMatrix::zeros(m, m);
+    let mut rhs = DVector::zeros(m);
+    for (i, (_, ti)) in f.kin.iter().enumerate() {
+        rhs[i] = ti.dot(&b.fixed_rows::<6>(0));
+        for (j, atj) in a_tt_t.iter().enumerate().skip(i) {
+            let v = ti.dot(atj);
+            out[(i, j)] = v;
+            out[(j, i)] = v;
+        }
+        for (j, (_, rj)) in f.direct.iter().enumerate() {
+            let v = ti.dot(&a.fixed_view::<6, 1>(0, *rj));
+            out[(i, nk + j)] = v;
+            out[(nk + j, i)] = v;
+        }
+    }
+    for (i, (_, ri)) in f.direct.iter().enumerate() {
+        rhs[nk + i] = b[*ri];
+        for (j, (_, rj)) in f.direct.iter().enumerate() {
+            out[(nk + i, nk + j)] = a[(*ri, *rj)];
+        }
+    }
+    (out, rhs)
 }
 
 fn ba_observation(
@@ -434,13 +479,12 @@ fn ba_observation(
     let Some(f) = obs_frame(problem, o, state, layout, jacobian) else {
         return (0.0, None, vec![None; ob.corners.len()]);
     };
-    let m = f.derivs.len();
-    let dim = if jacobian { m } else { 0 };
-    let mut a = DMatrix::zeros(dim, dim);
-    let mut b = DVector::zeros(dim);
+    // Upper triangle of Σ w JᵀJ and Σ w Jᵀr in the reduced space.
+    let mut a = SMatrix::<f64, RED, RED>::zeros();
+    let mut b = SVector::<f64, RED>::zeros();
     let mut cost = 0.0;
     let mut residuals = Vec::with_capacity(ob.corners.len());
-    let mut jrow = DMatrix::zeros(2, m);
+    let mut jred = ReducedRow::zeros();
     for (k, (x, obs_px)) in problem.object_points.iter().zip(&ob.corners).enumerate() {
         if !mask.get(k).copied().unwrap_or(false) {
             residuals.push(None);
@@ -451,7 +495,7 @@ fn ba_observation(
             &state.intrinsics,
             x,
             obs_px,
-            jacobian.then_some(&mut jrow),
+            jacobian.then_some(&mut jred),
         ) else {
             residuals.push(None);
             continue;
@@ -462,31 +506,26 @@ fn ba_observation(
         if !jacobian {
             continue;
         }
-        // Accumulate w Jᵀ J (upper triangle) and w Jᵀ r for this corner.
-        for i in 0..m {
-            let (ji0, ji1) = (jrow[(0, i)], jrow[(1, i)]);
-            b[i] += w * (ji0 * r.x + ji1 * r.y);
-            for j in i..m {
-                a[(i, j)] += w * (ji0 * jrow[(0, j)] + ji1 * jrow[(1, j)]);
+        let (row0, row1): ([f64; RED], [f64; RED]) = (
+            std::array::from_fn(|i| jred[(0, i)]),
+            std::array::from_fn(|i| jred[(1, i)]),
+        );
+        for j in 0..RED {
+            let (c0, c1) = (w * row0[j], w * row1[j]);
+            b[j] += c0 * r.x + c1 * r.y;
+            let col = &mut a.as_mut_slice()[j * RED..j * RED + j + 1];
+            for (i, v) in col.iter_mut().enumerate() {
+                *v += row0[i] * c0 + row1[i] * c1;
             }
         }
     }
     if !jacobian {
         return (cost, None, residuals);
     }
-    for i in 0..m {
-        for j in 0..i {
-            a[(i, j)] = a[(j, i)];
-        }
-    }
-    let cols = f.derivs.iter().map(|(c, _)| *c).collect();
-    (cost, Some((cols, a, b)), residuals)
-}
-
-fn unit(i: usize) -> Vector3<f64> {
-    let mut v = Vector3::zeros();
-    v[i] = 1.0;
-    v
+    a.fill_lower_triangle_with_upper_triangle();
+    let (a_local, b_local) = local_normal_equations(&f, &a, &b);
+    let cols = (0..f.width()).map(|i| f.column(i)).collect();
+    (cost, Some((cols, a_local, b_local)), residuals)
 }
 
 /// Residual and dense Jacobian rows (2 x free parameters, unweighted) of one corner.
@@ -498,18 +537,23 @@ pub fn ba_corner_jacobian(
     layout: &Layout,
 ) -> Option<(Vector2<f64>, DMatrix<f64>)> {
     let f = obs_frame(problem, o, state, layout, true)?;
-    let mut jrow = DMatrix::zeros(2, f.derivs.len());
+    let mut jred = ReducedRow::zeros();
     let r = corner_terms(
         &f,
         &state.intrinsics,
         &problem.object_points[k],
         &problem.observations[o].corners[k],
-        Some(&mut jrow),
+        Some(&mut jred),
     )?;
     let mut dense = DMatrix::zeros(2, layout.n_free);
-    for (i, (c, _)) in f.derivs.iter().enumerate() {
-        dense[(0, *c)] += jrow[(0, i)];
-        dense[(1, *c)] += jrow[(1, i)];
+    for row in 0..2 {
+        let twist_part = jred.fixed_view::<1, 6>(row, 0);
+        for (c, t) in &f.kin {
+            dense[(row, *c)] += (twist_part * t)[0];
+        }
+        for (c, ri) in &f.direct {
+            dense[(row, *c)] += jred[(row, *ri)];
+        }
     }
     Some((r, dense))
 }
@@ -643,6 +687,54 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    #[test]
+    fn normal_equations_equal_the_sum_over_corner_jacobians() {
+        // The reduced-space accumulation must give exactly Σ w JᵀJ and Σ w Jᵀr over
+        // the dense corner Jacobians (whose columns the test above checks).
+        for (robot, loss) in [("panda", Loss::Huber(1.0)), ("ur5e", Loss::Cauchy(2.0))] {
+            let (problem, state) = random_problem(robot);
+            let all = Blocks {
+                kinematics: true,
+                hand_eye: true,
+                intrinsics: true,
+                boards: true,
+                image_poses: false,
+            };
+            let mut layout = Layout::new(&state.mdh, 2, 0, all, &|_| None);
+            // Some fixed columns in every block, as identifiability leaves them.
+            for name in ["joint2.d", "hand_eye.ty", "intrinsics.k3", "board1.rz"] {
+                let idx = layout.params.iter().position(|p| p.name == name).unwrap();
+                layout.fix(idx, "test".into());
+            }
+            layout.reindex();
+            let obs: Vec<usize> = (0..problem.observations.len()).collect();
+            let mask = vec![vec![true; 12]; obs.len()];
+            let (lin, _) = ba_evaluate(&problem, &obs, &state, &layout, loss, &mask, true);
+            let n = layout.n_free;
+            let mut jtj = DMatrix::zeros(n, n);
+            let mut jtr = DVector::zeros(n);
+            for &o in &obs {
+                for k in 0..12 {
+                    let (r, j) = ba_corner_jacobian(&problem, o, k, &state, &layout).unwrap();
+                    let w = loss.eval(r.norm_squared()).1;
+                    jtj += w * j.transpose() * &j;
+                    jtr += w * j.transpose() * DVector::from_column_slice(r.as_slice());
+                }
+            }
+            let scale = jtj.amax();
+            assert!(
+                (&lin.jtj - &jtj).amax() < 1e-9 * scale,
+                "{robot}: JᵀJ differs by {}",
+                (&lin.jtj - &jtj).amax()
+            );
+            assert!(
+                (&lin.jtr - &jtr).amax() < 1e-9 * jtr.amax().max(1.0),
+                "{robot}: Jᵀr differs by {}",
+                (&lin.jtr - &jtr).amax()
+            );
         }
     }
 }

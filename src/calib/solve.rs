@@ -345,30 +345,33 @@ pub fn solve(
     }
     layout.reindex();
     let mut unidentifiable = Vec::new();
-    let fix_unidentifiable = |layout: &mut Layout,
-                              state: &State,
-                              mask: &[Vec<bool>],
-                              found: &mut Vec<Unidentifiable>| {
-        let (lin, _) = ba_evaluate(&problem, &train, state, layout, Loss::None, mask, true);
-        let bad = find_unidentifiable(&lin.jtj, layout, opts.identifiability_tolerance);
-        let any = !bad.is_empty();
-        for (idx, u) in bad {
-            // A user may insist on freeing a parameter; it then stays free (and its
-            // standard deviation shows what that costs).
-            if opts.free.iter().any(|f| matches_name(f, &u.name)) {
-                continue;
+    // Fixes what the normal matrix `jtj` (over the layout's current free columns)
+    // shows unidentifiable; true if it fixed anything.
+    let fix_unidentifiable =
+        |layout: &mut Layout, jtj: &nalgebra::DMatrix<f64>, found: &mut Vec<Unidentifiable>| {
+            let bad = find_unidentifiable(jtj, layout, opts.identifiability_tolerance);
+            let mut any = false;
+            for (idx, u) in bad {
+                // A user may insist on freeing a parameter; it then stays free (and its
+                // standard deviation shows what that costs).
+                if opts.free.iter().any(|f| matches_name(f, &u.name)) {
+                    continue;
+                }
+                layout.fix(idx, u.reason.clone());
+                found.push(u);
+                any = true;
             }
-            layout.fix(idx, u.reason.clone());
-            found.push(u);
-        }
-        layout.reindex();
-        any
-    };
-    fix_unidentifiable(&mut layout, &state, &mask, &mut unidentifiable);
-    let (_, res0) = ba_evaluate(&problem, &train, &state, &layout, opts.loss, &mask, false);
+            layout.reindex();
+            any
+        };
+    // One unweighted evaluation with the Jacobian serves the identifiability check and
+    // the initial RMS (residuals do not depend on the loss).
+    let (lin0, res0) = ba_evaluate(&problem, &train, &state, &layout, Loss::None, &mask, true);
     let rms0 = rms(&res0);
+    fix_unidentifiable(&mut layout, &lin0.jtj, &mut unidentifiable);
     let mut report = None;
     let mut outliers = Vec::new();
+    let mut at_solution = None;
     for round in 0..3 {
         let lin = |s: &State| ba_evaluate(&problem, &train, s, &layout, opts.loss, &mask, true).0;
         let cost = |s: &State| {
@@ -383,11 +386,14 @@ pub fn solve(
         }
         state = s;
         report = Some(rep);
+        // Unweighted normal equations and residuals at the solution: the outlier test,
+        // the identifiability re-check and, if neither changes anything, the covariance.
+        let (lin_s, res) = ba_evaluate(&problem, &train, &state, &layout, Loss::None, &mask, true);
         if round == 2 {
+            at_solution = Some((lin_s, res));
             break;
         }
         // Outliers: residuals beyond k robust sigmas.
-        let (_, res) = ba_evaluate(&problem, &train, &state, &layout, Loss::None, &mask, false);
         let mut norms: Vec<f64> = res.iter().flatten().flatten().map(|r| r.norm()).collect();
         norms.sort_by(f64::total_cmp);
         let median = norms.get(norms.len() / 2).copied().unwrap_or(0.0);
@@ -409,13 +415,23 @@ pub fn solve(
                 }
             }
         }
-        let newly_unidentifiable =
-            fix_unidentifiable(&mut layout, &state, &mask, &mut unidentifiable);
+        let newly_unidentifiable = if changed {
+            // The mask changed: identifiability is judged on the corners that remain.
+            let (lin_m, _) =
+                ba_evaluate(&problem, &train, &state, &layout, Loss::None, &mask, true);
+            fix_unidentifiable(&mut layout, &lin_m.jtj, &mut unidentifiable)
+        } else {
+            fix_unidentifiable(&mut layout, &lin_s.jtj, &mut unidentifiable)
+        };
         if !changed && !newly_unidentifiable {
+            at_solution = Some((lin_s, res));
             break;
         }
     }
-    let (lin, res) = ba_evaluate(&problem, &train, &state, &layout, Loss::None, &mask, true);
+    let (lin, res) = match at_solution {
+        Some(evaluated) => evaluated,
+        None => ba_evaluate(&problem, &train, &state, &layout, Loss::None, &mask, true),
+    };
     let m = res.iter().flatten().flatten().count() * 2;
     let sq: f64 = res
         .iter()

@@ -124,10 +124,54 @@ pub struct KinematicsError {
     pub max_angle_deg: f64,
 }
 
+/// One test capture's share of the paper's metric: the errors of its corners over
+/// every ordered pair (i, j) it is image i of.
+#[derive(Debug, Clone, Serialize)]
+pub struct ImageErrors {
+    /// Index of the capture in `problem.observations`.
+    pub observation: usize,
+    /// Its placement.
+    pub placement: usize,
+    /// 2D errors of its corners over its pairs, px (pair by pair, corners in order).
+    pub err2d_px: Vec<f64>,
+    /// 3D errors of its corners over its pairs, mm.
+    pub err3d_mm: Vec<f64>,
+}
+
+/// A test capture's board corners lifted into the base frame with the evaluated model
+/// (PnP board pose under its intrinsics, then `t_base_ee(q) t_ee_cam`).
+#[derive(Debug, Clone, Serialize)]
+pub struct LiftedCorners {
+    /// Index of the capture in `problem.observations`.
+    pub observation: usize,
+    /// Its placement.
+    pub placement: usize,
+    /// Corner positions in the base frame, metres, in the placement's common corner
+    /// order.
+    pub points_m: Vec<[f64; 3]>,
+}
+
+/// The paper's metric with what it is made of: per-capture errors and the lifted
+/// corners (for plots of a calibration's consistency, paper Fig. 5).
+#[derive(Debug, Clone, Serialize)]
+pub struct PaperMetricDetail {
+    /// The metric.
+    pub metric: PaperMetric,
+    /// Per test capture whose corners could be lifted, in observation order.
+    pub images: Vec<ImageErrors>,
+    /// The lifted corners of the same captures, in the same order.
+    pub lifted: Vec<LiftedCorners>,
+}
+
 /// Computes the paper's metric on the test captures of `problem`. The corner order of
 /// each test capture is matched to the first test capture of its placement (a
 /// 180°-symmetric board may be detected either way round).
 pub fn paper_metric(problem: &Problem, model: &CameraArm) -> PaperMetric {
+    paper_metric_detail(problem, model).metric
+}
+
+/// [`paper_metric`] with its per-capture errors and the lifted corners.
+pub fn paper_metric_detail(problem: &Problem, model: &CameraArm) -> PaperMetricDetail {
     let test = problem.test();
     let mut lifted: Vec<Option<Vec<Point3<f64>>>> = vec![None; problem.observations.len()];
     let mut corners: Vec<Vec<[f64; 2]>> = problem
@@ -180,31 +224,57 @@ pub fn paper_metric(problem: &Problem, model: &CameraArm) -> PaperMetric {
         }
         lifted[o] = Some(pts);
     }
-    let mut e2 = Vec::new();
-    let mut e3 = Vec::new();
+    let mut images = Vec::new();
+    let mut out_lifted = Vec::new();
     let mut pairs = 0;
     for &i in &test {
         let Some(li) = &lifted[i] else { continue };
+        let placement = problem.observations[i].placement;
+        let mut img = ImageErrors {
+            observation: i,
+            placement,
+            err2d_px: Vec::new(),
+            err3d_mm: Vec::new(),
+        };
         let t_cam_base_i = model.t_base_cam(problem, i).inverse();
         for &j in &test {
-            if i == j || problem.observations[i].placement != problem.observations[j].placement {
+            if i == j || placement != problem.observations[j].placement {
                 continue;
             }
             let Some(lj) = &lifted[j] else { continue };
             pairs += 1;
             for (k, (pi, pj)) in li.iter().zip(lj).enumerate() {
-                e3.push((pi - pj).norm() * 1e3);
+                img.err3d_mm.push((pi - pj).norm() * 1e3);
                 if let Ok(px) = model.intrinsics.project(&(t_cam_base_i * pj).coords) {
-                    e2.push((px.x - corners[i][k][0]).hypot(px.y - corners[i][k][1]));
+                    img.err2d_px
+                        .push((px.x - corners[i][k][0]).hypot(px.y - corners[i][k][1]));
                 }
             }
         }
+        images.push(img);
+        out_lifted.push(LiftedCorners {
+            observation: i,
+            placement,
+            points_m: li.iter().map(|p| [p.x, p.y, p.z]).collect(),
+        });
     }
-    PaperMetric {
-        err2d_px: Stats::of(&e2),
-        err3d_mm: Stats::of(&e3),
-        pairs,
-        captures: lifted.iter().filter(|l| l.is_some()).count(),
+    let e2: Vec<f64> = images
+        .iter()
+        .flat_map(|m| m.err2d_px.iter().copied())
+        .collect();
+    let e3: Vec<f64> = images
+        .iter()
+        .flat_map(|m| m.err3d_mm.iter().copied())
+        .collect();
+    PaperMetricDetail {
+        metric: PaperMetric {
+            err2d_px: Stats::of(&e2),
+            err3d_mm: Stats::of(&e3),
+            pairs,
+            captures: lifted.iter().filter(|l| l.is_some()).count(),
+        },
+        images,
+        lifted: out_lifted,
     }
 }
 

@@ -22,8 +22,8 @@ mod uncertainty;
 
 pub use covariance::{Correlation, Covariance};
 pub use evaluate::{
-    CameraArm, HandEyeError, KinematicsError, PaperMetric, Stats, TruthMetrics, paper_metric,
-    truth_metrics,
+    CameraArm, HandEyeError, ImageErrors, KinematicsError, LiftedCorners, PaperMetric,
+    PaperMetricDetail, Stats, TruthMetrics, paper_metric, paper_metric_detail, truth_metrics,
 };
 pub use identify::{Unidentifiable, find_unidentifiable, find_unidentifiable_named};
 pub use init::{InitError, Skipped, initialize, mean_pose};

@@ -279,4 +279,5 @@ mod tests {
         );
     }
 }
+pub mod plots;
 pub mod report;

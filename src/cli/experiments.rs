@@ -1,5 +1,5 @@
 //! `armcal experiments`: the paper's tables and sensitivity sweeps on a simulated cell,
-//! written as `report.md`, `report.html` and `results.json`.
+//! written as `report.md`, `report.html`, `results.json` and PNG charts in `plots/`.
 
 use armcal::experiments::report::{ExperimentOptions, run_experiments, write_report};
 use clap::Args;
@@ -8,7 +8,8 @@ use std::path::PathBuf;
 /// Arguments of `armcal experiments`.
 #[derive(Args)]
 pub struct ExperimentsArgs {
-    /// Directory for report.md, report.html and results.json (created if missing).
+    /// Directory for report.md, report.html, results.json and plots/*.png (created if
+    /// missing).
     #[arg(long)]
     out: PathBuf,
     /// Number of seeds (default 5; 1 with --quick).
@@ -43,12 +44,22 @@ pub fn run(a: ExperimentsArgs) -> anyhow::Result<()> {
             eprintln!("{line}");
         }
     })?;
-    write_report(&results, &a.out)?;
+    let figures = write_report(&results, &a.out)?;
+    for f in &figures {
+        if let Err(why) = &f.png {
+            eprintln!("{}: not drawn: {why}", f.file);
+        }
+    }
     println!(
-        "wrote {}, {} and {} ({:.1} s)",
+        "wrote {}, {}, {} and {} of {} PNGs in {} ({:.1} s)",
         a.out.join("report.md").display(),
         a.out.join("report.html").display(),
         a.out.join("results.json").display(),
+        figures.iter().filter(|f| f.png.is_ok()).count(),
+        figures.len(),
+        a.out
+            .join(armcal::experiments::figures::PLOTS_DIR)
+            .display(),
         results.elapsed_s
     );
     Ok(())

@@ -279,5 +279,6 @@ mod tests {
         );
     }
 }
+pub mod figures;
 pub mod plots;
 pub mod report;

@@ -1,6 +1,7 @@
 //! `armcal experiments`: the paper's tables (and sensitivity sweeps) reproduced on a
 //! simulated cell, with the paper's numbers beside ours, written as `report.md`,
-//! `report.html` (self-contained, inline SVG) and `results.json`.
+//! `report.html` (self-contained: its figures are PNG data URIs), `results.json` and
+//! the figures as `plots/*.png` ([`super::figures`]).
 //!
 //! The cell is paper-like (Panda, D435-like camera, 7x5 board, 6 placements x 7
 //! training poses, about 10 test poses per placement, 0.2 px corner noise) and is
@@ -25,14 +26,18 @@
 //! error over all ordered test pairs and over pairs at the same placement). Solve times
 //! are wall-clock of initialisation + solve; the main cell's solves run one at a time
 //! (the paper-style solver itself uses every core), the `ba` sweeps run in parallel.
+//! A solve-time sweep times `ba` and `paper-full`, one solve at a time, on sessions of
+//! the main cell's placements with more and more poses per placement.
 //!
 //! A failed solve is recorded with its error and shown as such, never dropped.
 
 use crate::calib::{
-    Method, Problem, Solution, SolveOptions, Stats, TrackerMeasurement, paper_metric, solve,
-    truth_metrics,
+    Method, PaperMetricDetail, Problem, Solution, SolveOptions, Stats, TrackerMeasurement,
+    paper_metric, paper_metric_detail, solve, truth_metrics,
 };
 use crate::dataset::Split;
+use crate::experiments::figures::{Figure, FigureSection, write_figures};
+use crate::experiments::plots::PlotError;
 use crate::experiments::{corner_problem, honesty, solved_model, true_model, validation_moves};
 use crate::sim::{DepthModel, World, WorldError, WorldOptions};
 use nalgebra::Vector3;
@@ -199,6 +204,9 @@ pub struct ExperimentOptions {
     pub quick: bool,
     /// Simulated worlds for the planner's observability-vs-random curve (0 = skip).
     pub planner_trials: usize,
+    /// Training poses per placement of the solve-time sweep: [`TIMING_METHODS`] on the
+    /// main cell's placements, first seed, one solve at a time (empty = skip).
+    pub timing_poses: Vec<usize>,
 }
 
 impl Default for ExperimentOptions {
@@ -217,6 +225,7 @@ impl Default for ExperimentOptions {
             sweeps: SweepOptions::full(),
             quick: false,
             planner_trials: 10,
+            timing_poses: vec![2, 3, 5, 7, 10, 15],
         }
     }
 }
@@ -231,6 +240,7 @@ impl ExperimentOptions {
             sweeps: SweepOptions::coarse(),
             quick: true,
             planner_trials: 2,
+            timing_poses: vec![2, 4, 7],
             ..Self::default()
         }
     }
@@ -275,6 +285,9 @@ impl ExperimentOptions {
         if self.sweep_test_poses < 2 {
             return bad("sweeps need at least 2 test poses per placement".into());
         }
+        if self.timing_poses.iter().any(|&p| p < 2) {
+            return bad("the solve-time sweep needs at least 2 poses per placement".into());
+        }
         Ok(())
     }
 }
@@ -309,6 +322,9 @@ pub enum ExperimentError {
     /// `results.json` could not be serialised.
     #[error("serialising results.json: {0}")]
     Json(#[from] serde_json::Error),
+    /// A chart could not be drawn or written.
+    #[error("plot: {0}")]
+    Plot(#[from] PlotError),
 }
 
 /// The numbers of one solve on one seed.
@@ -549,6 +565,56 @@ pub struct HonestyResult {
     pub mean_ratio: Option<f64>,
 }
 
+/// The methods whose solve time is swept against the number of images.
+pub const TIMING_METHODS: [Method; 2] = [Method::Ba, Method::PaperFull];
+
+/// The methods whose per-capture errors and lifted corners are kept for the figures.
+pub const FIGURE_METHODS: [&str; 3] = ["hand-eye", "paper-full", "ba"];
+
+/// One solve of the solve-time sweep.
+#[derive(Debug, Clone, Serialize)]
+pub struct SolveTimePoint {
+    /// Contract name of the method.
+    pub method: &'static str,
+    /// Training poses per placement.
+    pub poses_per_placement: usize,
+    /// Training images given to the solver.
+    pub images: usize,
+    /// Wall-clock of initialisation + solve, ms; `None` if it failed.
+    pub time_ms: Option<f64>,
+    /// Why it failed.
+    pub error: Option<String>,
+}
+
+/// One method's solve on the first seed, capture by capture (for the figures).
+#[derive(Debug, Clone)]
+pub struct MethodDetail {
+    /// Contract name of the method.
+    pub method: &'static str,
+    /// The paper's metric with its per-capture errors and lifted corners.
+    pub detail: PaperMetricDetail,
+}
+
+/// What the figures need beyond the aggregates (not written to `results.json`: tens of
+/// thousands of per-corner values).
+#[derive(Debug, Clone, Default)]
+pub struct FigureData {
+    /// The seed the per-capture data are of (the first seed).
+    pub seed: Option<u64>,
+    /// Per method of [`FIGURE_METHODS`] whose solve succeeded on that seed.
+    pub methods: Vec<MethodDetail>,
+}
+
+impl FigureData {
+    /// A method's detail by contract name.
+    pub fn method(&self, name: &str) -> Option<&PaperMetricDetail> {
+        self.methods
+            .iter()
+            .find(|m| m.method == name)
+            .map(|m| &m.detail)
+    }
+}
+
 /// Everything `armcal experiments` measured.
 #[derive(Debug, Clone, Serialize)]
 pub struct ExperimentResults {
@@ -568,6 +634,11 @@ pub struct ExperimentResults {
     pub tables: Vec<TableSpec>,
     /// The sweeps.
     pub sweeps: Vec<Sweep>,
+    /// Solve time against the number of training images.
+    pub solve_times: Vec<SolveTimePoint>,
+    /// Per-capture data for the figures.
+    #[serde(skip)]
+    pub figures: FigureData,
     /// Covariance honesty.
     pub honesty: HonestyResult,
     /// The planner's curve: true point-in-camera error against the number of poses for
@@ -984,6 +1055,56 @@ fn run_sweeps(opts: &ExperimentOptions, progress: &dyn Fn(&str)) -> Vec<Sweep> {
         .collect()
 }
 
+/// The solve-time sweep: for each of `opts.timing_poses`, a session of the main cell's
+/// placements with that many training poses per placement (first seed), solved by each
+/// of [`TIMING_METHODS`] one at a time.
+fn run_solve_times(opts: &ExperimentOptions, progress: &dyn Fn(&str)) -> Vec<SolveTimePoint> {
+    let world_opts = WorldOptions {
+        placements: opts.placements,
+        ..WorldOptions::default()
+    };
+    let mut out = Vec::new();
+    for &poses in &opts.timing_poses {
+        // Two test poses per placement: only the solve is timed.
+        let cell = corner_problem(&world_opts, opts.first_seed, poses, 2, opts.noise_px);
+        for method in TIMING_METHODS {
+            let mut point = SolveTimePoint {
+                method: method.name(),
+                poses_per_placement: poses,
+                images: opts.placements * poses,
+                time_ms: None,
+                error: None,
+            };
+            match &cell {
+                Ok((_, problem)) => {
+                    point.images = problem.train().len();
+                    match solve_timed(problem.clone(), method) {
+                        (Ok(_), ms) => point.time_ms = Some(ms),
+                        (Err(e), _) => point.error = Some(e),
+                    }
+                }
+                Err(e) => point.error = Some(format!("simulating the cell failed: {e}")),
+            }
+            progress(&match (&point.time_ms, &point.error) {
+                (Some(ms), _) => format!(
+                    "solve time: {:<10} {} images: {}",
+                    point.method,
+                    point.images,
+                    fmt_time(*ms)
+                ),
+                (None, e) => format!(
+                    "solve time: {:<10} {} images: failed: {}",
+                    point.method,
+                    point.images,
+                    e.as_deref().unwrap_or("?")
+                ),
+            });
+            out.push(point);
+        }
+    }
+    out
+}
+
 /// Runs the experiments: the main cell for every seed and method, the covariance
 /// honesty of `ba`, and the sweeps. `progress` gets one line per finished step (it is
 /// called on the calling thread). A solve that fails is recorded, not fatal; a cell
@@ -1010,6 +1131,10 @@ pub fn run_experiments(
     .collect::<Result<Vec<_>, _>>()?;
     let mut runs: Vec<Vec<RunRecord>> = vec![Vec::new(); MAIN_METHODS.len()];
     let mut honesty_rows = Vec::new();
+    let mut figures = FigureData {
+        seed: seeds.first().copied(),
+        methods: Vec::new(),
+    };
     // One solve at a time, so times are not inflated by each other (the paper-style
     // solver uses every core itself).
     for (&seed, (world, problem)) in seeds.iter().zip(&cells) {
@@ -1030,6 +1155,12 @@ pub fn run_experiments(
                         && let Some((observed, predicted)) = honesty(world, &sol)
                     {
                         honesty_rows.push((seed, observed, predicted));
+                    }
+                    if Some(seed) == figures.seed && FIGURE_METHODS.contains(&method.name()) {
+                        figures.methods.push(MethodDetail {
+                            method: method.name(),
+                            detail: paper_metric_detail(&sol.problem, &solved_model(&sol)),
+                        });
                     }
                     RunRecord {
                         seed,
@@ -1061,6 +1192,7 @@ pub fn run_experiments(
         .collect();
     let honesty = honesty_summary(honesty_rows);
     let sweeps = run_sweeps(opts, progress);
+    let solve_times = run_solve_times(opts, progress);
     let planner_curve = if opts.planner_trials > 0 {
         progress("planner: observability-driven vs random pose selection");
         let curve_opts = crate::planner::experiment::CurveOptions {
@@ -1089,6 +1221,8 @@ pub fn run_experiments(
         methods,
         tables: tables(),
         sweeps,
+        solve_times,
+        figures,
         honesty,
         planner_curve,
         not_yet: vec![
@@ -1226,6 +1360,29 @@ fn reading(r: &ExperimentResults) -> Vec<String> {
             },
             100.0 / (2.0 * r.honesty.per_seed.len() as f64).sqrt()
         ));
+    }
+    for m in TIMING_METHODS {
+        let ok: Vec<(f64, f64)> = r
+            .solve_times
+            .iter()
+            .filter(|t| t.method == m.name())
+            .filter_map(|t| Some((t.images as f64, t.time_ms?)))
+            .collect();
+        if let (Some(first), Some(last)) = (ok.first(), ok.last())
+            && last.0 > first.0
+            && first.1 > 0.0
+        {
+            let exponent = (last.1 / first.1).ln() / (last.0 / first.0).ln();
+            out.push(format!(
+                "Solve time of {}: {} at {} training images, {} at {} (time grows about as images^{:.1} over this range).",
+                m.name(),
+                fmt_time(first.1),
+                first.0,
+                fmt_time(last.1),
+                last.0,
+                exponent
+            ));
+        }
     }
     for sw in &r.sweeps {
         let ok: Vec<(f64, f64)> = sw
@@ -1416,8 +1573,80 @@ fn validation_rows(r: &ExperimentResults) -> Vec<Vec<String>> {
     .collect()
 }
 
-/// The report as markdown.
-pub fn render_markdown(r: &ExperimentResults) -> String {
+/// A figure in markdown: a relative image link and its caption, or why it is missing.
+fn md_figure(f: &Figure) -> String {
+    match &f.png {
+        Ok(_) => format!("![{}]({})\n\n*{}*\n", f.title, f.file, f.caption),
+        Err(why) => format!("*{} ({}): not drawn: {why}*\n", f.title, f.file),
+    }
+}
+
+/// A figure in HTML: the PNG as a base64 data URI, so the page stays one file.
+fn html_figure(f: &Figure) -> String {
+    use base64::Engine as _;
+    match &f.png {
+        Ok(png) => format!(
+            "<figure><img alt=\"{}\" width=\"{}\" height=\"{}\" src=\"data:image/png;base64,{}\"><figcaption>{}</figcaption></figure>\n",
+            esc(&f.title),
+            f.size.0,
+            f.size.1,
+            base64::engine::general_purpose::STANDARD.encode(png),
+            esc(&f.caption)
+        ),
+        Err(why) => format!(
+            "<p><em>{} ({}): not drawn: {}</em></p>\n",
+            esc(&f.title),
+            esc(&f.file),
+            esc(why)
+        ),
+    }
+}
+
+fn figures_in<'a>(
+    figures: &'a [Figure],
+    section: &'a FigureSection,
+) -> impl Iterator<Item = &'a Figure> {
+    figures.iter().filter(move |f| f.section == *section)
+}
+
+/// Rows of the solve-time table: images, poses per placement, one cell per method.
+fn solve_time_rows(r: &ExperimentResults) -> Vec<Vec<String>> {
+    let mut keys: Vec<(usize, usize)> = r
+        .solve_times
+        .iter()
+        .map(|t| (t.images, t.poses_per_placement))
+        .collect();
+    keys.dedup();
+    keys.iter()
+        .map(|&(images, poses)| {
+            let mut row = vec![images.to_string(), poses.to_string()];
+            for m in TIMING_METHODS {
+                let t = r.solve_times.iter().find(|t| {
+                    t.method == m.name() && t.images == images && t.poses_per_placement == poses
+                });
+                row.push(match t {
+                    Some(t) => match (t.time_ms, &t.error) {
+                        (Some(ms), _) => fmt_time(ms),
+                        (None, e) => format!("failed: {}", e.as_deref().unwrap_or("?")),
+                    },
+                    None => "—".into(),
+                });
+            }
+            row
+        })
+        .collect()
+}
+
+fn solve_time_header() -> Vec<String> {
+    let mut h = vec!["training images".to_string(), "poses per placement".into()];
+    h.extend(TIMING_METHODS.iter().map(|m| m.name().to_string()));
+    h
+}
+
+const SOLVE_TIME_HEADING: &str = "Solve time against the number of images";
+
+/// The report as markdown, with relative links to the figures' PNGs.
+pub fn render_markdown(r: &ExperimentResults, figures: &[Figure]) -> String {
     let mut s = String::new();
     let o = &r.options;
     let _ = writeln!(
@@ -1451,6 +1680,12 @@ pub fn render_markdown(r: &ExperimentResults) -> String {
             let _ = writeln!(s, "| {} |", row_cells(r, spec, row).join(" | "));
         }
         s.push('\n');
+    }
+    if figures.iter().any(|f| f.section == FigureSection::Captures) {
+        let _ = writeln!(s, "## Figures of one session\n");
+        for f in figures_in(figures, &FigureSection::Captures) {
+            let _ = writeln!(s, "{}", md_figure(f));
+        }
     }
     let _ = writeln!(
         s,
@@ -1490,6 +1725,23 @@ pub fn render_markdown(r: &ExperimentResults) -> String {
             );
         }
         s.push('\n');
+        for f in figures_in(figures, &FigureSection::Sweep(sw.name)) {
+            let _ = writeln!(s, "{}", md_figure(f));
+        }
+    }
+    if !r.solve_times.is_empty() {
+        let _ = writeln!(s, "## {SOLVE_TIME_HEADING}\n");
+        let h = solve_time_header();
+        let _ = writeln!(s, "| {} |", h.join(" | "));
+        let _ = writeln!(s, "|{}", "---|".repeat(h.len()));
+        for row in solve_time_rows(r) {
+            let cells: Vec<String> = row.iter().map(|c| c.replace('|', "/")).collect();
+            let _ = writeln!(s, "| {} |", cells.join(" | "));
+        }
+        s.push('\n');
+        for f in figures_in(figures, &FigureSection::SolveTime) {
+            let _ = writeln!(s, "{}", md_figure(f));
+        }
     }
     let _ = writeln!(s, "## Validation move (paper Fig. 7)\n");
     let _ = writeln!(s, "{}\n", VALIDATION_INTRO);
@@ -1544,127 +1796,17 @@ fn esc(s: &str) -> String {
         .replace('"', "&quot;")
 }
 
-/// An inline SVG plot of a sweep: mean ± std over seeds on a log axis; failed points
-/// marked with a cross at the bottom.
-fn svg_plot(sw: &Sweep) -> String {
-    let (w, h, ml, mr, mt, mb) = (520.0, 300.0, 60.0, 20.0, 20.0, 50.0);
-    let pts: Vec<(f64, f64, f64)> = sw
-        .points
-        .iter()
-        .filter_map(|p| p.mean_mm.map(|m| (p.x, m, p.std_mm.unwrap_or(0.0))))
-        .collect();
-    let xs: Vec<f64> = sw.points.iter().map(|p| p.x).collect();
-    let (x0, x1) = xs
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
-            (a.min(x), b.max(x))
-        });
-    let (x0, x1) = if x1 > x0 {
-        (x0, x1)
-    } else {
-        (x0 - 1.0, x0 + 1.0)
-    };
-    let lo = pts
-        .iter()
-        .map(|p| (p.1 - p.2).max(p.1 * 0.5))
-        .fold(f64::INFINITY, f64::min);
-    let hi = pts.iter().map(|p| p.1 + p.2).fold(0.0, f64::max);
-    let (l0, l1) = if pts.is_empty() || lo.is_nan() || lo <= 0.0 {
-        (-2.0, 1.0)
-    } else {
-        let (a, b) = (lo.log10().floor(), hi.log10().ceil());
-        (a, if b > a { b } else { a + 1.0 })
-    };
-    let px = |x: f64| ml + (x - x0) / (x1 - x0) * (w - ml - mr);
-    let py = |v: f64| mt + (l1 - v.max(1e-12).log10()) / (l1 - l0) * (h - mt - mb);
-    let mut s = format!(
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" role="img" aria-label="{}">"#,
-        esc(sw.title)
-    );
-    let _ = write!(
-        s,
-        r##"<rect x="{ml}" y="{mt}" width="{}" height="{}" fill="#fff" stroke="#888"/>"##,
-        w - ml - mr,
-        h - mt - mb
-    );
-    let mut e = l0 as i32;
-    while e <= l1 as i32 {
-        for m in [1.0, 2.0, 5.0] {
-            let v = m * 10f64.powi(e);
-            if v.log10() > l1 + 1e-9 {
-                continue;
-            }
-            let y = py(v);
-            let _ = write!(
-                s,
-                r##"<line x1="{ml}" x2="{}" y1="{y:.1}" y2="{y:.1}" stroke="#{}"/><text x="{}" y="{:.1}" font-size="11" text-anchor="end">{}</text>"##,
-                w - mr,
-                if m == 1.0 { "ccc" } else { "eee" },
-                ml - 4.0,
-                y + 4.0,
-                v
-            );
-        }
-        e += 1;
-    }
-    for &x in &xs {
-        let _ = write!(
-            s,
-            r#"<text x="{:.1}" y="{}" font-size="11" text-anchor="middle">{x}</text>"#,
-            px(x),
-            h - mb + 15.0
-        );
-    }
-    let _ = write!(
-        s,
-        r#"<text x="{:.1}" y="{}" font-size="12" text-anchor="middle">{}</text><text x="14" y="{:.1}" font-size="12" text-anchor="middle" transform="rotate(-90 14 {:.1})">point-in-camera mm (log)</text>"#,
-        (ml + w - mr) / 2.0,
-        h - 12.0,
-        esc(sw.x_label),
-        (mt + h - mb) / 2.0,
-        (mt + h - mb) / 2.0
-    );
-    let path: Vec<String> = pts
-        .iter()
-        .map(|p| format!("{:.1},{:.1}", px(p.0), py(p.1)))
-        .collect();
-    if path.len() > 1 {
-        let _ = write!(
-            s,
-            r##"<polyline points="{}" fill="none" stroke="#1f77b4" stroke-width="2"/>"##,
-            path.join(" ")
-        );
-    }
-    for p in &pts {
-        let (x, y) = (px(p.0), py(p.1));
-        let (ya, yb) = (py((p.1 - p.2).max(p.1 * 0.5)), py(p.1 + p.2));
-        let _ = write!(
-            s,
-            r##"<line x1="{x:.1}" x2="{x:.1}" y1="{ya:.1}" y2="{yb:.1}" stroke="#1f77b4"/><circle cx="{x:.1}" cy="{y:.1}" r="3.5" fill="#1f77b4"><title>{}: {:.3} ± {:.3} mm</title></circle>"##,
-            p.0, p.1, p.2
-        );
-    }
-    for p in sw.points.iter().filter(|p| !p.failures.is_empty()) {
-        let (x, y) = (px(p.x), h - mb - 8.0);
-        let _ = write!(
-            s,
-            r##"<text x="{x:.1}" y="{y:.1}" font-size="14" fill="#d62728" text-anchor="middle">✗<title>{}</title></text>"##,
-            esc(&p.failures.join("; "))
-        );
-    }
-    s.push_str("</svg>");
-    s
-}
-
-/// The report as one self-contained HTML page (inline CSS and SVG, no scripts).
-pub fn render_html(r: &ExperimentResults) -> String {
-    let md = render_markdown(r);
+/// The report as one self-contained HTML page (inline CSS, the figures as PNG data
+/// URIs, no scripts).
+pub fn render_html(r: &ExperimentResults, figures: &[Figure]) -> String {
+    let md = render_markdown(r, &[]);
     let mut s = String::from(
         "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>armcal experiments</title><style>\
 body{font-family:system-ui,sans-serif;max-width:1400px;margin:2em auto;padding:0 1em;color:#222}\
 table{border-collapse:collapse;margin:1em 0;font-size:13px}th,td{border:1px solid #ccc;padding:3px 6px;text-align:right}\
 td:first-child,th:first-child{text-align:left}th{background:#f3f3f3}td.paper{background:#fff8e6}\
-.sweeps{display:flex;flex-wrap:wrap;gap:1em}.sweep{flex:0 0 540px}code{background:#f3f3f3;padding:0 3px}\
+.sweeps{display:flex;flex-wrap:wrap;gap:1em}.sweep{flex:0 0 680px}code{background:#f3f3f3;padding:0 3px}\
+figure{margin:1em 0}figure img{max-width:100%;height:auto;border:1px solid #ddd}figcaption{font-size:13px;color:#444;max-width:1000px}\
 </style></head><body>\n",
     );
     // Headline and intro paragraphs come from the markdown (first paragraphs).
@@ -1699,16 +1841,24 @@ td:first-child,th:first-child{text-align:left}th{background:#f3f3f3}td.paper{bac
         }
         s.push_str("</table>\n");
     }
+    if figures.iter().any(|f| f.section == FigureSection::Captures) {
+        s.push_str("<h2>Figures of one session</h2>\n");
+        for f in figures_in(figures, &FigureSection::Captures) {
+            s.push_str(&html_figure(f));
+        }
+    }
     let _ = writeln!(
         s,
-        "<h2>Sensitivity sweeps (ba, true point-in-camera error)</h2><p>Mean ± std over seeds; ✗ marks a point where a seed failed (hover for the error).</p><div class=\"sweeps\">"
+        "<h2>Sensitivity sweeps (ba, true point-in-camera error)</h2><p>Mean ± std over seeds; a red cross marks a point where a seed failed (the error is in the table).</p><div class=\"sweeps\">"
     );
     for sw in &r.sweeps {
         let _ = writeln!(
             s,
             "<div class=\"sweep\"><h3>{}</h3>{}<table><tr><th>{}</th><th>mean mm</th><th>std mm</th><th>unidentifiable fixed</th><th>failures</th></tr>",
             esc(sw.title),
-            svg_plot(sw),
+            figures_in(figures, &FigureSection::Sweep(sw.name))
+                .map(html_figure)
+                .collect::<String>(),
             esc(sw.x_label)
         );
         for p in &sw.points {
@@ -1728,7 +1878,26 @@ td:first-child,th:first-child{text-align:left}th{background:#f3f3f3}td.paper{bac
         }
         s.push_str("</table></div>\n");
     }
-    s.push_str("</div>\n<h2>Validation move (paper Fig. 7)</h2>");
+    s.push_str("</div>\n");
+    if !r.solve_times.is_empty() {
+        let _ = write!(s, "<h2>{SOLVE_TIME_HEADING}</h2><table><tr>");
+        for h in solve_time_header() {
+            let _ = write!(s, "<th>{}</th>", esc(&h));
+        }
+        s.push_str("</tr>\n");
+        for row in solve_time_rows(r) {
+            s.push_str("<tr>");
+            for c in row {
+                let _ = write!(s, "<td>{}</td>", esc(&c));
+            }
+            s.push_str("</tr>\n");
+        }
+        s.push_str("</table>\n");
+        for f in figures_in(figures, &FigureSection::SolveTime) {
+            s.push_str(&html_figure(f));
+        }
+    }
+    s.push_str("<h2>Validation move (paper Fig. 7)</h2>");
     let _ = writeln!(
         s,
         "<p>{}</p><table><tr><th>method</th><th>from normal line mm mean / max (ours)</th><th>from target mm mean (ours)</th><th>moves made / not made</th><th>paper</th></tr>",
@@ -1838,19 +2007,32 @@ pub fn results_json(r: &ExperimentResults) -> Result<serde_json::Value, Experime
     }))
 }
 
-/// Writes `report.md`, `report.html` and `results.json` into `dir` (created if
-/// missing). Each file is written under a temporary name and renamed into place, so a
-/// reader never sees a half-written file.
-pub fn write_report(results: &ExperimentResults, dir: &Path) -> Result<(), ExperimentError> {
+/// Writes `report.md`, `report.html`, `results.json` and the figures (`plots/*.png`)
+/// into `dir` (created if missing) and returns the figures. Each file is written under
+/// a temporary name and renamed into place, so a reader never sees a half-written
+/// file.
+pub fn write_report(
+    results: &ExperimentResults,
+    dir: &Path,
+) -> Result<Vec<Figure>, ExperimentError> {
     std::fs::create_dir_all(dir).map_err(|source| ExperimentError::Io {
         path: dir.to_path_buf(),
         source,
     })?;
     let json = serde_json::to_vec_pretty(&results_json(results)?)?;
     write_atomic(dir, "results.json", &json)?;
-    write_atomic(dir, "report.md", render_markdown(results).as_bytes())?;
-    write_atomic(dir, "report.html", render_html(results).as_bytes())?;
-    Ok(())
+    let figures = write_figures(results, dir)?;
+    write_atomic(
+        dir,
+        "report.md",
+        render_markdown(results, &figures).as_bytes(),
+    )?;
+    write_atomic(
+        dir,
+        "report.html",
+        render_html(results, &figures).as_bytes(),
+    )?;
+    Ok(figures)
 }
 
 #[cfg(test)]
@@ -1879,11 +2061,12 @@ mod tests {
             },
             quick: true,
             planner_trials: 0,
+            timing_poses: vec![2, 3],
             ..ExperimentOptions::default()
         };
         let r = run_experiments(&opts, &|_| {}).unwrap();
         let dir = tempfile::tempdir().unwrap();
-        write_report(&r, dir.path()).unwrap();
+        let figures = write_report(&r, dir.path()).unwrap();
         let md = std::fs::read_to_string(dir.path().join("report.md")).unwrap();
         let html = std::fs::read_to_string(dir.path().join("report.html")).unwrap();
         let json: serde_json::Value =
@@ -1950,7 +2133,88 @@ mod tests {
                 assert!(text.contains(t));
             }
         }
-        assert!(html.contains("<svg") && !html.contains("<script"));
+        assert!(!html.contains("<script"));
+        // Per-capture data of the first seed for every figure method.
+        for m in FIGURE_METHODS {
+            let d = r
+                .figures
+                .method(m)
+                .unwrap_or_else(|| panic!("no figure data for {m}"));
+            assert_eq!(d.images.len(), opts.placements * opts.test_poses, "{m}");
+            assert_eq!(d.lifted.len(), d.images.len(), "{m}");
+        }
+        assert_eq!(
+            r.solve_times.len(),
+            opts.timing_poses.len() * TIMING_METHODS.len()
+        );
+        assert!(
+            r.solve_times.iter().all(|t| t.time_ms.is_some()),
+            "{:?}",
+            r.solve_times
+        );
+        assert_eq!(
+            json["details"]["solve_times"].as_array().map(|a| a.len()),
+            Some(r.solve_times.len())
+        );
+        // Every PNG: present, decodable, of its chart's size, not blank; linked from the
+        // markdown and embedded in the HTML.
+        use crate::experiments::plots::{
+            ERROR_BAR_CHART_SIZE, HISTOGRAM_CHART_SIZE, LINE_CHART_SIZE, SCATTER3D_CHART_SIZE,
+        };
+        let expected = [
+            ("per_image_2d_error.png", ERROR_BAR_CHART_SIZE),
+            ("error_histogram_2d.png", HISTOGRAM_CHART_SIZE),
+            ("error_histogram_3d.png", HISTOGRAM_CHART_SIZE),
+            ("fig5_corners_3d.png", SCATTER3D_CHART_SIZE),
+            ("fig5_corners_3d_placement1.png", SCATTER3D_CHART_SIZE),
+            ("solve_time.png", LINE_CHART_SIZE),
+            ("sweep_noise.png", LINE_CHART_SIZE),
+            ("sweep_kinematic_error.png", LINE_CHART_SIZE),
+            ("sweep_placements.png", LINE_CHART_SIZE),
+            ("sweep_poses.png", LINE_CHART_SIZE),
+        ];
+        assert_eq!(figures.len(), expected.len());
+        let pngs_on_disk = std::fs::read_dir(dir.path().join("plots"))
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .map(|e| e.file_name().to_string_lossy().ends_with(".png"))
+                    .unwrap_or(false)
+            })
+            .count();
+        assert_eq!(pngs_on_disk, expected.len(), "stray or temporary files");
+        for (name, size) in expected {
+            let file = format!("plots/{name}");
+            let f = figures.iter().find(|f| f.file == file).unwrap();
+            assert!(f.png.is_ok(), "{file}: {:?}", f.png.as_ref().err());
+            let img = image::open(dir.path().join(&file))
+                .unwrap_or_else(|e| panic!("{file}: {e}"))
+                .to_rgb8();
+            assert_eq!(img.dimensions(), size, "{file}");
+            assert_eq!(f.size, size, "{file}");
+            let mut colours = std::collections::HashSet::new();
+            let mut ink = 0usize;
+            for p in img.pixels() {
+                colours.insert(p.0);
+                if p.0 != crate::experiments::plots::BACKGROUND {
+                    ink += 1;
+                }
+            }
+            let ink = ink as f64 / (size.0 * size.1) as f64;
+            assert!(
+                colours.len() > 30 && ink > 0.01,
+                "{file}: {} colours, {ink:.4} of pixels drawn",
+                colours.len()
+            );
+            assert!(
+                md.contains(&format!("]({file})")),
+                "report.md does not link {file}"
+            );
+        }
+        assert_eq!(
+            html.matches("src=\"data:image/png;base64,").count(),
+            expected.len()
+        );
         let ba = r.method("ba").unwrap().aggregate.clone();
         let he = r.method("hand-eye").unwrap().aggregate.clone();
         assert_eq!((ba.ok, he.ok), (1, 1));

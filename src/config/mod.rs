@@ -52,6 +52,63 @@ pub struct ArmcalConfig {
     pub validation: ValidationSection,
     /// `[schedules]`: scheduled re-calibration (thresholds and the MES webhook).
     pub schedules: SchedulesSection,
+    /// `[board]`: the chessboard of a real cell and boards mounted at fixed places.
+    pub board: BoardSection,
+}
+
+/// `[board]`: the calibration board of a real cell (the simulated cell uses its
+/// world's board) and, for cells with boards mounted at fixed places, their poses.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BoardSection {
+    /// `cols`: inner corners along the board's x axis.
+    pub cols: usize,
+    /// `rows`: inner corners along its y axis.
+    pub rows: usize,
+    /// `square_mm`: square size, millimetres.
+    pub square_mm: f64,
+    /// `fixed_poses`: `t_base_board` of each placement as 4x4 rows (metres), for boards
+    /// mounted at fixed places. When set, sessions use these poses and neither move to
+    /// a seed view nor ask the technician; placement n is entry n.
+    pub fixed_poses: Vec<[[f64; 4]; 4]>,
+}
+
+impl Default for BoardSection {
+    fn default() -> Self {
+        BoardSection {
+            cols: 7,
+            rows: 5,
+            square_mm: 30.0,
+            fixed_poses: Vec::new(),
+        }
+    }
+}
+
+impl BoardSection {
+    /// The board geometry.
+    pub fn spec(&self) -> crate::dataset::BoardSpec {
+        crate::dataset::BoardSpec {
+            cols: self.cols,
+            rows: self.rows,
+            square_mm: self.square_mm,
+        }
+    }
+    /// The fixed board poses, checked to be rigid transforms.
+    pub fn fixed(&self) -> Result<Vec<crate::geometry::Pose>, ConfigError> {
+        self.fixed_poses
+            .iter()
+            .enumerate()
+            .map(|(i, rows)| {
+                crate::geometry::pose_from_rows(rows).map_err(|e| ConfigError::Invalid {
+                    key: "board.fixed_poses",
+                    value: format!("entry {i}: {rows:?}"),
+                    reason: format!(
+                        "{e}; each entry is t_base_board as four rows [[r00, r01, r02, x], [r10, r11, r12, y], [r20, r21, r22, z], [0, 0, 0, 1]] in metres"
+                    ),
+                })
+            })
+            .collect()
+    }
 }
 
 /// `[schedules]`: what a scheduled re-calibration run compares against and where its
@@ -449,6 +506,22 @@ impl ArmcalConfig {
                 return invalid(key, &v, "must be in (0, 1], e.g. 0.2");
             }
         }
+        let b = &self.board;
+        if b.cols < 2 || b.rows < 2 || b.cols > 64 || b.rows > 64 {
+            return invalid(
+                "board.cols",
+                &(b.cols, b.rows),
+                "board.cols and board.rows count inner corners: 2 to 64 each, e.g. 7 and 5",
+            );
+        }
+        if !(b.square_mm > 0.0 && b.square_mm <= 1000.0) {
+            return invalid(
+                "board.square_mm",
+                &b.square_mm,
+                "must be in (0, 1000] millimetres, e.g. 30",
+            );
+        }
+        b.fixed()?;
         let v = &self.validation;
         if let Some(t) = v.tool_centre_m
             && !t.iter().all(|x| x.is_finite() && x.abs() <= 1.0)
@@ -856,6 +929,31 @@ mod tests {
                 .unwrap_err()
                 .to_string();
             assert!(e.contains(needle), "{e}");
+        }
+    }
+
+    #[test]
+    fn board_section_checks_geometry_and_fixed_poses() {
+        let cfg = parse(
+            "[board]\ncols = 9\nrows = 6\nsquare_mm = 25.0\nfixed_poses = [[[1.0, 0.0, 0.0, 0.5], [0.0, 1.0, 0.0, 0.1], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]]\n",
+        )
+        .unwrap();
+        assert_eq!(cfg.board.spec().cols, 9);
+        let fixed = cfg.board.fixed().unwrap();
+        assert_eq!(fixed.len(), 1);
+        assert!((fixed[0].translation.vector.x - 0.5).abs() < 1e-15);
+        for (text, needle) in [
+            ("[board]\ncols = 1\n", "board.cols"),
+            ("[board]\nsquare_mm = -3.0\n", "board.square_mm"),
+            (
+                // A scaled rotation is not a rigid transform.
+                "[board]\nfixed_poses = [[[2.0, 0.0, 0.0, 0.5], [0.0, 1.0, 0.0, 0.1], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]]\n",
+                "board.fixed_poses",
+            ),
+            ("[board]\nfixed_poses = [[1.0, 2.0]]\n", "board.fixed_poses"),
+        ] {
+            let e = parse(text).unwrap_err().to_string();
+            assert!(e.contains(needle), "{text}: {e}");
         }
     }
 

@@ -266,6 +266,8 @@ pub(crate) struct Inner {
     pub(crate) sim: Option<SimCell>,
     pub(crate) robot_name: String,
     pub(crate) board: BoardSpec,
+    /// `t_base_board` of boards mounted at fixed places (`[board] fixed_poses`).
+    pub(crate) fixed_boards: Vec<crate::geometry::Pose>,
     pub(crate) motion_limits: MotionLimits,
     pub(crate) settle: Duration,
     pub(crate) validation: crate::config::ValidationSection,
@@ -326,11 +328,15 @@ impl Service {
             .map_err(|e| ServiceError::Internal(format!("opening the cell: {e}")))??;
         let (robot, camera, sim) = cell;
         let robot_name = robot.model().to_string();
-        let board = sim.as_ref().map(|s| s.world().board).unwrap_or(BoardSpec {
-            cols: 7,
-            rows: 5,
-            square_mm: 30.0,
-        });
+        let board = sim
+            .as_ref()
+            .map(|s| s.world().board)
+            .unwrap_or_else(|| opts.config.board.spec());
+        let fixed_boards = opts
+            .config
+            .board
+            .fixed()
+            .map_err(|e| ServiceError::Cell(e.to_string()))?;
         let (events, _) = broadcast::channel(EVENT_BUFFER);
         let service = Service {
             inner: Arc::new(Inner {
@@ -340,6 +346,7 @@ impl Service {
                 sim,
                 robot_name,
                 board,
+                fixed_boards,
                 motion_limits: opts.config.robot.motion_limits(),
                 settle: opts.settle,
                 validation: opts.config.validation.clone(),
@@ -500,6 +507,7 @@ impl Service {
                 runner::MAX_POSES_PER_PLACEMENT
             )));
         }
+        let fixed = self.inner.fixed_boards.len();
         if let Some(sim) = &self.inner.sim {
             let n = sim.world().boards.len();
             if r.placements > n {
@@ -507,6 +515,15 @@ impl Service {
                     "the simulated cell has {n} board placements; ask for at most {n} (or raise sim.placements in the config)"
                 )));
             }
+        } else if fixed == 0 && !r.confirm_placements {
+            return Err(invalid(
+                "on a real cell armcal cannot find the boards by itself: create the session with confirm_placements = true (the technician places each board, jogs the arm until the camera sees all of it and confirms), or list mounted boards in the config's [board] fixed_poses".into(),
+            ));
+        }
+        if fixed > 0 && r.placements > fixed && !r.confirm_placements {
+            return Err(invalid(format!(
+                "the config lists {fixed} fixed board pose(s) ([board] fixed_poses); ask for at most {fixed} placements, or set confirm_placements = true to place the others by hand"
+            )));
         }
         Ok(())
     }

@@ -1,8 +1,9 @@
-//! Where a session's poses come from: for each placement, locate the board once from
-//! a seed view (detect, PnP, forward kinematics under the best estimate available: the
-//! robot's active calibration, else nominal kinematics and the nominal camera), store
-//! that board pose with the session, then plan collision-checked, observability-ranked
-//! poses around it with [`crate::planner::plan`].
+//! Where a session's poses come from: for each placement, take the board pose from the
+//! config (`[board] fixed_poses`, boards mounted at fixed places) or locate the board
+//! once from a seed view (detect, PnP, forward kinematics under the best estimate
+//! available: the robot's active calibration, else nominal kinematics and the nominal
+//! camera), plan collision-checked, observability-ranked poses around it with
+//! [`crate::planner::plan`], and store that board pose with the session.
 //!
 //! Planning is deterministic: the same stored board pose, session seed and placement
 //! give the same poses (the plan starts from the model's home pose, not from wherever
@@ -74,19 +75,22 @@ pub(super) async fn plan_placement(
         .into_iter()
         .find(|pl| pl.index == p)
         .and_then(|pl| pl.board_pose);
-    let t_base_board = match stored {
-        Some(rows) => pose_from_rows(&rows).map_err(|e| ServiceError::Invalid {
-            what: format!("placement {p} of session {}", session.id),
-            reason: format!("its stored board pose: {e}"),
-        })?,
-        None => match locate(svc, session, &est, seed, p).await? {
-            Ok(t) => {
-                svc.store()
-                    .set_placement_pose(session.id, p, pose_to_rows(&t))
-                    .await?;
-                t
-            }
-            Err(reason) => return Ok(Err(reason)),
+    // A board pose comes from the session (located before a restart), from the
+    // config (boards mounted at fixed places), or is located now from a seed view.
+    let (t_base_board, newly_located) = match stored {
+        Some(rows) => (
+            pose_from_rows(&rows).map_err(|e| ServiceError::Invalid {
+                what: format!("placement {p} of session {}", session.id),
+                reason: format!("its stored board pose: {e}"),
+            })?,
+            false,
+        ),
+        None => match svc.inner.fixed_boards.get(p) {
+            Some(t) => (*t, true),
+            None => match locate(svc, session, &est, seed, p).await? {
+                Ok(t) => (t, true),
+                Err(reason) => return Ok(Err(reason)),
+            },
         },
     };
     let collision = CollisionModel::for_robot(&model, None).map_err(|e| ServiceError::Invalid {
@@ -113,7 +117,7 @@ pub(super) async fn plan_placement(
         options: PlanOptions::default(),
     };
     let plan_seed = seed ^ ((p as u64 + 1) << 40);
-    blocking(move || {
+    let planned = blocking(move || {
         let mut rng = ChaCha8Rng::seed_from_u64(plan_seed);
         match crate::planner::plan(&req, &mut rng) {
             Ok(plan) => Ok(plan.poses),
@@ -128,12 +132,21 @@ pub(super) async fn plan_placement(
         }
         .map_err(|e| format!("planning placement {p}: {e}"))
     })
-    .await
+    .await?;
+    // Kept with the session only once it has poses: a resumed session then plans the
+    // same poses, and a board that could not be planned around is located afresh.
+    if newly_located && planned.is_ok() {
+        svc.store()
+            .set_placement_pose(session.id, p, pose_to_rows(&t_base_board))
+            .await?;
+    }
+    Ok(planned)
 }
 
 /// `t_base_board` of placement `p` from a seed view. On the simulated cell the seed
 /// view is drawn from the world (as a technician would jog the arm to see the board);
-/// a real cell needs the placement-confirmation flow, which is not built yet.
+/// on a real cell it is the arm's current pose, where the technician left it when
+/// confirming the placement (the arm does not move).
 async fn locate(
     svc: &Service,
     session: &Session,
@@ -141,30 +154,26 @@ async fn locate(
     seed: u64,
     p: usize,
 ) -> Result<Result<Pose, String>, ServiceError> {
-    let Some(cell) = svc.sim().cloned() else {
-        return Err(ServiceError::Invalid {
-            what: format!("session {}", session.id),
-            reason: "locating a board on a real cell needs the technician's placement confirmation, which this version does not have yet; use the simulated cell".into(),
-        });
-    };
-    let view_seed = seed ^ 0x05ee_d0fb_0a7d ^ p as u64;
-    let q = blocking(move || {
-        let mut rng = ChaCha8Rng::seed_from_u64(view_seed);
-        cell.world().sample_view(p, None, &mut rng)
-    })
-    .await?;
-    let q = match q {
-        Ok(q) => q,
-        Err(e) => return Ok(Err(format!("no seed view of placement {p}: {e}"))),
-    };
-    let robot = svc.inner.robot.clone();
-    let limits = svc.inner.motion_limits.clone();
-    if let Err(e) = blocking(move || robot.move_joints(&q, &limits)).await? {
-        return Ok(Err(format!(
-            "moving to the seed view of placement {p}: {e}"
-        )));
+    if let Some(cell) = svc.sim().cloned() {
+        let view_seed = seed ^ 0x05ee_d0fb_0a7d ^ p as u64;
+        let q = blocking(move || {
+            let mut rng = ChaCha8Rng::seed_from_u64(view_seed);
+            cell.world().sample_view(p, None, &mut rng)
+        })
+        .await?;
+        let q = match q {
+            Ok(q) => q,
+            Err(e) => return Ok(Err(format!("no seed view of placement {p}: {e}"))),
+        };
+        let robot = svc.inner.robot.clone();
+        let limits = svc.inner.motion_limits.clone();
+        if let Err(e) = blocking(move || robot.move_joints(&q, &limits)).await? {
+            return Ok(Err(format!(
+                "moving to the seed view of placement {p}: {e}"
+            )));
+        }
+        tokio::time::sleep(svc.inner.settle).await;
     }
-    tokio::time::sleep(svc.inner.settle).await;
     let frame = match super::runner::grab_retrying(svc).await? {
         Ok(f) => f,
         Err(e) => return Ok(Err(format!("grabbing the seed view of placement {p}: {e}"))),
@@ -172,7 +181,11 @@ async fn locate(
     let board = session.board;
     let corners = match blocking(move || encode_and_detect(frame, board)).await? {
         Ok((_, d)) if d.found => d.corners.unwrap_or_default(),
-        Ok(_) => return Ok(Err(format!("no board in the seed view of placement {p}"))),
+        Ok(_) => {
+            return Ok(Err(format!(
+                "no complete board in the seed view of placement {p}"
+            )));
+        }
         Err(e) => return Ok(Err(e)),
     };
     let robot = svc.inner.robot.clone();

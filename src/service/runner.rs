@@ -200,6 +200,7 @@ async fn run_inner(
         progress.current = Some(key.clone());
         svc.publish(ServiceEvent::Session(progress.clone()));
         if plan.confirm_placements
+            && placement >= svc.inner.fixed_boards.len()
             && !plans.contains_key(&placement)
             && !super::lock(&svc.inner.confirmed).contains(&(id, placement))
             && !store
@@ -228,6 +229,26 @@ async fn run_inner(
             let per = plan.poses_per_placement + plan.test_poses;
             let planned =
                 super::placement::plan_placement(svc, &session, plan.seed, placement, per).await?;
+            if let Err(reason) = &planned
+                && plan.confirm_placements
+                && svc.sim().is_none()
+                && placement >= svc.inner.fixed_boards.len()
+            {
+                // On a real cell the technician can fix this (move the board, jog the
+                // arm so the camera sees all of it): ask again instead of skipping.
+                super::lock(&svc.inner.confirmed).remove(&(id, placement));
+                progress.awaiting_placement = Some(placement);
+                progress.current = None;
+                progress.message = Some(format!(
+                    "{reason}; move the board or jog the arm until the camera sees all of board position {}, then confirm again",
+                    placement + 1
+                ));
+                svc.publish(ServiceEvent::Session(progress.clone()));
+                if wake.changed().await.is_err() {
+                    return Ok(());
+                }
+                continue;
+            }
             slot.insert(planned);
         }
         let target = match &plans[&placement] {

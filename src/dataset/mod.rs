@@ -198,15 +198,23 @@ impl Dataset {
             )
         };
         let text = std::fs::read_to_string(&file).map_err(io_err(&file))?;
-        let ds: Dataset = serde_json::from_str(&text).map_err(|e| DatasetError::Parse {
-            path: file.display().to_string(),
+        let ds = Self::from_json_str(&text, &file.display().to_string())?;
+        Ok((ds, dir))
+    }
+
+    /// Parses and validates the text of a `dataset.json` without touching the file
+    /// system; `origin` names the text in errors (what [`Dataset::load`] does after
+    /// reading the file).
+    pub fn from_json_str(text: &str, origin: &str) -> Result<Self, DatasetError> {
+        let ds: Dataset = serde_json::from_str(text).map_err(|e| DatasetError::Parse {
+            path: origin.to_string(),
             reason: e.to_string(),
         })?;
         ds.validate().map_err(|reason| DatasetError::Invalid {
-            path: file.display().to_string(),
+            path: origin.to_string(),
             reason,
         })?;
-        Ok((ds, dir))
+        Ok(ds)
     }
 
     /// Checks everything that can be checked without the robot model or the images.
@@ -461,6 +469,24 @@ mod tests {
         let mut d = sample();
         d.format = "other/2".into();
         assert!(d.validate().is_err());
+    }
+
+    #[test]
+    fn from_json_str_is_what_load_reads() {
+        let json = serde_json::to_string(&sample()).unwrap();
+        assert_eq!(Dataset::from_json_str(&json, "x").unwrap(), sample());
+        let tmp = tempfile::tempdir().unwrap();
+        std::fs::write(tmp.path().join("dataset.json"), &json).unwrap();
+        let (ds, dir) = Dataset::load(tmp.path()).unwrap();
+        assert_eq!((ds, dir.as_path()), (sample(), tmp.path()));
+        // Errors name the origin; schema and validation errors keep their variants.
+        let err = Dataset::from_json_str("{", "in.json").unwrap_err();
+        assert!(matches!(&err, DatasetError::Parse { path, .. } if path == "in.json"));
+        let mut bad = sample();
+        bad.captures.clear();
+        let json = serde_json::to_string(&bad).unwrap();
+        let err = Dataset::from_json_str(&json, "in.json").unwrap_err();
+        assert!(matches!(&err, DatasetError::Invalid { reason, .. } if reason == "no captures"));
     }
 
     #[test]

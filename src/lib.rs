@@ -23,6 +23,8 @@ pub mod config;
 pub mod dataset;
 pub mod experiments;
 pub mod export;
+#[doc(hidden)]
+pub mod fuzzing;
 pub mod geometry;
 pub mod hardware;
 pub mod jobs;

@@ -17,6 +17,13 @@ use std::path::{Component, Path, PathBuf};
 /// Format tag of `dataset.json`.
 pub const DATASET_FORMAT: &str = "armcal-dataset/1";
 
+/// Most inner corners along either side of a board (the detector's limit too):
+/// consumers allocate `cols * rows` object points.
+pub const MAX_BOARD_SIDE: usize = 1000;
+
+/// Placement indices must be below this: consumers allocate per placement index.
+pub const MAX_PLACEMENTS: usize = 1000;
+
 /// Chessboard geometry: inner corners and square size.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct BoardSpec {
@@ -231,6 +238,18 @@ impl Dataset {
                 self.board.cols, self.board.rows, self.board.square_mm
             ));
         }
+        if self.board.cols > MAX_BOARD_SIDE || self.board.rows > MAX_BOARD_SIDE {
+            return Err(format!(
+                "board of {}x{} inner corners: at most {MAX_BOARD_SIDE} corners a side are supported",
+                self.board.cols, self.board.rows
+            ));
+        }
+        if !self.board.square_mm.is_finite() {
+            return Err(format!(
+                "board square size {} mm is not finite",
+                self.board.square_mm
+            ));
+        }
         if self.camera.width == 0 || self.camera.height == 0 {
             return Err("camera width and height must be positive".into());
         }
@@ -243,6 +262,12 @@ impl Dataset {
                 return Err(format!(
                     "duplicated capture id '{}': ids must be unique",
                     c.id
+                ));
+            }
+            if c.placement >= MAX_PLACEMENTS {
+                return Err(format!(
+                    "capture '{}' has placement {}: placement indices must be below {MAX_PLACEMENTS}",
+                    c.id, c.placement
                 ));
             }
             match (&c.joints, &c.flange_pose) {
@@ -469,6 +494,39 @@ mod tests {
         let mut d = sample();
         d.format = "other/2".into();
         assert!(d.validate().is_err());
+    }
+
+    /// Found while writing the `dataset` fuzz target (reproducers in
+    /// fuzz/regressions/dataset): huge boards overflowed `corner_count` or allocated their
+    /// object points without bound, and a placement of usize::MAX overflowed
+    /// `placements()` (the solver allocates a table per placement index).
+    #[test]
+    fn validation_bounds_board_and_placement_sizes() {
+        for (cols, rows) in [(1 << 32, 1 << 32), (100_000, 100_000), (1001, 2)] {
+            let mut d = sample();
+            d.board.cols = cols;
+            d.board.rows = rows;
+            d.captures[0].corners = Some(Vec::new());
+            let err = d.validate().unwrap_err();
+            assert!(err.contains("at most 1000 corners a side"), "{err}");
+        }
+        let mut d = sample();
+        d.board.square_mm = f64::INFINITY;
+        assert!(d.validate().unwrap_err().contains("not finite"));
+        for p in [MAX_PLACEMENTS, usize::MAX] {
+            let mut d = sample();
+            d.captures[0].placement = p;
+            let err = d.validate().unwrap_err();
+            assert!(
+                err.contains("placement indices must be below 1000"),
+                "{err}"
+            );
+        }
+        let mut d = sample();
+        d.board.cols = MAX_BOARD_SIDE;
+        d.captures[0].placement = MAX_PLACEMENTS - 1;
+        assert!(d.validate().is_ok());
+        assert_eq!(d.placements(), MAX_PLACEMENTS);
     }
 
     #[test]

@@ -61,7 +61,7 @@ pub fn detect_image(data: &[u8]) {
             check_detection(&det, size, img.width(), img.height());
         }
     }
-    if let Ok((w, h, rgb)) = mjpg_to_rgb(data) {
+    if let Ok((w, h, rgb)) = mjpg_to_rgb(data, MAX_PIXELS) {
         assert_eq!(rgb.len() as u64, w as u64 * h as u64 * 3, "MJPG: RGB size");
     }
 }

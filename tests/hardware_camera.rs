@@ -161,11 +161,11 @@ fn jpeg_pair() -> (Vec<u8>, Vec<u8>) {
 #[test]
 fn mjpg_without_huffman_tables_decodes_like_the_full_jpeg() {
     let (full, stripped) = jpeg_pair();
-    let (w, h, a) = mjpg_to_rgb(&full).unwrap();
+    let (w, h, a) = mjpg_to_rgb(&full, u64::MAX).unwrap();
     assert_eq!((w, h), (16, 8));
     // Plain decoding of the stripped frame fails; ours inserts the standard tables.
     assert!(image::load_from_memory_with_format(&stripped, image::ImageFormat::Jpeg).is_err());
-    let (w2, h2, b) = mjpg_to_rgb(&stripped).unwrap();
+    let (w2, h2, b) = mjpg_to_rgb(&stripped, u64::MAX).unwrap();
     assert_eq!((w2, h2), (16, 8));
     assert_eq!(a, b);
     // A frame that has tables is passed through untouched.
@@ -175,7 +175,7 @@ fn mjpg_without_huffman_tables_decodes_like_the_full_jpeg() {
     ));
     // Truncations never panic.
     for cut in [0, 1, 3, 10, 40, stripped.len() / 2] {
-        let _ = mjpg_to_rgb(&stripped[..cut]);
+        let _ = mjpg_to_rgb(&stripped[..cut], u64::MAX);
     }
 }
 

@@ -159,9 +159,26 @@ pub fn with_default_huffman_tables(jpeg: &[u8]) -> Result<std::borrow::Cow<'_, [
 }
 
 /// MJPG frame (one JPEG, Huffman tables optional) → (width, height, RGB8).
-pub fn mjpg_to_rgb(jpeg: &[u8]) -> Result<(u32, u32, Vec<u8>), CameraError> {
+///
+/// The size in the JPEG header is checked against `max_pixels` before anything is
+/// decoded: a few corrupt header bytes can announce 65535x65535 pixels, which would take
+/// gigabytes and most of a minute to decode from a frame of a few kilobytes.
+pub fn mjpg_to_rgb(jpeg: &[u8], max_pixels: u64) -> Result<(u32, u32, Vec<u8>), CameraError> {
     let fixed = with_default_huffman_tables(jpeg)?;
-    let img = image::load_from_memory_with_format(&fixed, image::ImageFormat::Jpeg)
+    let reader = || {
+        image::ImageReader::with_format(std::io::Cursor::new(&fixed[..]), image::ImageFormat::Jpeg)
+    };
+    let (w, h) = reader()
+        .into_dimensions()
+        .map_err(|e| bad(format!("MJPG frame does not decode: {e}")))?;
+    let pixels = w as u64 * h as u64;
+    if pixels > max_pixels {
+        return Err(bad(format!(
+            "MJPG frame header announces {w}x{h} = {pixels} pixels, above the limit of {max_pixels}"
+        )));
+    }
+    let img = reader()
+        .decode()
         .map_err(|e| bad(format!("MJPG frame does not decode: {e}")))?;
     let rgb = img.to_rgb8();
     Ok((rgb.width(), rgb.height(), rgb.into_raw()))
@@ -192,7 +209,8 @@ pub fn frame_to_rgb(frame: &Frame) -> Result<Frame, CameraError> {
         }
         PixelFormat::Yuyv => yuyv_to_rgb(&frame.data, frame.width, frame.height, None)?,
         PixelFormat::Mjpeg => {
-            let (w, h, d) = mjpg_to_rgb(&frame.data)?;
+            let announced = frame.width as u64 * frame.height as u64;
+            let (w, h, d) = mjpg_to_rgb(&frame.data, announced)?;
             if (w, h) != (frame.width, frame.height) {
                 return Err(bad(format!(
                     "MJPG frame is {w}x{h}, stream announced {}x{}",
@@ -258,10 +276,52 @@ mod tests {
 
     #[test]
     fn mjpg_rejects_garbage_without_panicking() {
-        assert!(mjpg_to_rgb(&[]).is_err());
-        assert!(mjpg_to_rgb(&[0xFF, 0xD8, 0xFF]).is_err());
-        assert!(mjpg_to_rgb(&[0xFF, 0xD8, 0xFF, 0xE0, 0x00, 0x01]).is_err());
-        assert!(mjpg_to_rgb(&[0xFF, 0xD8, 0xFF, 0xE0, 0xFF, 0xFF, 0, 0]).is_err());
-        assert!(mjpg_to_rgb(b"not a jpeg at all").is_err());
+        let max = u64::MAX;
+        assert!(mjpg_to_rgb(&[], max).is_err());
+        assert!(mjpg_to_rgb(&[0xFF, 0xD8, 0xFF], max).is_err());
+        assert!(mjpg_to_rgb(&[0xFF, 0xD8, 0xFF, 0xE0, 0x00, 0x01], max).is_err());
+        assert!(mjpg_to_rgb(&[0xFF, 0xD8, 0xFF, 0xE0, 0xFF, 0xFF, 0, 0], max).is_err());
+        assert!(mjpg_to_rgb(b"not a jpeg at all", max).is_err());
+    }
+
+    /// A small JPEG whose header says `w x h` (the SOF0 size bytes patched).
+    fn jpeg_announcing(w: u16, h: u16) -> Vec<u8> {
+        let img = image::GrayImage::from_pixel(16, 16, image::Luma([128]));
+        let mut out = std::io::Cursor::new(Vec::new());
+        img.write_to(&mut out, image::ImageFormat::Jpeg).unwrap();
+        let mut jpeg = out.into_inner();
+        let sof = jpeg.windows(2).position(|m| m == [0xFF, 0xC0]).unwrap();
+        jpeg[sof + 5..sof + 7].copy_from_slice(&h.to_be_bytes());
+        jpeg[sof + 7..sof + 9].copy_from_slice(&w.to_be_bytes());
+        jpeg
+    }
+
+    /// Found while writing the `detect_image` fuzz target (reproducer in
+    /// fuzz/regressions/detect_image): a 4 KB frame announcing 20000x20000 pixels took
+    /// about 50 s and 1.6 GB to decode.
+    #[test]
+    fn mjpg_header_size_is_checked_before_decoding() {
+        let (w, h, rgb) = mjpg_to_rgb(&jpeg_announcing(16, 16), 256).unwrap();
+        assert_eq!((w, h, rgb.len()), (16, 16, 768));
+        let t0 = std::time::Instant::now();
+        let err = mjpg_to_rgb(&jpeg_announcing(20000, 20000), 1920 * 1080).unwrap_err();
+        assert!(err.to_string().contains("20000x20000"), "{err}");
+        assert!(t0.elapsed() < std::time::Duration::from_secs(1));
+        // A frame larger than its stream announced is refused before decoding too.
+        let frame = Frame {
+            width: 640,
+            height: 480,
+            format: PixelFormat::Mjpeg,
+            data: jpeg_announcing(20000, 20000),
+            timestamp: std::time::SystemTime::UNIX_EPOCH,
+            sequence: 1,
+            depth: None,
+        };
+        assert!(
+            frame_to_rgb(&frame)
+                .unwrap_err()
+                .to_string()
+                .contains("above the limit")
+        );
     }
 }

@@ -420,8 +420,49 @@ pub(super) fn frame_to_image(frame: Frame) -> Result<image::DynamicImage, String
         PixelFormat::Rgb8 => {
             image::RgbImage::from_raw(w, h, frame.data).map(image::DynamicImage::ImageRgb8)
         }
-        PixelFormat::Mjpeg => image::load_from_memory(&frame.data).ok(),
+        // Bounded by the announced size before decoding (a corrupt header can announce
+        // 65535x65535 pixels in a frame of a few kilobytes); any other size is wrong too.
+        PixelFormat::Mjpeg => crate::vision::decode_image(&frame.data, w as u64 * h as u64)
+            .ok()
+            .filter(|img| (img.width(), img.height()) == (w, h)),
         PixelFormat::Yuyv => return Err("YUYV frames are not supported by the runner yet".into()),
     }
     .ok_or_else(|| format!("frame {} has the wrong size for {w}x{h}", frame.sequence))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn mjpeg_frame(announced: (u32, u32), header: (u16, u16)) -> Frame {
+        let img = image::GrayImage::from_pixel(16, 16, image::Luma([100]));
+        let mut out = std::io::Cursor::new(Vec::new());
+        img.write_to(&mut out, image::ImageFormat::Jpeg).unwrap();
+        let mut data = out.into_inner();
+        let sof = data.windows(2).position(|m| m == [0xFF, 0xC0]).unwrap();
+        data[sof + 5..sof + 7].copy_from_slice(&header.1.to_be_bytes());
+        data[sof + 7..sof + 9].copy_from_slice(&header.0.to_be_bytes());
+        Frame {
+            width: announced.0,
+            height: announced.1,
+            format: PixelFormat::Mjpeg,
+            data,
+            timestamp: std::time::SystemTime::UNIX_EPOCH,
+            sequence: 3,
+            depth: None,
+        }
+    }
+
+    /// Found with the `detect_image` fuzz target's reproducer: an MJPEG frame whose
+    /// corrupt header announces 20000x20000 pixels was decoded in full before any check.
+    #[test]
+    fn mjpeg_frames_are_bounded_by_the_announced_size() {
+        let img = frame_to_image(mjpeg_frame((16, 16), (16, 16))).unwrap();
+        assert_eq!((img.width(), img.height()), (16, 16));
+        let t0 = std::time::Instant::now();
+        let err = frame_to_image(mjpeg_frame((640, 480), (20000, 20000))).unwrap_err();
+        assert!(err.contains("wrong size for 640x480"), "{err}");
+        assert!(t0.elapsed() < std::time::Duration::from_secs(1));
+        assert!(frame_to_image(mjpeg_frame((32, 16), (16, 16))).is_err());
+    }
 }

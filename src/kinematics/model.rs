@@ -244,6 +244,30 @@ pub fn builtin_models() -> Vec<&'static str> {
     BUILTIN.iter().map(|(n, _)| *n).collect()
 }
 
+/// Largest model file read (the built-in ones are about 2 KB).
+pub const MAX_MODEL_FILE_BYTES: u64 = 1 << 20;
+
+/// Reads a model file: a regular file of at most [`MAX_MODEL_FILE_BYTES`] (a path such
+/// as `/dev/zero` or a FIFO named in a config would otherwise be read without end).
+fn read_model_file(path: &Path) -> Result<String, String> {
+    use std::io::Read;
+    let file = std::fs::File::open(path).map_err(|e| format!("cannot read: {e}"))?;
+    let meta = file.metadata().map_err(|e| format!("cannot read: {e}"))?;
+    if !meta.is_file() {
+        return Err("not a regular file".into());
+    }
+    let mut text = String::new();
+    file.take(MAX_MODEL_FILE_BYTES + 1)
+        .read_to_string(&mut text)
+        .map_err(|e| format!("cannot read: {e}"))?;
+    if text.len() as u64 > MAX_MODEL_FILE_BYTES {
+        return Err(format!(
+            "larger than {MAX_MODEL_FILE_BYTES} bytes: not a robot model"
+        ));
+    }
+    Ok(text)
+}
+
 /// Twist below which two consecutive axes count as parallel (radians from 0 or π).
 const PARALLEL_TOLERANCE: f64 = 1e-6;
 
@@ -255,9 +279,9 @@ impl RobotModel {
         }
         let path = Path::new(name_or_path);
         if path.extension().is_some_and(|e| e == "toml") || path.exists() {
-            let text = std::fs::read_to_string(path).map_err(|e| KinematicsError::BadModel {
+            let text = read_model_file(path).map_err(|reason| KinematicsError::BadModel {
                 path: name_or_path.into(),
-                reason: format!("cannot read: {e}"),
+                reason,
             })?;
             return Self::from_toml(&text, name_or_path);
         }
@@ -394,6 +418,26 @@ impl RobotModel {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Found while writing the `config` fuzz target (reproducer in
+    /// fuzz/regressions/config): `robot.model = "/dev/zero"` in a config made validation
+    /// read the device until memory ran out.
+    #[test]
+    fn model_files_are_regular_and_bounded() {
+        let err = RobotModel::load("/dev/zero").unwrap_err().to_string();
+        assert!(err.contains("not a regular file"), "{err}");
+        let dir = tempfile::tempdir().unwrap();
+        let big = dir.path().join("big.toml");
+        std::fs::write(&big, vec![b'#'; MAX_MODEL_FILE_BYTES as usize + 1]).unwrap();
+        let err = RobotModel::load(big.to_str().unwrap())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("larger than 1048576 bytes"), "{err}");
+        let copy = dir.path().join("panda.toml");
+        std::fs::write(&copy, BUILTIN[0].1).unwrap();
+        let m = RobotModel::load(copy.to_str().unwrap()).unwrap();
+        assert_eq!(m, RobotModel::load("panda").unwrap());
+    }
 
     #[test]
     fn builtins_load() {

@@ -494,7 +494,9 @@ impl Service {
                 "poses_per_placement must be at least 2: a placement needs two training captures to be solvable".into(),
             ));
         }
-        if r.poses_per_placement + r.test_poses > runner::MAX_POSES_PER_PLACEMENT {
+        // Saturating: both counts come from the request, and a wrapped sum of two huge
+        // ones would pass the check (or panic in a debug build).
+        if r.poses_per_placement.saturating_add(r.test_poses) > runner::MAX_POSES_PER_PLACEMENT {
             return Err(invalid(format!(
                 "at most {} poses per placement (train + test)",
                 runner::MAX_POSES_PER_PLACEMENT

@@ -262,6 +262,12 @@ fn error_schema() -> Value {
     })
 }
 
+/// The `{name}` segments of a path (every path parameter of the API is an integer).
+fn path_parameters(path: &str) -> impl Iterator<Item = &str> {
+    path.split('/')
+        .filter_map(|seg| seg.strip_prefix('{').and_then(|s| s.strip_suffix('}')))
+}
+
 /// The document.
 pub fn document() -> Value {
     let mut paths = Map::new();
@@ -270,15 +276,20 @@ pub fn document() -> Value {
             "summary": r.summary,
             "x-armcal-role": r.role,
             "responses": {
-                "200": {"description": "OK"},
+                // 200, 201 (created), 202 (queued) or 204 (deleted, no body): every
+                // success is "2XX", so only errors are held to the error schema.
+                "2XX": {"description": "Success"},
                 "default": {"description": "Error", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}}
             }
         });
         if r.role != "none" {
             op["security"] = json!([{"bearer": []}]);
         }
-        if r.path.contains("{id}") {
-            op["parameters"] = json!([{"name": "id", "in": "path", "required": true, "schema": {"type": "integer"}}]);
+        let path_params: Vec<Value> = path_parameters(r.path)
+            .map(|name| json!({"name": name, "in": "path", "required": true, "schema": {"type": "integer"}}))
+            .collect();
+        if !path_params.is_empty() {
+            op["parameters"] = Value::Array(path_params);
         }
         let query = |name: &str, required: bool, schema: Value| json!({"name": name, "in": "query", "required": required, "schema": schema});
         if r.path.ends_with("/export") {
@@ -322,4 +333,37 @@ pub fn document() -> Value {
             "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}}
         }
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every `{name}` in a path is declared as a path parameter (schemathesis refused
+    /// the placement-confirm operation when `{placement}` was not), and every
+    /// operation documents its successes as `2XX`.
+    #[test]
+    fn every_path_parameter_is_declared_and_successes_are_2xx() {
+        let doc = document();
+        let paths = doc["paths"].as_object().expect("paths");
+        let mut checked = 0;
+        for (path, ops) in paths {
+            for (method, op) in ops.as_object().expect("operations") {
+                // A 201/202/204 is a success, not an error to check against the
+                // error schema (schemathesis flagged 202 and 204 answers).
+                assert!(op["responses"]["2XX"].is_object(), "{method} {path}");
+                for name in path_parameters(path) {
+                    let declared = op["parameters"].as_array().is_some_and(|ps| {
+                        ps.iter().any(|p| p["in"] == "path" && p["name"] == name)
+                    });
+                    assert!(
+                        declared,
+                        "{method} {path}: path parameter {name} undeclared"
+                    );
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked > 20, "{checked} path parameters checked");
+    }
 }

@@ -18,7 +18,7 @@ use std::path::{Component, Path, PathBuf};
 pub const DATASET_FORMAT: &str = "armcal-dataset/1";
 
 /// Chessboard geometry: inner corners and square size.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct BoardSpec {
     /// Inner corners along a row.
     pub cols: usize,
@@ -46,7 +46,7 @@ impl BoardSpec {
 }
 
 /// Image size, pixels.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct ImageSize {
     /// Width.
     pub width: u32,
@@ -55,7 +55,7 @@ pub struct ImageSize {
 }
 
 /// Training or held-out test capture.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Split {
     /// Used by solvers.

@@ -49,7 +49,7 @@ impl Default for DriftOptions {
 }
 
 /// Statistics of the prediction drift over the samples, millimetres.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct DriftSummary {
     /// Samples used.
     pub samples: usize,
@@ -64,7 +64,7 @@ pub struct DriftSummary {
 }
 
 /// One parameter in both calibrations (display units: mm, deg, px or unitless `1`).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct ParamDiff {
     /// Name (`joint3.d`, `fx`).
     pub name: String,
@@ -79,7 +79,7 @@ pub struct ParamDiff {
 }
 
 /// Change of the hand-eye transform `T_ee_cam` from `a` to `b`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct HandEyeDiff {
     /// `t_b - t_a`, flange frame, mm.
     pub translation_mm: [f64; 3],

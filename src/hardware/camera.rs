@@ -13,7 +13,7 @@ pub trait Camera: Send + Sync {
 }
 
 /// Pixel layout of [`Frame::data`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 pub enum PixelFormat {
     /// 8-bit grey, one byte a pixel.
     Gray8,
@@ -38,7 +38,7 @@ impl PixelFormat {
 }
 
 /// What a camera delivers.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct CameraInfo {
     pub width: u32,
     pub height: u32,

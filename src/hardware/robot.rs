@@ -113,7 +113,7 @@ pub struct MoveReport {
 }
 
 /// Operating mode of an arm, as far as the calibration daemon cares.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 pub enum RobotMode {
     Disconnected,
     Booting,
@@ -129,7 +129,7 @@ pub enum RobotMode {
 }
 
 /// Safety state of an arm.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 pub enum SafetyState {
     Normal,
     Reduced,
@@ -141,7 +141,7 @@ pub enum SafetyState {
 }
 
 /// Snapshot of mode, safety state and error text.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct RobotStatus {
     pub mode: RobotMode,
     pub safety: SafetyState,

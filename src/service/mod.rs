@@ -85,7 +85,7 @@ impl ServiceOptions {
 }
 
 /// Progress of a capture session, as published and as returned by the API.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct SessionProgress {
     /// Session.
     pub session: SessionId,
@@ -108,7 +108,7 @@ pub struct SessionProgress {
 }
 
 /// Progress of a solve.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct SolveProgress {
     /// Solve.
     pub solve: SolveId,
@@ -125,7 +125,7 @@ pub struct SolveProgress {
 }
 
 /// What the event stream carries.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum ServiceEvent {
     /// A session changed or made progress.
@@ -157,7 +157,7 @@ impl ServiceEvent {
 }
 
 /// A new session as the API asks for it.
-#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SessionRequest {
     /// Label (default `session`).
@@ -181,13 +181,15 @@ pub struct SessionRequest {
 }
 
 /// Robot, camera and active calibration.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct CellStatus {
     /// Robot model name (also the robot identity of calibrations).
     pub robot: String,
     /// Whether the cell is simulated.
     pub simulated: bool,
-    /// Controller status, or why it could not be read.
+    /// Controller status as `{"Ok": RobotStatus}`, or `{"Err": why it could not be
+    /// read}`.
+    #[schema(value_type = Object)]
     pub robot_status: Result<RobotStatus, String>,
     /// Current joints, if readable.
     pub joints: Option<Vec<f64>>,
@@ -202,7 +204,7 @@ pub struct CellStatus {
 }
 
 /// The short form of a stored calibration.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct CalibrationSummary {
     /// Id.
     pub id: CalibrationId,
@@ -244,7 +246,7 @@ impl From<&CalibrationRecord> for CalibrationSummary {
 }
 
 /// A session with its live progress.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct SessionView {
     /// The stored session.
     #[serde(flatten)]

@@ -63,7 +63,7 @@ impl SessionPlan {
 }
 
 /// A pose that was not captured, and why.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct SkippedPose {
     /// Capture key.
     pub key: String,

@@ -55,7 +55,7 @@ const POLL: Duration = Duration::from_millis(200);
 const MAX_NAME: usize = 200;
 
 /// What a run captures and solves; stored as the schedule's `parameters`.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct RunPlan {
     /// Solve method ([`Method::parse`] names).
     pub method: String,
@@ -70,7 +70,7 @@ pub struct RunPlan {
 }
 
 /// `POST /api/v1/schedules`.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ScheduleRequest {
     /// Unique name.
@@ -98,7 +98,7 @@ pub struct ScheduleRequest {
 }
 
 /// `PUT /api/v1/schedules/{id}`: the fields given are changed.
-#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ScheduleChange {
     /// New unique name.
@@ -128,7 +128,7 @@ pub struct ScheduleChange {
 }
 
 /// The last run of a schedule, short (what the dashboard's table shows).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct RunSummary {
     /// Run id.
     pub id: crate::store::ScheduleRunId,
@@ -165,7 +165,7 @@ impl From<&ScheduleRun> for RunSummary {
 }
 
 /// A schedule as the API shows it.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct ScheduleView {
     /// Id.
     pub id: ScheduleId,
@@ -191,7 +191,7 @@ pub struct ScheduleView {
 }
 
 /// A run as the API, the event stream and the webhook carry it.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct ScheduleRunView {
     /// [`RUN_FORMAT`].
     pub format: &'static str,

@@ -412,13 +412,36 @@ async fn a_running_session_resumes_after_a_restart_without_repeating_captures() 
     srv.stop().await;
 }
 
+/// One operation of the served OpenAPI document: method (lowercase), path, least role.
+struct Route {
+    method: String,
+    path: String,
+    role: String,
+}
+
+/// Every operation of the document with its `x-armcal-role`; panics on an operation
+/// without one (every route must state its role).
+fn documented_routes(doc: &serde_json::Value) -> Vec<Route> {
+    let paths = doc["paths"].as_object().expect("the document has paths");
+    let mut routes = Vec::new();
+    for (path, item) in paths {
+        for (method, op) in item.as_object().expect("a path item is an object") {
+            let role = op[api::openapi::ROLE_EXTENSION]
+                .as_str()
+                .unwrap_or_else(|| panic!("{method} {path} has no role: {op}"));
+            routes.push(Route {
+                method: method.clone(),
+                path: path.clone(),
+                role: role.to_string(),
+            });
+        }
+    }
+    routes
+}
+
 /// A request to a documented route with its ids filled in (`{id}` = 1, `{placement}`
 /// = 0), an empty JSON body where the method takes one, and `token` when given.
-fn route_request(
-    srv: &Server,
-    r: &api::openapi::RouteDoc,
-    token: Option<&str>,
-) -> reqwest::RequestBuilder {
+fn route_request(srv: &Server, r: &Route, token: Option<&str>) -> reqwest::RequestBuilder {
     let path = r.path.replace("{id}", "1").replace("{placement}", "0");
     let method = reqwest::Method::from_bytes(r.method.to_uppercase().as_bytes()).unwrap();
     let mut req = srv
@@ -433,21 +456,38 @@ fn route_request(
     req
 }
 
-/// The OpenAPI route table and the router agree: every documented route answers
-/// (anything but the router's own `no_route` 404), the document lists each of them,
-/// and `/metrics` speaks Prometheus text with the request just made.
+/// The generated document and the router agree: every documented route answers
+/// (anything but the router's own `no_route` 404), the document has every route the
+/// daemon had before it was generated, and `/metrics` speaks Prometheus text with the
+/// request just made.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_documented_route_answers_and_metrics_count_them() {
     let dir = tempfile::tempdir().unwrap();
     let srv = Server::start(&dir.path().join("data"), false).await;
     let (_, doc) = srv.get("/openapi.json").await;
-    for r in api::openapi::ROUTES {
+    let routes = documented_routes(&doc);
+    assert_eq!(routes.len(), 39, "operations in the document");
+    for (method, path) in [
+        ("get", "/metrics"),
+        ("get", "/api/v1/health"),
+        ("get", "/api/v1/openapi.json"),
+        (
+            "post",
+            "/api/v1/sessions/{id}/placements/{placement}/confirm",
+        ),
+        ("get", "/api/v1/captures/{id}/thumbnail"),
+        ("post", "/api/v1/solves/{id}/cancel"),
+        ("get", "/api/v1/events"),
+        ("post", "/api/v1/kinematics/ik"),
+        ("delete", "/api/v1/schedules/{id}"),
+        ("get", "/api/v1/whoami"),
+    ] {
         assert!(
-            doc["paths"][r.path][r.method].is_object(),
-            "{} {} missing from the document",
-            r.method,
-            r.path
+            doc["paths"][path][method].is_object(),
+            "{method} {path} missing from the document"
         );
+    }
+    for r in &routes {
         if r.path.ends_with("/events") {
             continue; // a stream; covered by the session test
         }
@@ -541,9 +581,10 @@ async fn auth_failures_are_rate_limited_and_paths_do_not_traverse() {
     srv.stop().await;
 }
 
-/// The whole auth matrix, from the route table: every route x (no token, viewer,
-/// operator, admin). Below the route's role: 401 without a token, 403 with a weaker
-/// one; at or above it: anything but 401/403.
+/// The whole auth matrix, from the served document's `x-armcal-role`s: every route x
+/// (no token, viewer, operator, admin). Below the route's role: 401 without a token,
+/// 403 with a weaker one; at or above it: anything but 401/403. So a role in the
+/// document that is wrong either way fails here.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn auth_matrix_every_route_and_role() {
     let dir = tempfile::tempdir().unwrap();
@@ -562,20 +603,21 @@ async fn auth_matrix_every_route_and_role() {
         "viewer" => 1,
         "operator" => 2,
         "admin" => 3,
-        other => panic!("unknown role {other} in the route table"),
+        other => panic!("unknown role {other} in the document"),
     };
     let mut checked = 0;
-    for r in api::openapi::ROUTES {
+    let (_, doc) = srv.get("/openapi.json").await;
+    for r in documented_routes(&doc) {
         if r.path.ends_with("/events") {
             continue; // a stream: its auth is checked in auth_matrix
         }
         for (rank, token) in &tokens {
-            let resp = route_request(&srv, r, token.as_deref())
+            let resp = route_request(&srv, &r, token.as_deref())
                 .send()
                 .await
                 .unwrap();
             let status = resp.status().as_u16();
-            let want = need(r.role);
+            let want = need(&r.role);
             let what = format!(
                 "{} {} with rank {rank} (needs {})",
                 r.method, r.path, r.role

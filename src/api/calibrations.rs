@@ -14,32 +14,35 @@
 //! stored name can never make the daemon read a file.
 
 use super::auth::{Caller, Operator, Viewer};
+use super::error::ErrorBody;
 use super::routes::{ApiJson, ApiPath, ApiQuery};
 use super::{ApiError, AppState};
 use crate::calib::Calibration;
 use crate::dataset::ImageSize;
 use crate::export::{self, DriftOptions, ExportError, ExportFormat};
+use crate::export::{DriftSummary, HandEyeDiff, ParamDiff};
 use crate::kinematics::{RobotModel, builtin_models};
 use crate::service::CalibrationSummary;
 use crate::store::{CalibrationId, CalibrationRecord};
 use axum::Json;
-use axum::Router;
 use axum::extract::State;
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
-use axum::routing::{get, post};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
+use utoipa::ToSchema;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
 
 /// Most drift samples one request may ask for.
 const MAX_DRIFT_SAMPLES: usize = 20_000;
 
 /// The routes, to be merged into `/api/v1`'s router.
-pub(super) fn router() -> Router<AppState> {
-    Router::new()
-        .route("/calibrations/diff", get(diff))
-        .route("/calibrations/rollback", post(rollback))
-        .route("/calibrations/{id}/export", get(export_calibration))
+pub(super) fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(diff))
+        .routes(routes!(rollback))
+        .routes(routes!(export_calibration))
 }
 
 type ApiResult<T> = Result<T, ApiError>;
@@ -86,12 +89,25 @@ fn model_for(c: &Calibration) -> ApiResult<RobotModel> {
     RobotModel::load(&c.robot).map_err(ApiError::internal)
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, utoipa::IntoParams)]
 #[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
 struct ExportQuery {
+    /// `json`, `ros`, `opencv`, `urdf` or `ur` (required).
+    #[param(required = true, schema_with = format_schema)]
     format: Option<String>,
+    /// Image width the intrinsics belong to, px (ros, opencv; with `height`).
     width: Option<u32>,
+    /// Image height, px (with `width`).
     height: Option<u32>,
+}
+
+/// The `format` parameter's schema: one of the export format names.
+fn format_schema() -> utoipa::openapi::schema::Object {
+    utoipa::openapi::schema::ObjectBuilder::new()
+        .schema_type(utoipa::openapi::schema::Type::String)
+        .enum_values(Some(format_names()))
+        .build()
 }
 
 /// Image size for the camera formats (see the module doc).
@@ -121,6 +137,29 @@ async fn image_size(
     })
 }
 
+/// Download in a tool's format
+///
+/// The camera formats (ros, opencv) need the image size the intrinsics belong to:
+/// `width` and `height` if given, else the calibration's session camera, else the
+/// cell's camera.
+#[utoipa::path(
+    get,
+    path = "/calibrations/{id}/export",
+    tag = "calibrations",
+    params(("id" = i64, Path, description = "Calibration id"), ExportQuery),
+    security(("bearer" = ["viewer"])),
+    responses(
+        (status = 200, description = "The file as an attachment", content(
+            (Object = "application/json"),
+            (String = "application/yaml"),
+            (String = "application/xml"),
+            (String = "text/plain"),
+        )),
+        (status = 400, description = "Missing or unknown format, bad size, or ur for a non-UR robot", body = ErrorBody),
+        (status = 404, description = "No such calibration", body = ErrorBody),
+        (status = 422, description = "The calibration cannot be exported (not a built-in model)", body = ErrorBody),
+    )
+)]
 async fn export_calibration(
     _: Viewer,
     State(st): State<AppState>,
@@ -176,20 +215,92 @@ async fn export_calibration(
         .into_response())
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, utoipa::IntoParams)]
 #[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
 struct DiffQuery {
+    /// First calibration id.
     a: i64,
+    /// Second calibration id.
     b: i64,
+    /// Drift samples, 1 to 20000 (default 500).
     samples: Option<usize>,
+    /// Seed of the drift sampler.
     seed: Option<u64>,
 }
 
+/// `b - a` of every parameter.
+#[derive(Serialize, ToSchema)]
+pub(super) struct DiffParameters {
+    /// MDH parameters the model uses.
+    kinematics: Vec<ParamDiff>,
+    /// Change of the hand-eye transform.
+    hand_eye: HandEyeDiff,
+    /// Intrinsics.
+    intrinsics: Vec<ParamDiff>,
+}
+
+/// How the prediction drift was sampled.
+#[derive(Serialize, ToSchema)]
+pub(super) struct DriftSampling {
+    /// Samples drawn.
+    samples: usize,
+    /// Seed of the sampler.
+    seed: u64,
+    /// Depth range of the points in the camera frame, metres.
+    depth_m: [f64; 2],
+    /// Largest tangent of the points' angle off the optical axis.
+    max_tan: f64,
+    /// What a sample is.
+    description: &'static str,
+}
+
+/// The drift and how many parameters changed.
+#[derive(Serialize, ToSchema)]
+pub(super) struct DiffSummary {
+    /// Prediction drift, mm.
+    prediction_drift: DriftSummary,
+    /// Parameters with a non-zero difference.
+    changed_parameters: usize,
+    /// How the drift was sampled.
+    sampling: DriftSampling,
+}
+
+/// `GET /calibrations/diff`.
+#[derive(Serialize, ToSchema)]
+pub(super) struct DiffResponse {
+    /// The first calibration.
+    a: CalibrationSummary,
+    /// The second calibration.
+    b: CalibrationSummary,
+    /// Robot model.
+    robot: String,
+    /// Parameter differences.
+    parameters: DiffParameters,
+    /// Drift summary.
+    summary: DiffSummary,
+}
+
+/// Parameter differences b - a and prediction drift (mm)
+#[utoipa::path(
+    get,
+    path = "/calibrations/diff",
+    operation_id = "diff_calibrations",
+    tag = "calibrations",
+    params(DiffQuery),
+    security(("bearer" = ["viewer"])),
+    responses(
+        (status = 200, body = DiffResponse),
+        (status = 400, description = "Missing ids or bad query", body = ErrorBody),
+        (status = 404, description = "No such calibration", body = ErrorBody),
+        (status = 422, description = "Different robots, or not a built-in model", body = ErrorBody),
+    )
+)]
 async fn diff(
     _: Viewer,
     State(st): State<AppState>,
     ApiQuery(q): ApiQuery<DiffQuery>,
-) -> ApiResult<Json<Value>> {
+) -> ApiResult<Json<DiffResponse>> {
     let mut opts = DriftOptions::default();
     if let Some(n) = q.samples {
         if n == 0 || n > MAX_DRIFT_SAMPLES {
@@ -216,32 +327,34 @@ async fn diff(
         .chain(&d.intrinsics)
         .filter(|p| p.delta != 0.0)
         .count();
-    Ok(Json(json!({
-        "a": CalibrationSummary::from(&a),
-        "b": CalibrationSummary::from(&b),
-        "robot": d.robot,
-        "parameters": {
-            "kinematics": d.kinematics,
-            "hand_eye": d.hand_eye,
-            "intrinsics": d.intrinsics,
+    Ok(Json(DiffResponse {
+        a: CalibrationSummary::from(&a),
+        b: CalibrationSummary::from(&b),
+        robot: d.robot,
+        parameters: DiffParameters {
+            kinematics: d.kinematics,
+            hand_eye: d.hand_eye,
+            intrinsics: d.intrinsics,
         },
-        "summary": {
-            "prediction_drift": d.drift,
-            "changed_parameters": changed,
-            "sampling": {
-                "samples": opts.samples,
-                "seed": opts.seed,
-                "depth_m": [opts.min_depth_m, opts.max_depth_m],
-                "max_tan": opts.max_tan,
-                "description": "per sample: a joint vector uniform within the limits and a point in the camera frame at that depth; drift = distance in mm between the point's base-frame positions under a and b",
+        summary: DiffSummary {
+            prediction_drift: d.drift,
+            changed_parameters: changed,
+            sampling: DriftSampling {
+                samples: opts.samples,
+                seed: opts.seed,
+                depth_m: [opts.min_depth_m, opts.max_depth_m],
+                max_tan: opts.max_tan,
+                description: "per sample: a joint vector uniform within the limits and a point in the camera frame at that depth; drift = distance in mm between the point's base-frame positions under a and b",
             },
         },
-    })))
+    }))
 }
 
-#[derive(Deserialize, Default)]
+/// `POST /calibrations/rollback`.
+#[derive(Deserialize, Default, ToSchema)]
 #[serde(deny_unknown_fields)]
-struct RollbackRequest {
+pub(super) struct RollbackRequest {
+    /// Robot identity (default: the cell's robot).
     #[serde(default)]
     robot: Option<String>,
 }
@@ -257,11 +370,25 @@ async fn audit(st: &AppState, caller: &Caller, action: &str, target: String, det
     }
 }
 
+/// Activate the version before the active one
+#[utoipa::path(
+    post,
+    path = "/calibrations/rollback",
+    operation_id = "rollback_calibration",
+    tag = "calibrations",
+    request_body = RollbackRequest,
+    security(("bearer" = ["operator"])),
+    responses(
+        (status = 200, description = "The calibration now active", body = CalibrationSummary),
+        (status = 404, description = "No active calibration, or none before it", body = ErrorBody),
+        (status = 422, description = "Bad body", body = ErrorBody),
+    )
+)]
 async fn rollback(
     Operator(caller): Operator,
     State(st): State<AppState>,
     ApiJson(req): ApiJson<RollbackRequest>,
-) -> ApiResult<Json<Value>> {
+) -> ApiResult<Json<CalibrationSummary>> {
     let robot = req
         .robot
         .unwrap_or_else(|| st.service.robot_name().to_string());
@@ -276,5 +403,5 @@ async fn rollback(
         json!({"robot": c.robot, "version": c.version, "from": from}),
     )
     .await;
-    Ok(Json(json!(CalibrationSummary::from(&c))))
+    Ok(Json(CalibrationSummary::from(&c)))
 }

@@ -66,13 +66,30 @@ impl ApiError {
     }
 }
 
+/// The JSON body of every error answer (the `Error` schema of the OpenAPI document).
+#[derive(Debug, Clone, serde::Serialize, utoipa::ToSchema)]
+#[schema(as = Error)]
+pub struct ErrorBody {
+    /// Stable machine-readable code: `not_found`, `no_route`, `conflict`,
+    /// `invalid_transition`, `invalid_request`, `invalid_body`, `invalid_path`,
+    /// `invalid_query`, `invalid_cron`, `unauthorized`, `forbidden`,
+    /// `too_many_auth_failures`, `payload_too_large`, `no_active_calibration`,
+    /// `unsupported_format`, `robot`, `internal`, ...
+    pub error: &'static str,
+    /// What went wrong and what to do.
+    pub message: String,
+    /// Structured detail (an object, possibly empty).
+    #[schema(value_type = Object)]
+    pub detail: Value,
+}
+
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        let body = json!({
-            "error": self.code,
-            "message": self.message,
-            "detail": self.detail,
-        });
+        let body = ErrorBody {
+            error: self.code,
+            message: self.message,
+            detail: self.detail,
+        };
         let mut resp = (self.status, Json(body)).into_response();
         if self.status == StatusCode::UNAUTHORIZED {
             resp.headers_mut().insert(

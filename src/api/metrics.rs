@@ -73,6 +73,14 @@ fn esc(v: &str) -> String {
         .replace('\n', "\\n")
 }
 
+/// Prometheus text format: sessions, captures, solves, HTTP latency, robot
+#[utoipa::path(
+    get,
+    path = "/metrics",
+    tag = "meta",
+    security(("bearer" = ["viewer"])),
+    responses((status = 200, description = "Prometheus text exposition format 0.0.4", body = String, content_type = "text/plain"))
+)]
 pub(super) async fn metrics(_: Viewer, State(st): State<AppState>) -> Response {
     let mut out = String::new();
     match st.service.store().metric_counts().await {

@@ -4,7 +4,7 @@
 //! caller binds (tests bind `127.0.0.1:0`) until the `shutdown` future resolves, then
 //! ends the event streams and waits for in-flight requests. Every error is an
 //! [`ApiError`]; roles are checked by the [`auth`] extractors. The OpenAPI document is
-//! hand-written from the route table in [`openapi`] (one place lists every route).
+//! generated from the same routers that serve the routes ([`openapi`]).
 
 pub mod auth;
 mod calibrations;
@@ -26,6 +26,8 @@ use axum::extract::DefaultBodyLimit;
 use std::future::Future;
 use std::sync::Arc;
 use tokio::sync::watch;
+use utoipa::OpenApi as _;
+use utoipa_axum::router::OpenApiRouter;
 
 /// Largest request body accepted, bytes (requests are small JSON documents).
 pub const MAX_BODY_BYTES: usize = 64 * 1024;
@@ -65,11 +67,18 @@ impl AppState {
     }
 }
 
-/// The router: `/api/v1/...` and the dashboard.
-pub fn app(state: AppState) -> Router {
-    Router::new()
+/// The documented routes, `/api/v1/...` and `/metrics`, with the document they make
+/// (before [`openapi::Roles`] is applied).
+fn documented_router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::with_openapi(openapi::ApiDoc::openapi())
         .nest("/api/v1", routes::router())
-        .route("/metrics", axum::routing::get(metrics::metrics))
+        .routes(utoipa_axum::routes!(metrics::metrics))
+}
+
+/// The router: `/api/v1/...`, `/metrics` and the dashboard.
+pub fn app(state: AppState) -> Router {
+    let (documented, _) = documented_router().split_for_parts();
+    documented
         .fallback(routes::not_found)
         .merge(web::router())
         .layer(axum::middleware::from_fn_with_state(

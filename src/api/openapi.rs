@@ -1,325 +1,187 @@
-//! The OpenAPI 3.1 document of `/api/v1`, hand-written from [`ROUTES`] (utoipa was left
-//! out of this first slice: the store's types would each need a schema derive). A
-//! test checks that every route in the table answers, so the two cannot drift far.
+//! The OpenAPI 3.1 document of the daemon, generated from the code with
+//! [utoipa](https://docs.rs/utoipa) and served at `GET /api/v1/openapi.json`.
+//!
+//! Why utoipa: it is the most used OpenAPI generator for axum; the document comes from
+//! the handlers' `#[utoipa::path]` annotations and the `ToSchema` derives of the very
+//! types the handlers take and return, so a changed request or response type changes
+//! the document with it. Routes are registered through utoipa-axum's `OpenApiRouter`
+//! with `routes!(handler, ...)` ([`super::routes`]), which takes the method and path
+//! from the annotation: a route under `/api/v1` cannot exist without its documentation.
+//! Roles are checked by the handlers' extractors ([`super::auth`]), so the router needs
+//! no role middleware that utoipa would have to know about.
+//!
+//! How to add a route:
+//! 1. Write the handler with the role extractor it needs (`Viewer`, `Operator`,
+//!    `Admin`, or none for a public route) and typed input and output (`ApiJson<T>`,
+//!    `ApiPath<i64>`, `ApiQuery<Q>`, `Json<R>`), deriving `utoipa::ToSchema` on `T`
+//!    and `R`.
+//! 2. Annotate it: `#[utoipa::path(get, path = "/things/{id}", tag = "things",
+//!    params(("id" = i64, Path, description = "...")), security(("bearer" =
+//!    ["viewer"])), responses((status = 200, body = Thing), (status = 404, body =
+//!    ErrorBody)))`. The doc comment is the summary (first line) and description.
+//!    The one scope of the `bearer` requirement is the route's least role; leave
+//!    `security` out for a public route.
+//! 3. Register it with `.routes(routes!(handler))` in its module's router.
+//!
+//! [`Roles`] then writes each operation's least role as the `x-armcal-role` extension
+//! (`none` for public routes; the auth-matrix test and the API docs read it), states it
+//! in the description, and adds the 401/403/429 answers of the token check. The tests
+//! check the document against the official OpenAPI 3.1 schema, check that every `$ref`
+//! resolves, and run every route of the document with every role.
 
-use serde_json::{Map, Value, json};
+use super::error::ErrorBody;
+use std::sync::LazyLock;
+use utoipa::Modify;
+use utoipa::openapi::security::{Http, HttpAuthScheme, SecurityScheme};
+use utoipa::openapi::{Content, OpenApi, Ref, RefOr, Response};
 
-/// One route: method, path (OpenAPI syntax), least role (`none` = public), summary.
-pub struct RouteDoc {
-    /// HTTP method, lowercase.
-    pub method: &'static str,
-    /// Path under the server root.
-    pub path: &'static str,
-    /// Least role, or `none`.
-    pub role: &'static str,
-    /// One line.
-    pub summary: &'static str,
+/// Name of the bearer-token security scheme.
+pub const BEARER: &str = "bearer";
+
+/// Name of the operation extension that carries a route's least role.
+pub const ROLE_EXTENSION: &str = "x-armcal-role";
+
+/// What a public route has as its [`ROLE_EXTENSION`].
+pub const PUBLIC: &str = "none";
+
+/// The static part of the document: info (title and version from Cargo), tags, the
+/// bearer scheme; the paths come from the routers.
+#[derive(utoipa::OpenApi)]
+#[openapi(
+    info(
+        title = "armcal",
+        description = "Robot arm and wrist camera joint calibration daemon. Every route under /api/v1 \
+                       but health and this document needs a bearer token whose role is at least the \
+                       operation's `x-armcal-role` (viewer < operator < admin). Errors are JSON \
+                       `{\"error\", \"message\", \"detail\"}` (the `Error` schema)."
+    ),
+    modifiers(&Security),
+    components(schemas(ErrorBody)),
+    tags(
+        (name = "meta", description = "Health, this document, the caller, metrics"),
+        (name = "cell", description = "Robot, camera and the arm's stop"),
+        (name = "sessions", description = "Capture sessions and their captures"),
+        (name = "solves", description = "Solving a session into a calibration"),
+        (name = "calibrations", description = "Stored calibrations: activate, export, compare, roll back"),
+        (name = "validations", description = "The approach validation move"),
+        (name = "kinematics", description = "Forward and inverse kinematics under the active calibration"),
+        (name = "schedules", description = "Scheduled re-calibration"),
+        (name = "events", description = "Server-sent events"),
+    )
+)]
+pub(super) struct ApiDoc;
+
+/// Adds the bearer security scheme.
+struct Security;
+
+impl Modify for Security {
+    fn modify(&self, openapi: &mut OpenApi) {
+        let components = openapi.components.get_or_insert_with(Default::default);
+        let mut http = Http::new(HttpAuthScheme::Bearer);
+        http.description = Some(
+            "An API token (`armcal serve` prints an admin token at first start). The scope \
+             of an operation's requirement is its least role."
+                .into(),
+        );
+        components.add_security_scheme(BEARER, SecurityScheme::Http(http));
+    }
 }
 
-macro_rules! routes {
-    ($(($m:literal, $p:literal, $r:literal, $s:literal)),+ $(,)?) => {
-        /// Every route of the API.
-        pub const ROUTES: &[RouteDoc] = &[$(RouteDoc { method: $m, path: $p, role: $r, summary: $s }),+];
-    };
+/// Writes every operation's least role as [`ROLE_EXTENSION`] and into its description,
+/// adds the token check's error answers to the operations that need a token, and gives
+/// answers declared without a description their status's reason phrase.
+pub struct Roles;
+
+/// The least role an operation's security requirements name: the scope of its
+/// [`BEARER`] requirement, or [`PUBLIC`] without one.
+fn least_role(op: &utoipa::openapi::path::Operation) -> String {
+    let scopes = op.security.iter().flatten().find_map(|req| {
+        let v = serde_json::to_value(req).ok()?;
+        let scopes = v.get(BEARER)?.as_array()?.clone();
+        Some(scopes)
+    });
+    match scopes.as_deref() {
+        Some([role]) => role.as_str().unwrap_or(PUBLIC).to_string(),
+        // No scope or several: not one of our roles; the tests reject it.
+        Some(other) => format!("invalid: {other:?}"),
+        None => PUBLIC.to_string(),
+    }
 }
 
-routes!(
-    ("get", "/api/v1/health", "none", "Liveness and version"),
-    (
-        "get",
-        "/metrics",
-        "viewer",
-        "Prometheus text format: sessions, captures, solves, HTTP latency, robot"
-    ),
-    ("get", "/api/v1/openapi.json", "none", "This document"),
-    (
-        "get",
-        "/api/v1/cell",
-        "viewer",
-        "Robot status, camera info, active calibration"
-    ),
-    (
-        "get",
-        "/api/v1/sessions",
-        "viewer",
-        "List sessions, newest first"
-    ),
-    (
-        "post",
-        "/api/v1/sessions",
-        "operator",
-        "Create a capture session: {placements, poses_per_placement, test_poses, seed, name}"
-    ),
-    (
-        "get",
-        "/api/v1/sessions/{id}",
-        "viewer",
-        "A session with its live progress"
-    ),
-    (
-        "post",
-        "/api/v1/sessions/{id}/start",
-        "operator",
-        "Start a created session (takes the arm)"
-    ),
-    (
-        "post",
-        "/api/v1/sessions/{id}/pause",
-        "operator",
-        "Pause after the current capture"
-    ),
-    (
-        "post",
-        "/api/v1/sessions/{id}/resume",
-        "operator",
-        "Resume a paused session"
-    ),
-    (
-        "post",
-        "/api/v1/sessions/{id}/abort",
-        "operator",
-        "Abort; stored captures are kept"
-    ),
-    (
-        "get",
-        "/api/v1/sessions/{id}/captures",
-        "viewer",
-        "Captures of a session in order"
-    ),
-    (
-        "post",
-        "/api/v1/sessions/{id}/placements/{placement}/confirm",
-        "operator",
-        "The board is at position {placement} (0-based): the session locates it and goes on"
-    ),
-    (
-        "get",
-        "/api/v1/captures/{id}/image",
-        "viewer",
-        "The capture's image (PNG)"
-    ),
-    (
-        "get",
-        "/api/v1/captures/{id}/thumbnail",
-        "viewer",
-        "The capture scaled to ?width= (default 320 px) with the detected corners drawn (PNG)"
-    ),
-    (
-        "post",
-        "/api/v1/solves",
-        "operator",
-        "Queue a solve: {session_id, method}"
-    ),
-    (
-        "get",
-        "/api/v1/solves/{id}",
-        "viewer",
-        "A solve with progress and the calibration it stored"
-    ),
-    (
-        "post",
-        "/api/v1/solves/{id}/cancel",
-        "operator",
-        "Cancel a queued or running solve (its result is dropped)"
-    ),
-    (
-        "get",
-        "/api/v1/calibrations",
-        "viewer",
-        "List calibrations (summaries)"
-    ),
-    (
-        "get",
-        "/api/v1/calibrations/{id}",
-        "viewer",
-        "A calibration with its parameter table"
-    ),
-    (
-        "post",
-        "/api/v1/calibrations/{id}/activate",
-        "operator",
-        "Make it the robot's active calibration"
-    ),
-    (
-        "get",
-        "/api/v1/calibrations/{id}/export",
-        "viewer",
-        "Download in a tool's format: ?format=json|ros|opencv|urdf|ur [&width=&height= for ros/opencv]"
-    ),
-    (
-        "get",
-        "/api/v1/calibrations/diff",
-        "viewer",
-        "Parameter differences b - a and prediction drift (mm): ?a=ID&b=ID [&samples=&seed=]"
-    ),
-    (
-        "post",
-        "/api/v1/calibrations/rollback",
-        "operator",
-        "Activate the version before the active one: {robot?}"
-    ),
-    (
-        "get",
-        "/api/v1/events",
-        "viewer",
-        "Server-sent events: session, solve, validation, robot, schedule"
-    ),
-    (
-        "post",
-        "/api/v1/robot/stop",
-        "operator",
-        "Stop the arm now; pauses the running session"
-    ),
-    (
-        "post",
-        "/api/v1/validations",
-        "operator",
-        "Run the approach validation move with the active calibration: {standoff_m?, placement? (simulated cell)}"
-    ),
-    (
-        "get",
-        "/api/v1/validations",
-        "viewer",
-        "Validations of a calibration (?calibration=ID; default the active one)"
-    ),
-    (
-        "get",
-        "/api/v1/validations/{id}",
-        "viewer",
-        "A validation: status and measured offsets"
-    ),
-    (
-        "post",
-        "/api/v1/kinematics/fk",
-        "viewer",
-        "Flange and camera poses for joints under the active calibration: {joints}"
-    ),
-    (
-        "post",
-        "/api/v1/kinematics/ik",
-        "viewer",
-        "Joints reaching a flange pose under the active calibration: {t_base_ee, seed?}"
-    ),
-    (
-        "get",
-        "/api/v1/schedules",
-        "viewer",
-        "Scheduled re-calibrations with their last run (time, verdict, drift mm)"
-    ),
-    (
-        "post",
-        "/api/v1/schedules",
-        "admin",
-        "Add a schedule: {name, cron (UTC; 5 fields or 6 with seconds), method?, placements?, poses_per_placement?, test_poses?, enabled?, auto_activate?}"
-    ),
-    (
-        "get",
-        "/api/v1/schedules/{id}",
-        "viewer",
-        "A schedule with its plan, next due time and last run"
-    ),
-    (
-        "put",
-        "/api/v1/schedules/{id}",
-        "admin",
-        "Change a schedule: any of the fields of POST /schedules"
-    ),
-    (
-        "delete",
-        "/api/v1/schedules/{id}",
-        "admin",
-        "Delete a schedule and its runs"
-    ),
-    (
-        "post",
-        "/api/v1/schedules/{id}/run",
-        "admin",
-        "Run a schedule now (capture, solve, compare with the active calibration); 202"
-    ),
-    (
-        "get",
-        "/api/v1/schedules/{id}/runs",
-        "viewer",
-        "Runs of a schedule, newest first (?limit=N): verdict, drift and error (mm), webhook delivery"
-    ),
-    (
-        "get",
-        "/api/v1/whoami",
-        "viewer",
-        "The caller's token name and role: {name, role}"
-    ),
-);
-
-fn error_schema() -> Value {
-    json!({
-        "type": "object",
-        "required": ["error", "message", "detail"],
-        "properties": {
-            "error": {"type": "string", "description": "stable code: not_found, conflict, invalid_transition, invalid_request, invalid_body, unauthorized, forbidden, internal, ..."},
-            "message": {"type": "string"},
-            "detail": {"type": "object"}
-        }
-    })
+fn error_response(description: &str) -> RefOr<Response> {
+    let mut r = Response::new(description);
+    r.content.insert(
+        "application/json".into(),
+        RefOr::T(Content::new(Some(Ref::from_schema_name("Error")))),
+    );
+    RefOr::T(r)
 }
 
-/// The document.
-pub fn document() -> Value {
-    let mut paths = Map::new();
-    for r in ROUTES {
-        let mut op = json!({
-            "summary": r.summary,
-            "x-armcal-role": r.role,
-            "responses": {
-                "200": {"description": "OK"},
-                "default": {"description": "Error", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}}
+impl Modify for Roles {
+    fn modify(&self, openapi: &mut OpenApi) {
+        for item in openapi.paths.paths.values_mut() {
+            for op in [
+                &mut item.get,
+                &mut item.put,
+                &mut item.post,
+                &mut item.delete,
+                &mut item.patch,
+            ]
+            .into_iter()
+            .flatten()
+            {
+                for (status, r) in op.responses.responses.iter_mut() {
+                    if let RefOr::T(r) = r
+                        && r.description.is_empty()
+                    {
+                        // OpenAPI requires one; the reason phrase says enough.
+                        r.description = status
+                            .parse::<u16>()
+                            .ok()
+                            .and_then(|s| axum::http::StatusCode::from_u16(s).ok())
+                            .and_then(|s| s.canonical_reason())
+                            .unwrap_or("Answer")
+                            .to_string();
+                    }
+                }
+                let role = least_role(op);
+                let needs = if role == PUBLIC {
+                    "Public: no token needed.".to_string()
+                } else {
+                    format!("Least role: `{role}`.")
+                };
+                op.description = Some(match op.description.take() {
+                    Some(d) if !d.is_empty() => format!("{d}\n\n{needs}"),
+                    _ => needs,
+                });
+                op.extensions.get_or_insert_with(Default::default).insert(
+                    ROLE_EXTENSION.into(),
+                    serde_json::Value::String(role.clone()),
+                );
+                if role != PUBLIC {
+                    let responses = &mut op.responses.responses;
+                    for (status, text) in [
+                        ("401", "No bearer token, or an unknown or revoked one"),
+                        ("403", "The token's role is below the least role"),
+                        ("429", "Too many failed token checks from this address"),
+                    ] {
+                        responses
+                            .entry(status.into())
+                            .or_insert_with(|| error_response(text));
+                    }
+                }
             }
-        });
-        if r.role != "none" {
-            op["security"] = json!([{"bearer": []}]);
-        }
-        if r.path.contains("{id}") {
-            op["parameters"] = json!([{"name": "id", "in": "path", "required": true, "schema": {"type": "integer"}}]);
-        }
-        let query = |name: &str, required: bool, schema: Value| json!({"name": name, "in": "query", "required": required, "schema": schema});
-        if r.path.ends_with("/export") {
-            let formats = crate::export::ExportFormat::ALL.map(|f| f.name());
-            op["parameters"] = json!([
-                op["parameters"][0],
-                query("format", true, json!({"type": "string", "enum": formats})),
-                query("width", false, json!({"type": "integer"})),
-                query("height", false, json!({"type": "integer"})),
-            ]);
-        } else if r.path.ends_with("/calibrations/diff") {
-            op["parameters"] = json!([
-                query("a", true, json!({"type": "integer"})),
-                query("b", true, json!({"type": "integer"})),
-                query("samples", false, json!({"type": "integer"})),
-                query("seed", false, json!({"type": "integer"})),
-            ]);
-        }
-        if (r.method == "post"
-            && (r.path.ends_with("/sessions")
-                || r.path.ends_with("/solves")
-                || r.path.ends_with("/rollback")
-                || r.path.ends_with("/schedules")))
-            || r.method == "put"
-        {
-            op["requestBody"] = json!({"required": true, "content": {"application/json": {"schema": {"type": "object"}}}});
-        }
-        let entry = paths
-            .entry(r.path.to_string())
-            .or_insert_with(|| Value::Object(Map::new()));
-        if let Some(o) = entry.as_object_mut() {
-            o.insert(r.method.to_string(), op);
         }
     }
-    json!({
-        "openapi": "3.1.0",
-        "info": {"title": "armcal", "version": env!("CARGO_PKG_VERSION"), "description": "Robot arm and wrist camera joint calibration daemon"},
-        "paths": paths,
-        "components": {
-            "schemas": {"Error": error_schema()},
-            "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}}
-        }
-    })
+}
+
+/// The document, built once from the routers that serve the routes, with [`Roles`]
+/// applied.
+pub fn document() -> &'static OpenApi {
+    static DOC: LazyLock<OpenApi> = LazyLock::new(|| {
+        let mut doc = super::documented_router().into_openapi();
+        Roles.modify(&mut doc);
+        doc
+    });
+    &DOC
 }

@@ -8,16 +8,22 @@ use crate::service::{CalibrationSummary, ServiceEvent, SessionRequest};
 use crate::store::{
     CalibrationId, CalibrationRecord, CaptureId, CaptureRecord, SessionId, SolveId,
 };
+use axum::Json;
 use axum::extract::{FromRequest, FromRequestParts, State};
 use axum::http::{StatusCode, header};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
-use axum::routing::{get, post};
-use axum::{Json, Router};
 use futures::StreamExt;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 use std::convert::Infallible;
+use utoipa::ToSchema;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+use super::error::ErrorBody;
+use crate::service::{CellStatus, SessionView, SolveProgress};
+use crate::store::{Session, Solve};
 
 /// JSON body whose rejection is an [`ApiError`] (422 for a bad body).
 #[derive(FromRequest)]
@@ -36,37 +42,35 @@ pub struct ApiQuery<T>(pub T);
 
 type ApiResult<T> = Result<T, ApiError>;
 
-pub(super) fn router() -> Router<AppState> {
-    Router::new()
-        .route("/health", get(health))
-        .route("/openapi.json", get(openapi))
-        .route("/cell", get(cell))
-        .route("/sessions", get(list_sessions).post(create_session))
-        .route("/sessions/{id}", get(get_session))
-        .route("/sessions/{id}/start", post(start_session))
-        .route("/sessions/{id}/pause", post(pause_session))
-        .route("/sessions/{id}/resume", post(resume_session))
-        .route("/sessions/{id}/abort", post(abort_session))
-        .route("/sessions/{id}/captures", get(list_captures))
-        .route(
-            "/sessions/{id}/placements/{placement}/confirm",
-            post(confirm_placement),
-        )
-        .route("/captures/{id}/image", get(capture_image))
-        .route("/captures/{id}/thumbnail", get(capture_thumbnail))
-        .route("/solves", post(create_solve))
-        .route("/solves/{id}", get(get_solve))
-        .route("/solves/{id}/cancel", post(cancel_solve))
-        .route("/calibrations", get(list_calibrations))
-        .route("/calibrations/{id}", get(get_calibration))
-        .route("/calibrations/{id}/activate", post(activate_calibration))
-        .route("/events", get(events))
-        .route("/robot/stop", post(stop_robot))
+/// The routes of `/api/v1`, each with its documentation (see [`super::openapi`]).
+pub(super) fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(health))
+        .routes(routes!(openapi))
+        .routes(routes!(cell))
+        .routes(routes!(list_sessions, create_session))
+        .routes(routes!(get_session))
+        .routes(routes!(start_session))
+        .routes(routes!(pause_session))
+        .routes(routes!(resume_session))
+        .routes(routes!(abort_session))
+        .routes(routes!(list_captures))
+        .routes(routes!(confirm_placement))
+        .routes(routes!(capture_image))
+        .routes(routes!(capture_thumbnail))
+        .routes(routes!(create_solve))
+        .routes(routes!(get_solve))
+        .routes(routes!(cancel_solve))
+        .routes(routes!(list_calibrations))
+        .routes(routes!(get_calibration))
+        .routes(routes!(activate_calibration))
+        .routes(routes!(events))
+        .routes(routes!(stop_robot))
         .merge(super::validations::router())
         .merge(super::kinematics::router())
         .merge(super::calibrations::router())
         .merge(super::schedules::router())
-        .route("/whoami", get(super::whoami::whoami))
+        .routes(routes!(super::whoami::whoami))
         .fallback(not_found)
 }
 
@@ -98,28 +102,86 @@ pub(super) async fn audit(
     }
 }
 
-async fn health() -> Json<Value> {
-    Json(json!({"status": "ok", "version": env!("CARGO_PKG_VERSION")}))
+/// `GET /health`.
+#[derive(Serialize, ToSchema)]
+pub(super) struct Health {
+    /// Always `ok` when the daemon answers.
+    status: &'static str,
+    /// armcal's version.
+    version: &'static str,
 }
 
-async fn openapi() -> Json<Value> {
+/// Liveness and version
+#[utoipa::path(
+    get,
+    path = "/health",
+    tag = "meta",
+    responses((status = 200, body = Health))
+)]
+async fn health() -> Json<Health> {
+    Json(Health {
+        status: "ok",
+        version: env!("CARGO_PKG_VERSION"),
+    })
+}
+
+/// This document (OpenAPI 3.1)
+#[utoipa::path(
+    get,
+    path = "/openapi.json",
+    tag = "meta",
+    responses((status = 200, description = "The OpenAPI 3.1 document", body = Object))
+)]
+async fn openapi() -> Json<&'static utoipa::openapi::OpenApi> {
     Json(super::openapi::document())
 }
 
-async fn cell(_: Viewer, State(st): State<AppState>) -> ApiResult<Json<Value>> {
-    let c = st.service.cell().await?;
-    Ok(Json(json!(c)))
+/// Robot status, camera info, active calibration
+#[utoipa::path(
+    get,
+    path = "/cell",
+    tag = "cell",
+    security(("bearer" = ["viewer"])),
+    responses((status = 200, body = CellStatus), (status = 503, description = "The robot cannot be reached", body = ErrorBody))
+)]
+async fn cell(_: Viewer, State(st): State<AppState>) -> ApiResult<Json<CellStatus>> {
+    Ok(Json(st.service.cell().await?))
 }
 
-async fn list_sessions(_: Viewer, State(st): State<AppState>) -> ApiResult<Json<Value>> {
-    Ok(Json(json!(st.service.store().list_sessions().await?)))
+/// List sessions, newest first
+#[utoipa::path(
+    get,
+    path = "/sessions",
+    tag = "sessions",
+    security(("bearer" = ["viewer"])),
+    responses((status = 200, body = Vec<Session>))
+)]
+async fn list_sessions(_: Viewer, State(st): State<AppState>) -> ApiResult<Json<Vec<Session>>> {
+    Ok(Json(st.service.store().list_sessions().await?))
 }
 
+/// Create a capture session
+///
+/// The session captures `placements` × (`poses_per_placement` + `test_poses`) poses
+/// once started.
+#[utoipa::path(
+    post,
+    path = "/sessions",
+    tag = "sessions",
+    request_body = SessionRequest,
+    security(("bearer" = ["operator"])),
+    responses(
+        (status = 201, description = "Created", body = SessionView),
+        (status = 413, description = "Body over the size limit", body = ErrorBody),
+        (status = 415, description = "Not JSON", body = ErrorBody),
+        (status = 422, description = "Bad body or plan", body = ErrorBody),
+    )
+)]
 async fn create_session(
     Operator(caller): Operator,
     State(st): State<AppState>,
     ApiJson(req): ApiJson<SessionRequest>,
-) -> ApiResult<(StatusCode, Json<Value>)> {
+) -> ApiResult<(StatusCode, Json<SessionView>)> {
     let s = st.service.create_session(req).await?;
     audit(
         &st,
@@ -130,18 +192,36 @@ async fn create_session(
     )
     .await;
     let view = st.service.session(s.id).await?;
-    Ok((StatusCode::CREATED, Json(json!(view))))
+    Ok((StatusCode::CREATED, Json(view)))
 }
 
+/// A session with its live progress
+#[utoipa::path(
+    get,
+    path = "/sessions/{id}",
+    tag = "sessions",
+    params(("id" = i64, Path, description = "Session id")),
+    security(("bearer" = ["viewer"])),
+    responses(
+        (status = 200, body = SessionView),
+        (status = 404, description = "No such session", body = ErrorBody),
+        (status = 422, description = "The id is not an integer", body = ErrorBody),
+    )
+)]
 async fn get_session(
     _: Viewer,
     State(st): State<AppState>,
     ApiPath(id): ApiPath<i64>,
-) -> ApiResult<Json<Value>> {
-    Ok(Json(json!(st.service.session(SessionId(id)).await?)))
+) -> ApiResult<Json<SessionView>> {
+    Ok(Json(st.service.session(SessionId(id)).await?))
 }
 
-async fn control(st: &AppState, caller: &Caller, id: i64, action: &str) -> ApiResult<Json<Value>> {
+async fn control(
+    st: &AppState,
+    caller: &Caller,
+    id: i64,
+    action: &str,
+) -> ApiResult<Json<SessionView>> {
     let id = SessionId(id);
     let svc = &st.service;
     match action {
@@ -158,73 +238,174 @@ async fn control(st: &AppState, caller: &Caller, id: i64, action: &str) -> ApiRe
         json!({}),
     )
     .await;
-    Ok(Json(json!(svc.session(id).await?)))
+    Ok(Json(svc.session(id).await?))
 }
 
+/// The board is at position {placement} (0-based): the session locates it and goes on
+#[utoipa::path(
+    post,
+    path = "/sessions/{id}/placements/{placement}/confirm",
+    tag = "sessions",
+    params(
+        ("id" = i64, Path, description = "Session id"),
+        ("placement" = usize, Path, description = "Board position, 0-based"),
+    ),
+    security(("bearer" = ["operator"])),
+    responses(
+        (status = 200, body = SessionView),
+        (status = 404, description = "No such session", body = ErrorBody),
+        (status = 409, description = "The session does not wait for this placement", body = ErrorBody),
+        (status = 422, description = "No such placement", body = ErrorBody),
+    )
+)]
 async fn confirm_placement(
     Operator(c): Operator,
     State(st): State<AppState>,
     ApiPath((id, placement)): ApiPath<(i64, usize)>,
-) -> ApiResult<Json<Value>> {
+) -> ApiResult<Json<SessionView>> {
     st.service
         .confirm_placement(SessionId(id), placement, &c.name)
         .await?;
-    let view = st.service.session(SessionId(id)).await?;
-    Ok(Json(json!(view)))
+    Ok(Json(st.service.session(SessionId(id)).await?))
 }
 
+/// Start a created session (takes the arm)
+#[utoipa::path(
+    post,
+    path = "/sessions/{id}/start",
+    tag = "sessions",
+    params(("id" = i64, Path, description = "Session id")),
+    security(("bearer" = ["operator"])),
+    responses(
+        (status = 200, body = SessionView),
+        (status = 404, description = "No such session", body = ErrorBody),
+        (status = 409, description = "Not startable now, or the arm is busy", body = ErrorBody),
+    )
+)]
 async fn start_session(
     Operator(c): Operator,
     State(st): State<AppState>,
     ApiPath(id): ApiPath<i64>,
-) -> ApiResult<Json<Value>> {
+) -> ApiResult<Json<SessionView>> {
     control(&st, &c, id, "start").await
 }
 
+/// Pause after the current capture
+#[utoipa::path(
+    post,
+    path = "/sessions/{id}/pause",
+    tag = "sessions",
+    params(("id" = i64, Path, description = "Session id")),
+    security(("bearer" = ["operator"])),
+    responses(
+        (status = 200, body = SessionView),
+        (status = 404, description = "No such session", body = ErrorBody),
+        (status = 409, description = "Not running", body = ErrorBody),
+    )
+)]
 async fn pause_session(
     Operator(c): Operator,
     State(st): State<AppState>,
     ApiPath(id): ApiPath<i64>,
-) -> ApiResult<Json<Value>> {
+) -> ApiResult<Json<SessionView>> {
     control(&st, &c, id, "pause").await
 }
 
+/// Resume a paused session
+#[utoipa::path(
+    post,
+    path = "/sessions/{id}/resume",
+    tag = "sessions",
+    params(("id" = i64, Path, description = "Session id")),
+    security(("bearer" = ["operator"])),
+    responses(
+        (status = 200, body = SessionView),
+        (status = 404, description = "No such session", body = ErrorBody),
+        (status = 409, description = "Not paused, or the arm is busy", body = ErrorBody),
+    )
+)]
 async fn resume_session(
     Operator(c): Operator,
     State(st): State<AppState>,
     ApiPath(id): ApiPath<i64>,
-) -> ApiResult<Json<Value>> {
+) -> ApiResult<Json<SessionView>> {
     control(&st, &c, id, "resume").await
 }
 
+/// Abort; stored captures are kept
+#[utoipa::path(
+    post,
+    path = "/sessions/{id}/abort",
+    tag = "sessions",
+    params(("id" = i64, Path, description = "Session id")),
+    security(("bearer" = ["operator"])),
+    responses(
+        (status = 200, body = SessionView),
+        (status = 404, description = "No such session", body = ErrorBody),
+        (status = 409, description = "Already ended", body = ErrorBody),
+    )
+)]
 async fn abort_session(
     Operator(c): Operator,
     State(st): State<AppState>,
     ApiPath(id): ApiPath<i64>,
-) -> ApiResult<Json<Value>> {
+) -> ApiResult<Json<SessionView>> {
     control(&st, &c, id, "abort").await
 }
 
-fn capture_json(c: &CaptureRecord) -> Value {
-    let mut v = json!(c);
-    if let Some(o) = v.as_object_mut() {
-        o.insert(
-            "image_url".into(),
-            json!(format!("/api/v1/captures/{}/image", c.id)),
-        );
-    }
-    v
+/// A stored capture with the URL of its image.
+#[derive(Serialize, ToSchema)]
+pub(super) struct CaptureView {
+    /// The stored capture.
+    #[serde(flatten)]
+    capture: CaptureRecord,
+    /// `GET` this for the image.
+    image_url: String,
 }
 
+impl From<CaptureRecord> for CaptureView {
+    fn from(capture: CaptureRecord) -> Self {
+        let image_url = format!("/api/v1/captures/{}/image", capture.id);
+        CaptureView { capture, image_url }
+    }
+}
+
+/// Captures of a session in order
+#[utoipa::path(
+    get,
+    path = "/sessions/{id}/captures",
+    tag = "sessions",
+    params(("id" = i64, Path, description = "Session id")),
+    security(("bearer" = ["viewer"])),
+    responses(
+        (status = 200, body = Vec<CaptureView>),
+        (status = 404, description = "No such session", body = ErrorBody),
+    )
+)]
 async fn list_captures(
     _: Viewer,
     State(st): State<AppState>,
     ApiPath(id): ApiPath<i64>,
-) -> ApiResult<Json<Value>> {
+) -> ApiResult<Json<Vec<CaptureView>>> {
     let list = st.service.store().list_captures(SessionId(id)).await?;
-    Ok(Json(Value::Array(list.iter().map(capture_json).collect())))
+    Ok(Json(list.into_iter().map(CaptureView::from).collect()))
 }
 
+/// The capture's image (PNG or JPEG as captured)
+#[utoipa::path(
+    get,
+    path = "/captures/{id}/image",
+    tag = "sessions",
+    params(("id" = i64, Path, description = "Capture id")),
+    security(("bearer" = ["viewer"])),
+    responses(
+        (status = 200, description = "The image (binary); ETag is its SHA-256", content(
+            ("image/png"),
+            ("image/jpeg"),
+        )),
+        (status = 404, description = "No such capture", body = ErrorBody),
+    )
+)]
 async fn capture_image(
     _: Viewer,
     State(st): State<AppState>,
@@ -258,14 +439,30 @@ async fn capture_image(
 /// Widths a thumbnail may have, px.
 const THUMBNAIL_WIDTHS: std::ops::RangeInclusive<u32> = 32..=1920;
 
-#[derive(Deserialize)]
+#[derive(Deserialize, utoipa::IntoParams)]
 #[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
 struct ThumbnailQuery {
+    /// Width of the thumbnail, px (32 to 1920; default 320).
     width: Option<u32>,
 }
 
-/// The capture scaled to `?width=` (default 320 px) as PNG, with the detected corners
-/// drawn (order line green, corners red, row starts blue, the first corner yellow).
+/// The capture scaled with the detected corners drawn (PNG)
+///
+/// Scaled to `?width=` (default 320 px); the order line is green, corners red, row
+/// starts blue, the first corner yellow.
+#[utoipa::path(
+    get,
+    path = "/captures/{id}/thumbnail",
+    tag = "sessions",
+    params(("id" = i64, Path, description = "Capture id"), ThumbnailQuery),
+    security(("bearer" = ["viewer"])),
+    responses(
+        (status = 200, description = "The thumbnail (binary)", content(("image/png"))),
+        (status = 400, description = "Width out of range or an unknown query parameter", body = ErrorBody),
+        (status = 404, description = "No such capture", body = ErrorBody),
+    )
+)]
 async fn capture_thumbnail(
     _: Viewer,
     State(st): State<AppState>,
@@ -324,11 +521,15 @@ async fn capture_thumbnail(
         .into_response())
 }
 
-#[derive(Deserialize)]
+/// `POST /solves`.
+#[derive(Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
-struct SolveRequest {
+pub(super) struct SolveRequest {
+    /// Session whose captures are solved (it must be done).
     session_id: i64,
+    /// Method: `ba` (default), `tsai`, ...
     #[serde(default = "default_method")]
+    #[schema(default = "ba")]
     method: String,
 }
 
@@ -336,11 +537,25 @@ fn default_method() -> String {
     "ba".into()
 }
 
+/// Queue a solve of a done session
+#[utoipa::path(
+    post,
+    path = "/solves",
+    tag = "solves",
+    request_body = SolveRequest,
+    security(("bearer" = ["operator"])),
+    responses(
+        (status = 202, description = "Queued", body = Solve),
+        (status = 404, description = "No such session", body = ErrorBody),
+        (status = 409, description = "The session is not done", body = ErrorBody),
+        (status = 422, description = "Bad body or unknown method", body = ErrorBody),
+    )
+)]
 async fn create_solve(
     Operator(caller): Operator,
     State(st): State<AppState>,
     ApiJson(req): ApiJson<SolveRequest>,
-) -> ApiResult<(StatusCode, Json<Value>)> {
+) -> ApiResult<(StatusCode, Json<Solve>)> {
     let solve = st
         .service
         .start_solve(SessionId(req.session_id), &req.method)
@@ -353,45 +568,108 @@ async fn create_solve(
         json!({"session": req.session_id, "method": req.method}),
     )
     .await;
-    Ok((StatusCode::ACCEPTED, Json(json!(solve))))
+    Ok((StatusCode::ACCEPTED, Json(solve)))
 }
 
+/// Cancel a queued or running solve (its result is dropped)
+#[utoipa::path(
+    post,
+    path = "/solves/{id}/cancel",
+    tag = "solves",
+    params(("id" = i64, Path, description = "Solve id")),
+    security(("bearer" = ["operator"])),
+    responses(
+        (status = 200, description = "Cancelled", body = Solve),
+        (status = 404, description = "No such solve", body = ErrorBody),
+        (status = 409, description = "Already ended", body = ErrorBody),
+    )
+)]
 async fn cancel_solve(
     Operator(caller): Operator,
     State(st): State<AppState>,
     ApiPath(id): ApiPath<i64>,
-) -> ApiResult<Json<Value>> {
-    let solve = st.service.cancel_solve(SolveId(id), &caller.name).await?;
-    Ok(Json(json!(solve)))
+) -> ApiResult<Json<Solve>> {
+    Ok(Json(
+        st.service.cancel_solve(SolveId(id), &caller.name).await?,
+    ))
 }
 
+/// A solve with its progress and the calibration it stored.
+#[derive(Serialize, ToSchema)]
+pub(super) struct SolveView {
+    /// The stored solve.
+    #[serde(flatten)]
+    solve: Solve,
+    /// Progress in this process, if it ran here.
+    progress: Option<SolveProgress>,
+    /// Calibration stored from it, once done.
+    calibration_id: Option<CalibrationId>,
+}
+
+/// A solve with progress and the calibration it stored
+#[utoipa::path(
+    get,
+    path = "/solves/{id}",
+    tag = "solves",
+    params(("id" = i64, Path, description = "Solve id")),
+    security(("bearer" = ["viewer"])),
+    responses(
+        (status = 200, body = SolveView),
+        (status = 404, description = "No such solve", body = ErrorBody),
+    )
+)]
 async fn get_solve(
     _: Viewer,
     State(st): State<AppState>,
     ApiPath(id): ApiPath<i64>,
-) -> ApiResult<Json<Value>> {
-    let (solve, progress, calibration) = st.service.solve(SolveId(id)).await?;
-    let mut v = json!(solve);
-    if let Some(o) = v.as_object_mut() {
-        o.insert("progress".into(), json!(progress));
-        o.insert("calibration_id".into(), json!(calibration));
-    }
-    Ok(Json(v))
+) -> ApiResult<Json<SolveView>> {
+    let (solve, progress, calibration_id) = st.service.solve(SolveId(id)).await?;
+    Ok(Json(SolveView {
+        solve,
+        progress,
+        calibration_id,
+    }))
 }
 
-async fn list_calibrations(_: Viewer, State(st): State<AppState>) -> ApiResult<Json<Value>> {
+/// List calibrations (summaries)
+#[utoipa::path(
+    get,
+    path = "/calibrations",
+    tag = "calibrations",
+    security(("bearer" = ["viewer"])),
+    responses((status = 200, body = Vec<CalibrationSummary>))
+)]
+async fn list_calibrations(
+    _: Viewer,
+    State(st): State<AppState>,
+) -> ApiResult<Json<Vec<CalibrationSummary>>> {
     let list = st.service.store().list_calibrations(None).await?;
-    Ok(Json(json!(
-        list.iter()
-            .map(CalibrationSummary::from)
-            .collect::<Vec<_>>()
-    )))
+    Ok(Json(list.iter().map(CalibrationSummary::from).collect()))
+}
+
+/// One kinematic parameter of a calibration, in display units.
+#[derive(Serialize, ToSchema)]
+pub(super) struct ParameterRow {
+    /// `joint3.d`, ...
+    name: String,
+    /// `mm` or `deg`.
+    unit: &'static str,
+    /// The model's nominal value.
+    nominal: f64,
+    /// The calibrated value.
+    calibrated: f64,
+    /// `calibrated - nominal`.
+    delta: f64,
+    /// Standard deviation, when estimated.
+    std: Option<f64>,
+    /// Why the parameter was held fixed, if it was.
+    fixed: Option<String>,
 }
 
 /// The kinematic parameter table: nominal, calibrated, delta, std, fixed and why.
-fn parameter_table(c: &CalibrationRecord) -> Value {
+fn parameter_table(c: &CalibrationRecord) -> Vec<ParameterRow> {
     let Ok(model) = RobotModel::load(&c.calibration.robot) else {
-        return json!([]);
+        return Vec::new();
     };
     let nominal = &model.nominal;
     let mut rows = Vec::new();
@@ -412,53 +690,110 @@ fn parameter_table(c: &CalibrationRecord) -> Value {
             .iter()
             .find(|f| f.name == name)
             .map(|f| f.reason.clone());
-        rows.push(json!({
-            "name": name,
-            "unit": unit,
-            "nominal": n * scale,
-            "calibrated": v * scale,
-            "delta": (v - n) * scale,
-            "std": c.calibration.std.get(&name).map(|s| s * scale),
-            "fixed": fixed,
-        }));
+        let std = c.calibration.std.get(&name).map(|s| s * scale);
+        rows.push(ParameterRow {
+            name,
+            unit,
+            nominal: n * scale,
+            calibrated: v * scale,
+            delta: (v - n) * scale,
+            std,
+            fixed,
+        });
     }
-    Value::Array(rows)
+    rows
 }
 
+/// A calibration with its parameter table and the whole calibration document.
+#[derive(Serialize, ToSchema)]
+pub(super) struct CalibrationDetail {
+    /// The short form.
+    #[serde(flatten)]
+    summary: CalibrationSummary,
+    /// Kinematic parameters in display units.
+    parameters: Vec<ParameterRow>,
+    /// The calibration as `armcal solve` writes it (`calibration.json`).
+    #[schema(value_type = Object)]
+    calibration: crate::calib::Calibration,
+}
+
+/// A calibration with its parameter table
+#[utoipa::path(
+    get,
+    path = "/calibrations/{id}",
+    tag = "calibrations",
+    params(("id" = i64, Path, description = "Calibration id")),
+    security(("bearer" = ["viewer"])),
+    responses(
+        (status = 200, body = CalibrationDetail),
+        (status = 404, description = "No such calibration", body = ErrorBody),
+    )
+)]
 async fn get_calibration(
     _: Viewer,
     State(st): State<AppState>,
     ApiPath(id): ApiPath<i64>,
-) -> ApiResult<Json<Value>> {
+) -> ApiResult<Json<CalibrationDetail>> {
     let c = st
         .service
         .store()
         .get_calibration(CalibrationId(id))
         .await?;
-    let mut v = json!(CalibrationSummary::from(&c));
-    if let Some(o) = v.as_object_mut() {
-        o.insert("parameters".into(), parameter_table(&c));
-        o.insert("calibration".into(), json!(c.calibration));
-    }
-    Ok(Json(v))
+    Ok(Json(CalibrationDetail {
+        summary: CalibrationSummary::from(&c),
+        parameters: parameter_table(&c),
+        calibration: c.calibration,
+    }))
 }
 
+/// Make it the robot's active calibration
+#[utoipa::path(
+    post,
+    path = "/calibrations/{id}/activate",
+    tag = "calibrations",
+    params(("id" = i64, Path, description = "Calibration id")),
+    security(("bearer" = ["operator"])),
+    responses(
+        (status = 200, body = CalibrationSummary),
+        (status = 404, description = "No such calibration", body = ErrorBody),
+    )
+)]
 async fn activate_calibration(
     Operator(caller): Operator,
     State(st): State<AppState>,
     ApiPath(id): ApiPath<i64>,
-) -> ApiResult<Json<Value>> {
+) -> ApiResult<Json<CalibrationSummary>> {
     let c = st
         .service
         .activate_calibration(CalibrationId(id), &caller.name)
         .await?;
-    Ok(Json(json!(CalibrationSummary::from(&c))))
+    Ok(Json(CalibrationSummary::from(&c)))
 }
 
+/// `POST /robot/stop`.
+#[derive(Serialize, ToSchema)]
+pub(super) struct RobotStopped {
+    /// Always true: the arm was told to stop.
+    stopped: bool,
+    /// The session that was paused because of it.
+    paused_session: Option<SessionId>,
+}
+
+/// Stop the arm now; pauses the running session
+#[utoipa::path(
+    post,
+    path = "/robot/stop",
+    tag = "cell",
+    security(("bearer" = ["operator"])),
+    responses(
+        (status = 200, body = RobotStopped),
+        (status = 503, description = "The robot cannot be reached", body = ErrorBody),
+    )
+)]
 async fn stop_robot(
     Operator(caller): Operator,
     State(st): State<AppState>,
-) -> ApiResult<Json<Value>> {
+) -> ApiResult<Json<RobotStopped>> {
     let paused = st.service.stop_robot().await?;
     audit(
         &st,
@@ -468,9 +803,24 @@ async fn stop_robot(
         json!({"paused_session": paused}),
     )
     .await;
-    Ok(Json(json!({"stopped": true, "paused_session": paused})))
+    Ok(Json(RobotStopped {
+        stopped: true,
+        paused_session: paused,
+    }))
 }
 
+/// Server-sent events: session, solve, validation, robot, schedule
+///
+/// Each event's name is its kind and its data one `ServiceEvent` as JSON. `EventSource`
+/// cannot send headers, so the token may also be given as `?access_token=`.
+#[utoipa::path(
+    get,
+    path = "/events",
+    tag = "events",
+    params(("access_token" = Option<String>, Query, description = "The bearer token, for clients that cannot send headers")),
+    security(("bearer" = ["viewer"])),
+    responses((status = 200, description = "An endless `text/event-stream`; each `data:` line is a ServiceEvent", body = ServiceEvent, content_type = "text/event-stream"))
+)]
 async fn events(
     _: Viewer,
     State(st): State<AppState>,

@@ -14,39 +14,66 @@
 //! Every mutating call is audit-logged.
 
 use super::auth::{Admin, Viewer};
+use super::error::ErrorBody;
 use super::routes::{ApiJson, ApiPath, ApiQuery, audit};
 use super::{ApiError, AppState};
-use crate::service::{ScheduleChange, ScheduleRequest};
+use crate::service::{ScheduleChange, ScheduleRequest, ScheduleRunView, ScheduleView};
 use crate::store::{RunTrigger, ScheduleId};
+use axum::Json;
 use axum::extract::State;
 use axum::http::StatusCode;
-use axum::routing::{get, post};
-use axum::{Json, Router};
 use serde::Deserialize;
-use serde_json::{Value, json};
+use serde_json::json;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
 
 /// Most runs one list request returns.
 const MAX_RUNS: u32 = 500;
 
-pub(super) fn router() -> Router<AppState> {
-    Router::new()
-        .route("/schedules", get(list).post(create))
-        .route("/schedules/{id}", get(one).put(update).delete(remove))
-        .route("/schedules/{id}/run", post(run_now))
-        .route("/schedules/{id}/runs", get(runs))
+pub(super) fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(list, create))
+        .routes(routes!(one, update, remove))
+        .routes(routes!(run_now))
+        .routes(routes!(runs))
 }
 
 type ApiResult<T> = Result<T, ApiError>;
 
-async fn list(_: Viewer, State(st): State<AppState>) -> ApiResult<Json<Value>> {
-    Ok(Json(json!(st.service.schedule_views().await?)))
+/// Scheduled re-calibrations with their last run (time, verdict, drift mm)
+#[utoipa::path(
+    get,
+    path = "/schedules",
+    operation_id = "list_schedules",
+    tag = "schedules",
+    security(("bearer" = ["viewer"])),
+    responses((status = 200, body = Vec<ScheduleView>))
+)]
+async fn list(_: Viewer, State(st): State<AppState>) -> ApiResult<Json<Vec<ScheduleView>>> {
+    Ok(Json(st.service.schedule_views().await?))
 }
 
+/// Add a schedule
+///
+/// `cron` is UTC, 5 fields or 6 with seconds first.
+#[utoipa::path(
+    post,
+    path = "/schedules",
+    operation_id = "create_schedule",
+    tag = "schedules",
+    request_body = ScheduleRequest,
+    security(("bearer" = ["admin"])),
+    responses(
+        (status = 201, description = "Created", body = ScheduleView),
+        (status = 409, description = "The name is in use", body = ErrorBody),
+        (status = 422, description = "Bad body, plan or cron expression (`invalid_cron` with examples)", body = ErrorBody),
+    )
+)]
 async fn create(
     Admin(caller): Admin,
     State(st): State<AppState>,
     ApiJson(req): ApiJson<ScheduleRequest>,
-) -> ApiResult<(StatusCode, Json<Value>)> {
+) -> ApiResult<(StatusCode, Json<ScheduleView>)> {
     let v = st.service.create_schedule(req).await?;
     audit(
         &st,
@@ -56,23 +83,52 @@ async fn create(
         json!({"name": v.name, "cron": v.cron, "plan": v.plan, "enabled": v.enabled}),
     )
     .await;
-    Ok((StatusCode::CREATED, Json(json!(v))))
+    Ok((StatusCode::CREATED, Json(v)))
 }
 
+/// A schedule with its plan, next due time and last run
+#[utoipa::path(
+    get,
+    path = "/schedules/{id}",
+    operation_id = "get_schedule",
+    tag = "schedules",
+    params(("id" = i64, Path, description = "Schedule id")),
+    security(("bearer" = ["viewer"])),
+    responses(
+        (status = 200, body = ScheduleView),
+        (status = 404, description = "No such schedule", body = ErrorBody),
+    )
+)]
 async fn one(
     _: Viewer,
     State(st): State<AppState>,
     ApiPath(id): ApiPath<i64>,
-) -> ApiResult<Json<Value>> {
-    Ok(Json(json!(st.service.schedule_view(ScheduleId(id)).await?)))
+) -> ApiResult<Json<ScheduleView>> {
+    Ok(Json(st.service.schedule_view(ScheduleId(id)).await?))
 }
 
+/// Change a schedule: any of the fields of POST /schedules
+#[utoipa::path(
+    put,
+    path = "/schedules/{id}",
+    operation_id = "update_schedule",
+    tag = "schedules",
+    params(("id" = i64, Path, description = "Schedule id")),
+    request_body = ScheduleChange,
+    security(("bearer" = ["admin"])),
+    responses(
+        (status = 200, body = ScheduleView),
+        (status = 404, description = "No such schedule", body = ErrorBody),
+        (status = 409, description = "The new name is in use", body = ErrorBody),
+        (status = 422, description = "Bad body, plan or cron expression", body = ErrorBody),
+    )
+)]
 async fn update(
     Admin(caller): Admin,
     State(st): State<AppState>,
     ApiPath(id): ApiPath<i64>,
     ApiJson(change): ApiJson<ScheduleChange>,
-) -> ApiResult<Json<Value>> {
+) -> ApiResult<Json<ScheduleView>> {
     let v = st
         .service
         .update_schedule(ScheduleId(id), change.clone())
@@ -88,9 +144,22 @@ async fn update(
                "auto_activate": change.auto_activate}),
     )
     .await;
-    Ok(Json(json!(v)))
+    Ok(Json(v))
 }
 
+/// Delete a schedule and its runs
+#[utoipa::path(
+    delete,
+    path = "/schedules/{id}",
+    operation_id = "delete_schedule",
+    tag = "schedules",
+    params(("id" = i64, Path, description = "Schedule id")),
+    security(("bearer" = ["admin"])),
+    responses(
+        (status = 204, description = "Deleted"),
+        (status = 404, description = "No such schedule", body = ErrorBody),
+    )
+)]
 async fn remove(
     Admin(caller): Admin,
     State(st): State<AppState>,
@@ -108,11 +177,25 @@ async fn remove(
     Ok(StatusCode::NO_CONTENT)
 }
 
+/// Run a schedule now (capture, solve, compare with the active calibration)
+#[utoipa::path(
+    post,
+    path = "/schedules/{id}/run",
+    operation_id = "run_schedule",
+    tag = "schedules",
+    params(("id" = i64, Path, description = "Schedule id")),
+    security(("bearer" = ["admin"])),
+    responses(
+        (status = 202, description = "Started; the verdict follows on the event stream and in its runs", body = ScheduleRunView),
+        (status = 404, description = "No such schedule", body = ErrorBody),
+        (status = 409, description = "A run is in progress, or the arm is busy", body = ErrorBody),
+    )
+)]
 async fn run_now(
     Admin(caller): Admin,
     State(st): State<AppState>,
     ApiPath(id): ApiPath<i64>,
-) -> ApiResult<(StatusCode, Json<Value>)> {
+) -> ApiResult<(StatusCode, Json<ScheduleRunView>)> {
     let id = ScheduleId(id);
     let run = st
         .service
@@ -127,24 +210,37 @@ async fn run_now(
     )
     .await;
     let name = st.service.store().get_schedule(id).await?.name;
-    Ok((
-        StatusCode::ACCEPTED,
-        Json(json!(st.service.run_view(&name, run))),
-    ))
+    Ok((StatusCode::ACCEPTED, Json(st.service.run_view(&name, run))))
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, utoipa::IntoParams)]
 #[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
 struct RunsQuery {
+    /// Most runs to return, 1 to 500 (default 50).
     limit: Option<u32>,
 }
 
+/// Runs of a schedule, newest first: verdict, drift and error (mm), webhook delivery
+#[utoipa::path(
+    get,
+    path = "/schedules/{id}/runs",
+    operation_id = "list_schedule_runs",
+    tag = "schedules",
+    params(("id" = i64, Path, description = "Schedule id"), RunsQuery),
+    security(("bearer" = ["viewer"])),
+    responses(
+        (status = 200, body = Vec<ScheduleRunView>),
+        (status = 400, description = "Bad limit or query", body = ErrorBody),
+        (status = 404, description = "No such schedule", body = ErrorBody),
+    )
+)]
 async fn runs(
     _: Viewer,
     State(st): State<AppState>,
     ApiPath(id): ApiPath<i64>,
     ApiQuery(q): ApiQuery<RunsQuery>,
-) -> ApiResult<Json<Value>> {
+) -> ApiResult<Json<Vec<ScheduleRunView>>> {
     let limit = q.limit.unwrap_or(50);
     if limit == 0 || limit > MAX_RUNS {
         return Err(ApiError::new(
@@ -153,7 +249,5 @@ async fn runs(
             format!("limit must be in 1..={MAX_RUNS}"),
         ));
     }
-    Ok(Json(json!(
-        st.service.schedule_runs(ScheduleId(id), limit).await?
-    )))
+    Ok(Json(st.service.schedule_runs(ScheduleId(id), limit).await?))
 }

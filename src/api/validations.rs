@@ -1,39 +1,74 @@
 //! `/api/v1/validations`: the approach validation move (paper Fig. 7) and its records.
 
 use super::auth::{Operator, Viewer};
+use super::error::ErrorBody;
 use super::routes::{ApiJson, ApiPath, ApiQuery, audit};
 use super::{ApiError, AppState};
 use crate::service::ValidationRequest;
 use crate::store::{CalibrationId, ValidationId};
+use crate::store::{Validation, ValidationStatus};
+use axum::Json;
 use axum::extract::State;
 use axum::http::StatusCode;
-use axum::routing::{get, post};
-use axum::{Json, Router};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
 
-pub(super) fn router() -> Router<AppState> {
-    Router::new()
-        .route("/validations", post(create).get(list))
-        .route("/validations/{id}", get(one))
+pub(super) fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(create, list))
+        .routes(routes!(one))
 }
 
 /// The API's shape of a validation: the stored record with `result` = its metrics.
-fn view(v: &crate::store::Validation) -> Value {
-    json!({
-        "id": v.id,
-        "calibration_id": v.calibration,
-        "status": v.status,
-        "result": v.metrics,
-        "created_at_ms": v.created_at_ms,
-    })
+#[derive(Serialize, utoipa::ToSchema)]
+pub(super) struct ValidationView {
+    /// Id.
+    id: ValidationId,
+    /// The calibration validated.
+    calibration_id: CalibrationId,
+    /// Outcome.
+    status: ValidationStatus,
+    /// Measured offsets and the tolerance they were judged by.
+    #[schema(value_type = Object)]
+    result: Value,
+    /// Made, ms since the epoch.
+    created_at_ms: i64,
 }
 
+fn view(v: &Validation) -> ValidationView {
+    ValidationView {
+        id: v.id,
+        calibration_id: v.calibration,
+        status: v.status,
+        result: v.metrics.clone(),
+        created_at_ms: v.created_at_ms,
+    }
+}
+
+/// Run the approach validation move with the active calibration
+///
+/// `placement` (simulated cell only) first moves to a view of that board placement.
+#[utoipa::path(
+    post,
+    path = "/validations",
+    operation_id = "create_validation",
+    tag = "validations",
+    request_body = ValidationRequest,
+    security(("bearer" = ["operator"])),
+    responses(
+        (status = 201, description = "Done (passed, failed or error)", body = ValidationView),
+        (status = 409, description = "No active calibration, or the arm is busy", body = ErrorBody),
+        (status = 422, description = "Bad body", body = ErrorBody),
+        (status = 503, description = "The robot cannot be reached", body = ErrorBody),
+    )
+)]
 async fn create(
     Operator(caller): Operator,
     State(st): State<AppState>,
     ApiJson(req): ApiJson<ValidationRequest>,
-) -> Result<(StatusCode, Json<Value>), ApiError> {
+) -> Result<(StatusCode, Json<ValidationView>), ApiError> {
     let v = st.service.run_validation(req.clone(), &caller.name).await?;
     audit(
         &st,
@@ -46,34 +81,62 @@ async fn create(
     Ok((StatusCode::CREATED, Json(view(&v))))
 }
 
+/// A validation: status and measured offsets
+#[utoipa::path(
+    get,
+    path = "/validations/{id}",
+    operation_id = "get_validation",
+    tag = "validations",
+    params(("id" = i64, Path, description = "Validation id")),
+    security(("bearer" = ["viewer"])),
+    responses(
+        (status = 200, body = ValidationView),
+        (status = 404, description = "No such validation", body = ErrorBody),
+    )
+)]
 async fn one(
     _: Viewer,
     State(st): State<AppState>,
     ApiPath(id): ApiPath<i64>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<ValidationView>, ApiError> {
     let v = st.service.store().get_validation(ValidationId(id)).await?;
     Ok(Json(view(&v)))
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, utoipa::IntoParams)]
 #[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
 struct ListQuery {
+    /// Calibration id (default: the active calibration).
     calibration: Option<i64>,
 }
 
+/// Validations of a calibration (default the active one)
+#[utoipa::path(
+    get,
+    path = "/validations",
+    operation_id = "list_validations",
+    tag = "validations",
+    params(ListQuery),
+    security(("bearer" = ["viewer"])),
+    responses(
+        (status = 200, description = "Oldest first; empty without an active calibration", body = Vec<ValidationView>),
+        (status = 400, description = "Bad query", body = ErrorBody),
+    )
+)]
 async fn list(
     _: Viewer,
     State(st): State<AppState>,
     ApiQuery(q): ApiQuery<ListQuery>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<Vec<ValidationView>>, ApiError> {
     let store = st.service.store();
     let calibration = match q.calibration {
         Some(c) => CalibrationId(c),
         None => match store.active_calibration(st.service.robot_name()).await? {
             Some(c) => c.id,
-            None => return Ok(Json(json!([]))),
+            None => return Ok(Json(Vec::new())),
         },
     };
     let list = store.list_validations(calibration).await?;
-    Ok(Json(json!(list.iter().map(view).collect::<Vec<_>>())))
+    Ok(Json(list.iter().map(view).collect()))
 }

@@ -2,9 +2,30 @@
 //! so a client such as the dashboard can disable the controls its role may not use.
 
 use super::auth::Viewer;
+use crate::store::Role;
 use axum::Json;
-use serde_json::{Value, json};
+use serde::Serialize;
 
-pub(super) async fn whoami(Viewer(caller): Viewer) -> Json<Value> {
-    Json(json!({"name": caller.name, "role": caller.role}))
+/// The caller.
+#[derive(Serialize, utoipa::ToSchema)]
+pub(super) struct WhoAmI {
+    /// Token name (`dev` without auth).
+    name: String,
+    /// The token's role.
+    role: Role,
+}
+
+/// The caller's token name and role
+#[utoipa::path(
+    get,
+    path = "/whoami",
+    tag = "meta",
+    security(("bearer" = ["viewer"])),
+    responses((status = 200, body = WhoAmI))
+)]
+pub(super) async fn whoami(Viewer(caller): Viewer) -> Json<WhoAmI> {
+    Json(WhoAmI {
+        name: caller.name,
+        role: caller.role,
+    })
 }

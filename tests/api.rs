@@ -710,3 +710,200 @@ async fn placements_wait_for_the_technicians_confirmation() {
     assert_error(s, &v, 409, "conflict");
     srv.stop().await;
 }
+
+/// The generated document, as served.
+async fn served_document() -> serde_json::Value {
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(&dir.path().join("data"), true).await;
+    let (s, doc) = srv.get("/openapi.json").await;
+    assert_eq!(s, 200, "the document is public: {doc}");
+    srv.stop().await;
+    doc
+}
+
+/// The official OpenAPI 3.1 JSON Schema (tests/data/openapi/README.md).
+fn openapi_3_1_validator() -> jsonschema::Validator {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/openapi/schema-3.1.json"
+    );
+    let text = std::fs::read_to_string(path).expect("the OpenAPI 3.1 schema is in tests/data");
+    let schema: serde_json::Value = serde_json::from_str(&text).expect("the schema is JSON");
+    jsonschema::options()
+        .should_validate_formats(true)
+        .build(&schema)
+        .expect("the OpenAPI 3.1 schema compiles")
+}
+
+fn schema_errors(v: &jsonschema::Validator, doc: &serde_json::Value) -> Vec<String> {
+    v.iter_errors(doc)
+        .map(|e| format!("{}: {e}", e.instance_path()))
+        .collect()
+}
+
+/// The served document is OpenAPI 3.1 by the official schema; the check has teeth
+/// (documents broken in typical ways are rejected).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_document_is_valid_openapi_3_1() {
+    let doc = served_document().await;
+    let validator = openapi_3_1_validator();
+    let errors = schema_errors(&validator, &doc);
+    assert!(errors.is_empty(), "{}", errors.join("\n"));
+    assert!(
+        doc["openapi"].as_str().unwrap().starts_with("3.1."),
+        "{}",
+        doc["openapi"]
+    );
+    assert_eq!(doc["info"]["title"], "armcal");
+    assert_eq!(doc["info"]["version"], env!("CARGO_PKG_VERSION"));
+    assert_eq!(
+        doc["components"]["securitySchemes"]["bearer"]["scheme"],
+        "bearer"
+    );
+    let mut broken = Vec::new();
+    let mut d = doc.clone();
+    d.as_object_mut().unwrap().remove("info");
+    broken.push(("no info", d));
+    let mut d = doc.clone();
+    d["paths"]["/api/v1/health"]["get"]["responses"] = json!([]);
+    broken.push(("responses not an object", d));
+    let mut d = doc.clone();
+    d["paths"]["/api/v1/sessions/{id}"]["get"]["parameters"][0]["in"] = json!("body");
+    broken.push(("a parameter in the body", d));
+    let mut d = doc.clone();
+    d["openapi"] = json!("3.0.3");
+    broken.push(("another version", d));
+    for (what, d) in broken {
+        assert!(
+            !schema_errors(&validator, &d).is_empty(),
+            "{what} passes the schema"
+        );
+    }
+}
+
+/// Every `"$ref"` in `v` (JSON pointer into the document, with its location).
+fn refs(v: &serde_json::Value, at: &str, out: &mut Vec<(String, String)>) {
+    match v {
+        serde_json::Value::Object(o) => {
+            for (k, x) in o {
+                if k == "$ref" {
+                    out.push((at.to_string(), x.as_str().unwrap_or_default().to_string()));
+                } else {
+                    refs(x, &format!("{at}/{k}"), out);
+                }
+            }
+        }
+        serde_json::Value::Array(a) => {
+            for (i, x) in a.iter().enumerate() {
+                refs(x, &format!("{at}/{i}"), out);
+            }
+        }
+        _ => {}
+    }
+}
+
+/// Every `$ref` resolves inside the document; every operation states a known role that
+/// matches its security requirement, has its path parameters, a 2xx answer with a
+/// schema for each body it returns, and JSON errors of the `Error` schema.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_document_is_complete_and_consistent() {
+    let doc = served_document().await;
+    let mut all = Vec::new();
+    refs(&doc, "", &mut all);
+    assert!(all.len() > 50, "{} refs", all.len());
+    for (at, r) in &all {
+        let target = r
+            .strip_prefix('#')
+            .and_then(|p| doc.pointer(p))
+            .unwrap_or_else(|| panic!("{at}: $ref {r:?} does not resolve"));
+        assert!(target.is_object(), "{at}: {r} is not a schema");
+    }
+    let tags: Vec<&str> = doc["tags"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|t| t["name"].as_str())
+        .collect();
+    let mut ids = std::collections::HashSet::new();
+    for r in documented_routes(&doc) {
+        let what = format!("{} {}", r.method, r.path);
+        let op = &doc["paths"][&r.path][&r.method];
+        assert!(
+            ["none", "viewer", "operator", "admin"].contains(&r.role.as_str()),
+            "{what}: role {}",
+            r.role
+        );
+        if r.role == "none" {
+            assert!(op.get("security").is_none(), "{what}: public but {op}");
+        } else {
+            assert_eq!(op["security"], json!([{"bearer": [r.role]}]), "{what}");
+            assert!(
+                op["description"].as_str().unwrap().contains(&r.role),
+                "{what}"
+            );
+            for s in ["401", "403"] {
+                assert!(op["responses"][s].is_object(), "{what}: no {s}");
+            }
+        }
+        assert!(
+            op["summary"].as_str().is_some_and(|s| !s.is_empty()),
+            "{what}"
+        );
+        let tag = op["tags"][0].as_str().unwrap_or_default();
+        assert!(
+            tags.contains(&tag),
+            "{what}: tag {tag:?} not among {tags:?}"
+        );
+        assert!(
+            ids.insert(op["operationId"].to_string()),
+            "{what}: operationId"
+        );
+        for name in r
+            .path
+            .split('{')
+            .skip(1)
+            .filter_map(|s| s.split('}').next())
+        {
+            let declared = op["parameters"].as_array().is_some_and(|ps| {
+                ps.iter()
+                    .any(|p| p["name"] == name && p["in"] == "path" && p["required"] == true)
+            });
+            assert!(declared, "{what}: path parameter {name} not declared");
+        }
+        let responses = op["responses"].as_object().unwrap();
+        let mut ok = 0;
+        for (status, resp) in responses {
+            let content = resp["content"].as_object();
+            if status.starts_with('2') {
+                ok += 1;
+                if status == "204" {
+                    assert!(content.is_none(), "{what}: 204 with a body");
+                    continue;
+                }
+                let content = content.unwrap_or_else(|| panic!("{what}: {status} has no body"));
+                for (mime, media) in content {
+                    // Binary images need none (OpenAPI 3.1, "Working with Binary Data").
+                    assert!(
+                        mime.starts_with("image/") || media["schema"].is_object(),
+                        "{what}: {status} {mime} has no schema"
+                    );
+                }
+            } else {
+                assert_eq!(
+                    resp["content"]["application/json"]["schema"]["$ref"],
+                    "#/components/schemas/Error",
+                    "{what}: {status}"
+                );
+            }
+        }
+        assert!(ok >= 1, "{what}: no 2xx answer");
+    }
+    // JSON answers are described, not just typed `object`.
+    let session = &doc["components"]["schemas"]["SessionView"];
+    assert!(session.to_string().contains("progress"), "{session}");
+    let cal = &doc["paths"]["/api/v1/calibrations/{id}"]["get"]["responses"]["200"];
+    assert_eq!(
+        cal["content"]["application/json"]["schema"]["$ref"],
+        "#/components/schemas/CalibrationDetail"
+    );
+}

@@ -1,7 +1,7 @@
 //! The OpenAPI 3.1 document of the daemon, generated from the code with
 //! [utoipa](https://docs.rs/utoipa) and served at `GET /api/v1/openapi.json`.
 //!
-//! Why utoipa: it is the most used OpenAPI generator for axum; the document comes from
+//! Why utoipa: it is the widely used OpenAPI generator with an axum integration; the document comes from
 //! the handlers' `#[utoipa::path]` annotations and the `ToSchema` derives of the very
 //! types the handlers take and return, so a changed request or response type changes
 //! the document with it. Routes are registered through utoipa-axum's `OpenApiRouter`
@@ -21,6 +21,8 @@
 //!    ErrorBody)))`. The doc comment is the summary (first line) and description.
 //!    The one scope of the `bearer` requirement is the route's least role; leave
 //!    `security` out for a public route.
+//!    A new tag also goes into [`ApiDoc`]'s `tags`; give an `operation_id` when the
+//!    function name is not unique across the API (the tests check both).
 //! 3. Register it with `.routes(routes!(handler))` in its module's router.
 //!
 //! [`Roles`] then writes each operation's least role as the `x-armcal-role` extension

@@ -25,7 +25,7 @@ pub const MAX_BOARD_SIDE: usize = 1000;
 pub const MAX_PLACEMENTS: usize = 1000;
 
 /// Chessboard geometry: inner corners and square size.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct BoardSpec {
     /// Inner corners along a row.
     pub cols: usize,
@@ -53,7 +53,7 @@ impl BoardSpec {
 }
 
 /// Image size, pixels.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct ImageSize {
     /// Width.
     pub width: u32,
@@ -62,7 +62,7 @@ pub struct ImageSize {
 }
 
 /// Training or held-out test capture.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Split {
     /// Used by solvers.

@@ -808,6 +808,34 @@ fn refs(v: &serde_json::Value, at: &str, out: &mut Vec<(String, String)>) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_document_is_complete_and_consistent() {
     let doc = served_document().await;
+    // Wire enumerations are spelled as serialised (found by schemathesis: the derive
+    // once documented the Rust variant names, "Created" for "created").
+    let schemas = &doc["components"]["schemas"];
+    assert_eq!(
+        schemas["SessionState"]["enum"],
+        serde_json::json!(["created", "running", "paused", "done", "aborted", "failed"])
+    );
+    // The store's text enumerations are lowercase on the wire.
+    for name in [
+        "SessionState",
+        "SolveStatus",
+        "Role",
+        "ValidationStatus",
+        "ScheduleKind",
+        "RunResult",
+        "Verdict",
+        "RunTrigger",
+        "WebhookStatus",
+    ] {
+        let schema = &schemas[name];
+        for v in schema["enum"].as_array().into_iter().flatten() {
+            let v = v.as_str().unwrap_or_default();
+            assert!(
+                !v.starts_with(|c: char| c.is_ascii_uppercase()),
+                "{name}: enum value {v:?} is a Rust variant name, not the wire spelling"
+            );
+        }
+    }
     let mut all = Vec::new();
     refs(&doc, "", &mut all);
     assert!(all.len() > 50, "{} refs", all.len());

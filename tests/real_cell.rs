@@ -105,19 +105,47 @@ async fn stored_board(svc: &Service, id: SessionId) -> Option<Pose> {
     pose_from_rows(&rows).ok()
 }
 
+/// The fake UR holding the arm at a view of placement 0, a replay camera showing that
+/// view, and the service on them; `prepare` may change the replay directory or the
+/// config before the service starts.
+struct RealCell {
+    _dir: tempfile::TempDir,
+    cell: SimCell,
+    fake: FakeUrHandle,
+    svc: Service,
+}
+
+impl RealCell {
+    async fn start(prepare: impl FnOnce(&SimCell, &Path, &mut ArmcalConfig)) -> RealCell {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let replay = dir.path().join("replay");
+        std::fs::create_dir(&replay).expect("replay dir");
+        let (cell, q) = world_and_view(&replay);
+        let fake = fake_ur(&cell, q);
+        let mut cfg = config(&fake, &cell, &replay);
+        prepare(&cell, &replay, &mut cfg);
+        let svc = Service::start_with(ServiceOptions::new(cfg, dir.path().join("data")))
+            .await
+            .expect("service on the fake UR");
+        RealCell {
+            _dir: dir,
+            cell,
+            fake,
+            svc,
+        }
+    }
+
+    async fn stop(mut self, session: SessionId) {
+        self.svc.abort_session(session).await.expect("abort");
+        self.svc.shutdown().await;
+        self.fake.shutdown();
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn confirmed_board_is_located_from_the_current_pose() {
-    let dir = tempfile::tempdir().expect("temp dir");
-    let replay = dir.path().join("replay");
-    std::fs::create_dir(&replay).expect("replay dir");
-    let (cell, q) = world_and_view(&replay);
-    let mut fake = fake_ur(&cell, q);
-    let svc = Service::start_with(ServiceOptions::new(
-        config(&fake, &cell, &replay),
-        dir.path().join("data"),
-    ))
-    .await
-    .expect("service on the fake UR");
+    let rc = RealCell::start(|_, _, _| {}).await;
+    let (svc, fake, cell) = (&rc.svc, &rc.fake, &rc.cell);
 
     // Without confirmation or fixed boards a real cell cannot find its boards.
     match svc.create_session(request(false)).await {
@@ -149,10 +177,10 @@ async fn confirmed_board_is_located_from_the_current_pose() {
         .await
         .expect("confirm");
     wait_for("the located board", || async {
-        stored_board(&svc, s.id).await.is_some()
+        stored_board(svc, s.id).await.is_some()
     })
     .await;
-    let located = stored_board(&svc, s.id).await.expect("stored");
+    let located = stored_board(svc, s.id).await.expect("stored");
     // Located with nominal kinematics and camera from where the technician left the arm:
     // close to the truth (a few mm of model error at ~0.5 m), which it could not be if
     // the arm had moved first (the replayed image was taken at `q`).
@@ -164,24 +192,17 @@ async fn confirmed_board_is_located_from_the_current_pose() {
         d.translation.vector.norm() * 1e3,
         d.rotation.angle().to_degrees()
     );
-    svc.abort_session(s.id).await.expect("abort");
-    svc.shutdown().await;
-    fake.shutdown();
+    rc.stop(s.id).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn fixed_boards_from_the_config_need_no_confirmation() {
-    let dir = tempfile::tempdir().expect("temp dir");
-    let replay = dir.path().join("replay");
-    std::fs::create_dir(&replay).expect("replay dir");
-    let (cell, q) = world_and_view(&replay);
-    let mut fake = fake_ur(&cell, q);
-    let mut cfg = config(&fake, &cell, &replay);
-    let mounted = cell.world().boards[0];
-    cfg.board.fixed_poses = vec![pose_to_rows(&mounted)];
-    let svc = Service::start_with(ServiceOptions::new(cfg, dir.path().join("data")))
-        .await
-        .expect("service on the fake UR");
+    let rc = RealCell::start(|cell, _, cfg| {
+        cfg.board.fixed_poses = vec![pose_to_rows(&cell.world().boards[0])];
+    })
+    .await;
+    let svc = &rc.svc;
+    let mounted = rc.cell.world().boards[0];
     // More placements than mounted boards cannot be served without a technician.
     let mut two = request(false);
     two.placements = 2;
@@ -192,36 +213,27 @@ async fn fixed_boards_from_the_config_need_no_confirmation() {
     let s = svc.create_session(request(false)).await.expect("session");
     svc.start_session(s.id).await.expect("start");
     wait_for("the board pose", || async {
-        stored_board(&svc, s.id).await.is_some()
+        stored_board(svc, s.id).await.is_some()
     })
     .await;
-    let stored = stored_board(&svc, s.id).await.expect("stored");
+    let stored = stored_board(svc, s.id).await.expect("stored");
     let d = stored.inverse() * mounted;
     assert!(d.translation.vector.norm() < 1e-12 && d.rotation.angle() < 1e-9);
-    svc.abort_session(s.id).await.expect("abort");
-    svc.shutdown().await;
-    fake.shutdown();
+    rc.stop(s.id).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_board_out_of_view_is_asked_for_again() {
-    let dir = tempfile::tempdir().expect("temp dir");
-    let replay = dir.path().join("replay");
-    std::fs::create_dir(&replay).expect("replay dir");
-    let (cell, q) = world_and_view(&replay);
     // The camera sees no board at the confirmed pose (the technician left it out of
     // view): the first replayed frame is blank.
-    let (w, h) = (cell.world().image.width, cell.world().image.height);
-    image::GrayImage::from_pixel(w, h, image::Luma([128]))
-        .save(replay.join("000.png"))
-        .expect("blank frame");
-    let mut fake = fake_ur(&cell, q);
-    let svc = Service::start_with(ServiceOptions::new(
-        config(&fake, &cell, &replay),
-        dir.path().join("data"),
-    ))
-    .await
-    .expect("service on the fake UR");
+    let rc = RealCell::start(|cell, replay, _| {
+        let (w, h) = (cell.world().image.width, cell.world().image.height);
+        image::GrayImage::from_pixel(w, h, image::Luma([128]))
+            .save(replay.join("000.png"))
+            .expect("blank frame");
+    })
+    .await;
+    let svc = &rc.svc;
     let s = svc.create_session(request(true)).await.expect("session");
     svc.start_session(s.id).await.expect("start");
     let awaiting = || async {
@@ -243,7 +255,7 @@ async fn a_board_out_of_view_is_asked_for_again() {
     })
     .await;
     assert!(
-        stored_board(&svc, s.id).await.is_none(),
+        stored_board(svc, s.id).await.is_none(),
         "nothing located from a blank view"
     );
     // The second confirmation sees the board (next replayed frame) and locates it.
@@ -251,10 +263,8 @@ async fn a_board_out_of_view_is_asked_for_again() {
         .await
         .expect("confirm again");
     wait_for("the located board", || async {
-        stored_board(&svc, s.id).await.is_some()
+        stored_board(svc, s.id).await.is_some()
     })
     .await;
-    svc.abort_session(s.id).await.expect("abort");
-    svc.shutdown().await;
-    fake.shutdown();
+    rc.stop(s.id).await;
 }

@@ -369,10 +369,12 @@ pub fn solve(
     let (lin0, res0) = ba_evaluate(&problem, &train, &state, &layout, Loss::None, &mask, true);
     let rms0 = rms(&res0);
     fix_unidentifiable(&mut layout, &lin0.jtj, &mut unidentifiable);
-    let mut report = None;
+    let mut report;
     let mut outliers = Vec::new();
-    let mut at_solution = None;
-    for round in 0..3 {
+    // Up to three rounds of optimisation and outlier rejection; the loop's value is the
+    // unweighted evaluation at the final state.
+    let mut round = 0;
+    let (lin, res) = loop {
         let lin = |s: &State| ba_evaluate(&problem, &train, s, &layout, opts.loss, &mask, true).0;
         let cost = |s: &State| {
             ba_evaluate(&problem, &train, s, &layout, opts.loss, &mask, false)
@@ -385,14 +387,14 @@ pub fn solve(
             return Err(SolveError::Diverged(format!("cost {}", rep.final_cost)));
         }
         state = s;
-        report = Some(rep);
+        report = rep;
         // Unweighted normal equations and residuals at the solution: the outlier test,
         // the identifiability re-check and, if neither changes anything, the covariance.
         let (lin_s, res) = ba_evaluate(&problem, &train, &state, &layout, Loss::None, &mask, true);
         if round == 2 {
-            at_solution = Some((lin_s, res));
-            break;
+            break (lin_s, res);
         }
+        round += 1;
         // Outliers: residuals beyond k robust sigmas.
         let mut norms: Vec<f64> = res.iter().flatten().flatten().map(|r| r.norm()).collect();
         norms.sort_by(f64::total_cmp);
@@ -424,13 +426,8 @@ pub fn solve(
             fix_unidentifiable(&mut layout, &lin_s.jtj, &mut unidentifiable)
         };
         if !changed && !newly_unidentifiable {
-            at_solution = Some((lin_s, res));
-            break;
+            break (lin_s, res);
         }
-    }
-    let (lin, res) = match at_solution {
-        Some(evaluated) => evaluated,
-        None => ba_evaluate(&problem, &train, &state, &layout, Loss::None, &mask, true),
     };
     let m = res.iter().flatten().flatten().count() * 2;
     let sq: f64 = res
@@ -456,7 +453,7 @@ pub fn solve(
         unidentifiable,
         covariance,
         rms_px: (rms0, rms1),
-        lm: report,
+        lm: Some(report),
         timings: Timings {
             init_ms,
             solve_ms: t1.elapsed().as_secs_f64() * 1e3,

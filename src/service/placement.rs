@@ -77,18 +77,15 @@ pub(super) async fn plan_placement(
         .and_then(|pl| pl.board_pose);
     // A board pose comes from the session (located before a restart), from the
     // config (boards mounted at fixed places), or is located now from a seed view.
-    let (t_base_board, newly_located) = match stored {
-        Some(rows) => (
-            pose_from_rows(&rows).map_err(|e| ServiceError::Invalid {
-                what: format!("placement {p} of session {}", session.id),
-                reason: format!("its stored board pose: {e}"),
-            })?,
-            false,
-        ),
+    let t_base_board = match &stored {
+        Some(rows) => pose_from_rows(rows).map_err(|e| ServiceError::Invalid {
+            what: format!("placement {p} of session {}", session.id),
+            reason: format!("its stored board pose: {e}"),
+        })?,
         None => match svc.inner.fixed_boards.get(p) {
-            Some(t) => (*t, true),
+            Some(t) => *t,
             None => match locate(svc, session, &est, seed, p).await? {
-                Ok(t) => (t, true),
+                Ok(t) => t,
                 Err(reason) => return Ok(Err(reason)),
             },
         },
@@ -135,7 +132,7 @@ pub(super) async fn plan_placement(
     .await?;
     // Kept with the session only once it has poses: a resumed session then plans the
     // same poses, and a board that could not be planned around is located afresh.
-    if newly_located && planned.is_ok() {
+    if stored.is_none() && planned.is_ok() {
         svc.store()
             .set_placement_pose(session.id, p, pose_to_rows(&t_base_board))
             .await?;

@@ -199,8 +199,9 @@ async fn run_inner(
         let key = SessionPlan::key(placement, index);
         progress.current = Some(key.clone());
         svc.publish(ServiceEvent::Session(progress.clone()));
-        if plan.confirm_placements
-            && placement >= svc.inner.fixed_boards.len()
+        // Placements beyond the config's fixed boards are placed by the technician.
+        let asks_technician = plan.confirm_placements && placement >= svc.inner.fixed_boards.len();
+        if asks_technician
             && !plans.contains_key(&placement)
             && !super::lock(&svc.inner.confirmed).contains(&(id, placement))
             && !store
@@ -230,9 +231,8 @@ async fn run_inner(
             let planned =
                 super::placement::plan_placement(svc, &session, plan.seed, placement, per).await?;
             if let Err(reason) = &planned
-                && plan.confirm_placements
+                && asks_technician
                 && svc.sim().is_none()
-                && placement >= svc.inner.fixed_boards.len()
             {
                 // On a real cell the technician can fix this (move the board, jog the
                 // arm so the camera sees all of it): ask again instead of skipping.

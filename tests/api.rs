@@ -103,7 +103,17 @@ async fn whole_session_solve_activate_over_http() {
         }
         let url = format!("http://{}/api/v1/captures/{id}/thumbnail?width=5", srv.addr);
         assert_eq!(reqwest::get(url).await.unwrap().status(), 400);
+        // The default width (rendered in the background after the capture, or now),
+        // then the same bytes again from the cache.
+        let url = format!("http://{}/api/v1/captures/{id}/thumbnail", srv.addr);
+        let first = reqwest::get(&url).await.unwrap().bytes().await.unwrap();
+        let again = reqwest::get(&url).await.unwrap().bytes().await.unwrap();
+        assert_eq!(first, again);
+        let img = image::load_from_memory(&first).expect("decodes");
+        assert_eq!(img.width(), 320);
     }
+    let url = format!("http://{}/api/v1/captures/999999/thumbnail", srv.addr);
+    assert_eq!(reqwest::get(url).await.unwrap().status(), 404);
 
     let (s, solve) = srv
         .post("/solves", json!({"session_id": id, "method": "ba"}))

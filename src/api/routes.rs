@@ -4,7 +4,9 @@
 use super::auth::{Caller, Operator, Viewer};
 use super::{ApiError, AppState};
 use crate::kinematics::RobotModel;
-use crate::service::{CalibrationSummary, ServiceEvent, SessionRequest};
+use crate::service::{
+    CalibrationSummary, DEFAULT_THUMBNAIL_WIDTH, ServiceEvent, SessionRequest, THUMBNAIL_WIDTHS,
+};
 use crate::store::{
     CalibrationId, CalibrationRecord, CaptureId, CaptureRecord, SessionId, SolveId,
 };
@@ -436,9 +438,6 @@ async fn capture_image(
         .into_response())
 }
 
-/// Widths a thumbnail may have, px.
-const THUMBNAIL_WIDTHS: std::ops::RangeInclusive<u32> = 32..=1920;
-
 #[derive(Deserialize, utoipa::IntoParams)]
 #[serde(deny_unknown_fields)]
 #[into_params(parameter_in = Query)]
@@ -469,7 +468,7 @@ async fn capture_thumbnail(
     ApiPath(id): ApiPath<i64>,
     ApiQuery(q): ApiQuery<ThumbnailQuery>,
 ) -> ApiResult<Response> {
-    let width = q.width.unwrap_or(320);
+    let width = q.width.unwrap_or(DEFAULT_THUMBNAIL_WIDTH);
     if !THUMBNAIL_WIDTHS.contains(&width) {
         return Err(ApiError::new(
             StatusCode::BAD_REQUEST,
@@ -481,36 +480,7 @@ async fn capture_thumbnail(
             ),
         ));
     }
-    let store = st.service.store();
-    let c = store.get_capture(CaptureId(id)).await?;
-    let session = store.get_session(c.session).await?;
-    let path = store.file_path(&c.image_path);
-    let png = tokio::task::spawn_blocking(move || -> Result<Vec<u8>, String> {
-        let bytes = std::fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let img = image::load_from_memory(&bytes).map_err(|e| format!("decoding: {e}"))?;
-        let scale = f64::from(width) / f64::from(img.width().max(1));
-        let height = ((f64::from(img.height()) * scale).round() as u32).max(1);
-        let small = img.resize_exact(width, height, image::imageops::FilterType::Triangle);
-        let corners: Vec<[f64; 2]> = c
-            .detection
-            .as_ref()
-            .and_then(|d| d.corners.as_ref())
-            .map(|cs| {
-                cs.iter()
-                    .map(|p| [(p[0] + 0.5) * scale - 0.5, (p[1] + 0.5) * scale - 0.5])
-                    .collect()
-            })
-            .unwrap_or_default();
-        let drawn = crate::vision::draw_corners(&small, &corners, session.board.cols);
-        let mut out = std::io::Cursor::new(Vec::new());
-        drawn
-            .write_to(&mut out, image::ImageFormat::Png)
-            .map_err(|e| format!("encoding: {e}"))?;
-        Ok(out.into_inner())
-    })
-    .await
-    .map_err(ApiError::internal)?
-    .map_err(ApiError::internal)?;
+    let png = st.service.thumbnail(CaptureId(id), width).await?;
     Ok((
         [
             (header::CONTENT_TYPE, "image/png".to_string()),

@@ -27,6 +27,7 @@ mod placement;
 mod runner;
 mod schedules;
 mod solver;
+mod thumbnails;
 mod validation;
 
 pub use error::ServiceError;
@@ -34,6 +35,7 @@ pub use runner::{SessionPlan, SkippedPose, encode_and_detect};
 pub use schedules::{
     RunPlan, RunSummary, ScheduleChange, ScheduleRequest, ScheduleRunView, ScheduleView,
 };
+pub use thumbnails::{DEFAULT_THUMBNAIL_WIDTH, Png, THUMBNAIL_WIDTHS, render_thumbnail};
 pub use validation::ValidationRequest;
 
 use crate::config::{ArmcalConfig, RobotKind};
@@ -290,6 +292,8 @@ pub(crate) struct Inner {
     pub(crate) schedule_runs: Mutex<std::collections::HashSet<crate::store::ScheduleId>>,
     /// Wakes the scheduler loop (a schedule changed, a run ended).
     pub(crate) scheduler_wake: Arc<tokio::sync::Notify>,
+    /// Rendered capture thumbnails.
+    pub(crate) thumbnails: thumbnails::ThumbnailCache,
 }
 
 /// Ownership of the arm (a guard of [`Inner::motion`]).
@@ -363,6 +367,7 @@ impl Service {
                 schedules: opts.config.schedules.clone(),
                 schedule_runs: Mutex::new(std::collections::HashSet::new()),
                 scheduler_wake: Arc::new(tokio::sync::Notify::new()),
+                thumbnails: thumbnails::ThumbnailCache::new(),
             }),
         };
         let interrupted = service

@@ -267,6 +267,7 @@ async fn run_inner(
         };
         match step {
             Step::Stored(c) => {
+                svc.warm_thumbnail(c);
                 stored.insert(key);
                 progress.captured = stored.len();
                 progress.last_capture = Some(c);

@@ -8,11 +8,11 @@
 //! land at every phase of a capture: planning, moving, rendering, encoding, writing the
 //! image, committing the row.
 
+mod common;
 use armcal::store::{SessionId, SessionState, Store};
+use common::assert_captures_intact;
 use rand::{Rng, SeedableRng};
 use serde_json::{Value, json};
-use sha2::{Digest, Sha256};
-use std::collections::{BTreeSet, HashSet};
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -104,26 +104,6 @@ fn state(base: &str, id: i64) -> Value {
     v
 }
 
-fn sha256_hex(bytes: &[u8]) -> String {
-    hex::encode(Sha256::digest(bytes))
-}
-
-fn files_under(dir: &Path) -> Vec<PathBuf> {
-    let mut out = Vec::new();
-    let Ok(rd) = std::fs::read_dir(dir) else {
-        return out;
-    };
-    for e in rd.flatten() {
-        let p = e.path();
-        if p.is_dir() {
-            out.extend(files_under(&p));
-        } else {
-            out.push(p);
-        }
-    }
-    out
-}
-
 /// A config for the simulated cell in `dir` (data in `dir/data`); returns (data, config).
 fn sim_config(dir: &Path, seed: u64, time_scale: f64) -> (PathBuf, PathBuf) {
     let data = dir.join("data");
@@ -203,47 +183,27 @@ fn kill_9_during_capture_loses_and_duplicates_nothing() {
         .enable_all()
         .build()
         .expect("runtime");
-    let referenced: BTreeSet<PathBuf> = rt.block_on(async {
+    rt.block_on(async {
         let store = Store::open(&data).await.expect("open the store");
-        let mut referenced = BTreeSet::new();
         for &id in &sessions {
             let s = store.get_session(SessionId(id)).await.expect("session");
             assert_eq!(s.state, SessionState::Done, "session {id}");
-            let caps = store.list_captures(SessionId(id)).await.expect("captures");
-            let keys: HashSet<&str> = caps.iter().map(|c| c.key.as_str()).collect();
-            assert_eq!(keys.len(), caps.len(), "session {id}: duplicated keys");
+        }
+        // Every daemon start-up removes what a kill left half-done (Store::recover).
+        for (caps, id) in assert_captures_intact(&store, &data, &sessions)
+            .await
+            .iter()
+            .zip(&sessions)
+        {
             // 2 placements x (6 + 2) poses; a pose may be skipped (recorded), never doubled.
             assert!(
                 caps.len() <= 16 && caps.len() >= 12,
                 "session {id}: {} captures",
                 caps.len()
             );
-            for c in &caps {
-                let path = data.join(&c.image_path);
-                let bytes = std::fs::read(&path)
-                    .unwrap_or_else(|e| panic!("capture {} image {}: {e}", c.key, path.display()));
-                assert_eq!(
-                    sha256_hex(&bytes),
-                    c.image_sha256,
-                    "capture {} image hash",
-                    c.key
-                );
-                image::load_from_memory(&bytes).expect("the stored image decodes");
-                referenced.insert(path);
-            }
         }
         store.close().await;
-        referenced
     });
-    // Every daemon start-up removes what a kill left half-done (Store::recover); after
-    // the last run the image files must be exactly the referenced ones.
-    let on_disk: BTreeSet<PathBuf> = files_under(&data.join("images")).into_iter().collect();
-    assert_eq!(
-        on_disk, referenced,
-        "image files without rows, or rows without files"
-    );
-    let temps = files_under(&data.join("tmp"));
-    assert!(temps.is_empty(), "temp files left: {temps:?}");
 }
 
 /// Waits until the daemon has no queued or running solve (solve ids are 1, 2, ...).

@@ -86,3 +86,191 @@ async fn session_survives_frame_faults_and_reports_a_protective_stop() {
     assert_eq!(v["progress"]["captured"], 2, "{v}");
     srv.stop().await;
 }
+
+/// A tmpfs mounted over a directory for the life of the guard (Linux, needs root or
+/// CAP_SYS_ADMIN: None otherwise).
+struct Tmpfs(std::path::PathBuf);
+
+impl Tmpfs {
+    fn mount(dir: &std::path::Path, size: &str) -> Option<Tmpfs> {
+        let ok = std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+            .arg(dir)
+            .status()
+            .is_ok_and(|s| s.success());
+        ok.then(|| Tmpfs(dir.to_path_buf()))
+    }
+}
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        // Lazy: detaches even if a file is still open.
+        let _ = std::process::Command::new("umount")
+            .arg("-l")
+            .arg(&self.0)
+            .status();
+    }
+}
+
+/// Fills the file system of `path` with one file of zeros until a write fails with
+/// "no space".
+fn fill_disk(path: &std::path::Path) {
+    use std::io::Write;
+    let mut f = std::fs::File::create(path).expect("filler file");
+    let chunk = vec![0u8; 1 << 16];
+    loop {
+        match f.write_all(&chunk) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::StorageFull => break,
+            Err(e) => panic!("filling the disk: {e}"),
+        }
+    }
+    let _ = f.sync_all();
+}
+
+/// The data directory's disk fills up during a session: the session is paused (not
+/// failed) with a message saying what to do, every capture stored before stays intact,
+/// nothing half-written is left behind; once space is freed a resume completes it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_full_disk_pauses_the_session_and_a_resume_completes_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    std::fs::create_dir_all(&data).unwrap();
+    let Some(_disk) = Tmpfs::mount(&data, "48m") else {
+        eprintln!("skipped: mounting a tmpfs needs root (or CAP_SYS_ADMIN) on Linux");
+        return;
+    };
+    let mut opts = options(&data);
+    opts.config.data.min_free_mb = 12;
+    opts.config.data.reserve_mb = 8;
+    let srv = Server::start_with(opts, false).await;
+    let reserve = data.join(armcal::store::RESERVE_FILE);
+    assert!(reserve.exists(), "the reserve file is made at start-up");
+    let id = srv
+        .start_session(json!({"placements": 1, "poses_per_placement": 10}))
+        .await;
+    srv.wait_session(
+        id,
+        |v| v["progress"]["captured"].as_u64() >= Some(2),
+        "two captures",
+    )
+    .await;
+    let filler = data.join("filler");
+    fill_disk(&filler);
+    let v = srv
+        .wait_session(id, |v| v["state"] != "running", "the session to stop")
+        .await;
+    assert_eq!(v["state"], "paused", "{v}");
+    let message = v["progress"]["message"].as_str().unwrap_or_default();
+    assert!(
+        message.contains("disk is full") && message.contains("resume"),
+        "{v}"
+    );
+    // The reserve gave its space to the database to record the pause.
+    assert!(!reserve.exists());
+    let before = assert_captures_intact(srv.service.store(), &data, &[id]).await;
+    let stored_before = before[0].len();
+    assert!(stored_before >= 2, "{v}");
+
+    // A resume while the disk is still full pauses again, losing nothing.
+    let (s, r) = srv.post(&format!("/sessions/{id}/resume"), json!({})).await;
+    assert_eq!(s, 200, "{r}");
+    let v = srv
+        .wait_session(
+            id,
+            |v| v["state"] == "paused" && v["progress"]["message"].is_string(),
+            "the session to pause again",
+        )
+        .await;
+    assert!(
+        v["progress"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("disk is full"),
+        "{v}"
+    );
+    assert_eq!(
+        assert_captures_intact(srv.service.store(), &data, &[id]).await[0].len(),
+        stored_before
+    );
+
+    // Space freed: the session resumes where it stopped and completes.
+    std::fs::remove_file(&filler).unwrap();
+    let (s, r) = srv.post(&format!("/sessions/{id}/resume"), json!({})).await;
+    assert_eq!(s, 200, "{r}");
+    let v = srv
+        .wait_session(id, |v| v["state"] != "running", "the session to end")
+        .await;
+    assert_eq!(v["state"], "done", "{v}");
+    assert!(reserve.exists(), "the reserve is back once there is room");
+    let after = assert_captures_intact(srv.service.store(), &data, &[id]).await;
+    let skipped = v["progress"]["skipped"].as_array().map_or(0, Vec::len);
+    assert_eq!(after[0].len() + skipped, 10, "{v}");
+    assert!(after[0].len() > stored_before, "{v}");
+    srv.stop().await;
+}
+
+/// Another program holds the database's write lock longer than the busy timeout
+/// (`data.busy_timeout_ms`): reads still answer, a write answers 503 `store_busy` with
+/// a message, the runner reports the lock and takes the capture again once it is
+/// released; the session completes with nothing lost or doubled.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_locked_database_delays_the_session_and_loses_nothing() {
+    use sqlx::Connection;
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let mut opts = options(&data);
+    opts.config.data.busy_timeout_ms = 300;
+    let srv = Server::start_with(opts, false).await;
+    let id = srv
+        .start_session(json!({"placements": 1, "poses_per_placement": 6}))
+        .await;
+    srv.wait_session(
+        id,
+        |v| v["progress"]["captured"].as_u64() >= Some(1),
+        "a capture",
+    )
+    .await;
+
+    // The lock an open `sqlite3` shell takes with BEGIN IMMEDIATE.
+    let url = format!("sqlite://{}", data.join("armcal.sqlite").display());
+    let mut other = sqlx::SqliteConnection::connect(&url).await.unwrap();
+    sqlx::query("BEGIN IMMEDIATE")
+        .execute(&mut other)
+        .await
+        .unwrap();
+    let (s, v) = srv
+        .post(
+            "/sessions",
+            json!({"placements": 1, "poses_per_placement": 2}),
+        )
+        .await;
+    assert_error(s, &v, 503, "store_busy");
+    assert!(v["message"].as_str().unwrap().contains("retry"), "{v}");
+    let v = srv
+        .wait_session(
+            id,
+            |v| {
+                v["progress"]["message"]
+                    .as_str()
+                    .is_some_and(|m| m.contains("locked"))
+            },
+            "the runner to report the lock",
+        )
+        .await;
+    assert_eq!(v["state"], "running", "{v}");
+    let captured_while_locked = v["progress"]["captured"].as_u64().unwrap();
+
+    // Released: the session goes on and completes.
+    sqlx::query("ROLLBACK").execute(&mut other).await.unwrap();
+    other.close().await.unwrap();
+    let v = srv
+        .wait_session(id, |v| v["state"] != "running", "the session to end")
+        .await;
+    assert_eq!(v["state"], "done", "{v}");
+    let caps = assert_captures_intact(srv.service.store(), &data, &[id]).await;
+    let skipped = v["progress"]["skipped"].as_array().map_or(0, Vec::len);
+    assert_eq!(caps[0].len() + skipped, 6, "{v}");
+    assert!(caps[0].len() as u64 > captured_while_locked, "{v}");
+    srv.stop().await;
+}

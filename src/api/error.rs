@@ -134,6 +134,18 @@ impl From<StoreError> for ApiError {
                 let what = what.clone();
                 ApiError::invalid(e.to_string()).with_detail(json!({"what": what}))
             }
+            ref e if e.is_busy() => ApiError::new(
+                StatusCode::SERVICE_UNAVAILABLE,
+                "store_busy",
+                format!(
+                    "{e}; another program holds a lock on the database: retry in a moment, and close that program if this persists"
+                ),
+            ),
+            ref e if e.is_storage_full() => ApiError::new(
+                StatusCode::INSUFFICIENT_STORAGE,
+                "storage_full",
+                format!("{e}; nothing was stored: free space in the data directory and retry"),
+            ),
             other => ApiError::internal(other),
         }
     }

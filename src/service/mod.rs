@@ -294,6 +294,8 @@ pub(crate) struct Inner {
     pub(crate) scheduler_wake: Arc<tokio::sync::Notify>,
     /// Rendered capture thumbnails.
     pub(crate) thumbnails: thumbnails::ThumbnailCache,
+    /// `[data]`: free-space floor and reserve size.
+    pub(crate) data: crate::config::DataSection,
 }
 
 /// Ownership of the arm (a guard of [`Inner::motion`]).
@@ -316,7 +318,11 @@ impl Service {
 
     /// [`Service::start`] with every option.
     pub async fn start_with(opts: ServiceOptions) -> Result<Service, ServiceError> {
-        let store = Store::open(&opts.data_dir).await?;
+        let store = Store::open_with(
+            &opts.data_dir,
+            Duration::from_millis(opts.config.data.busy_timeout_ms),
+        )
+        .await?;
         let report = store.recover().await?;
         if !report.is_clean() {
             eprintln!(
@@ -368,6 +374,7 @@ impl Service {
                 schedule_runs: Mutex::new(std::collections::HashSet::new()),
                 scheduler_wake: Arc::new(tokio::sync::Notify::new()),
                 thumbnails: thumbnails::ThumbnailCache::new(),
+                data: opts.config.data.clone(),
             }),
         };
         let interrupted = service
@@ -382,6 +389,7 @@ impl Service {
                 "armcal: {interrupted} schedule run(s) were interrupted by a stop and are recorded as failed"
             );
         }
+        service.restore_reserve();
         service.resume_solves().await?;
         for s in service.inner.store.list_sessions().await? {
             if s.state == SessionState::Running {
@@ -912,6 +920,19 @@ impl Service {
             drop(arm);
         });
         self.track(handle);
+    }
+
+    /// Creates the data disk's reserve file (`data.reserve_mb`) if it is missing and the
+    /// disk has room for it above `data.min_free_mb`; see [`crate::store::RESERVE_FILE`].
+    pub(crate) fn restore_reserve(&self) {
+        let d = &self.inner.data;
+        if let Err(e) = self
+            .inner
+            .store
+            .ensure_reserve(d.reserve_mb << 20, d.min_free_mb << 20)
+        {
+            eprintln!("armcal: could not create the data disk's reserve file: {e}");
+        }
     }
 
     fn track(&self, handle: tokio::task::JoinHandle<()>) {

@@ -80,40 +80,167 @@ enum Step {
 
 /// Runs a session until it is done, aborted, failed, or the task is cancelled.
 pub(super) async fn run(svc: Service, id: SessionId, mut wake: watch::Receiver<u64>) {
-    if let Err(e) = run_inner(&svc, id, &mut wake).await {
-        let message = e.to_string();
-        eprintln!("armcal: session {id} failed: {message}");
-        let state = match svc
-            .store()
-            .set_session_state(id, SessionState::Failed)
-            .await
-        {
-            Ok(s) => s.state,
-            Err(_) => svc
-                .store()
-                .get_session(id)
-                .await
-                .map(|s| s.state)
-                .unwrap_or(SessionState::Failed),
-        };
-        let _ = svc
-            .store()
-            .audit(
-                "runner",
-                "session.failed",
-                Some(&format!("session/{id}")),
-                serde_json::json!({ "error": message }),
-            )
-            .await;
-        let mut p = super::lock(&svc.inner.progress)
-            .get(&id)
-            .cloned()
-            .unwrap_or_else(|| empty_progress(id));
-        p.state = state;
-        p.current = None;
-        p.message = Some(message);
-        svc.publish(ServiceEvent::Session(p));
+    loop {
+        match run_inner(&svc, id, &mut wake).await {
+            Ok(()) => return,
+            Err(ServiceError::Store(e)) if e.is_storage_full() => {
+                if !wait_for_space(&svc, id, &e, &mut wake).await {
+                    return;
+                }
+            }
+            Err(ServiceError::Store(e)) if e.is_busy() => {
+                if !wait_out_lock(&svc, id, &e, &mut wake).await {
+                    return;
+                }
+            }
+            Err(e) => return fail(&svc, id, e).await,
+        }
     }
+}
+
+/// How often a runner retries when the disk was too full even to pause its session,
+/// or the database stayed locked by another program.
+const STORAGE_RETRY: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// Another program held the database locked past the busy timeout: nothing of the
+/// capture was stored. The lock is usually brief (a backup, an open `sqlite3` shell),
+/// so the runner says so and tries again after the busy timeout (1 to 10 s), or at a
+/// pause, abort or resume, without pausing the session. `false` when the runner should end.
+async fn wait_out_lock(
+    svc: &Service,
+    id: SessionId,
+    e: &StoreError,
+    wake: &mut watch::Receiver<u64>,
+) -> bool {
+    // As often as a write is willing to wait, within reason.
+    let retry = std::time::Duration::from_millis(svc.inner.data.busy_timeout_ms)
+        .clamp(std::time::Duration::from_secs(1), STORAGE_RETRY);
+    let message = format!(
+        "the database is locked by another program ({e}); nothing was lost and the capture is taken again in {:.0} s: close the program holding armcal.sqlite",
+        retry.as_secs_f64()
+    );
+    eprintln!("armcal: session {id}: {message}");
+    publish_with_message(svc, id, SessionState::Running, message);
+    tokio::select! {
+        woken = wake.changed() => woken.is_ok(),
+        () = tokio::time::sleep(retry) => true,
+    }
+}
+
+/// A capture did not fit on the data disk: nothing of it was stored (the store removes
+/// a half-written image), so the session is paused rather than failed, and waits for
+/// the technician to free space and resume it. `false` when the runner should end.
+async fn wait_for_space(
+    svc: &Service,
+    id: SessionId,
+    e: &StoreError,
+    wake: &mut watch::Receiver<u64>,
+) -> bool {
+    let store = svc.store();
+    let mut paused = store.set_session_state(id, SessionState::Paused).await;
+    if paused.as_ref().is_err_and(StoreError::is_storage_full)
+        && store.release_reserve().unwrap_or(false)
+    {
+        eprintln!("armcal: the data disk is full: deleted the reserve file to record the pause");
+        paused = store.set_session_state(id, SessionState::Paused).await;
+    }
+    let message = match &paused {
+        Ok(_) => format!(
+            "the data disk is full ({e}); the session is paused and every capture stored so far is kept: free space in the data directory, then resume the session"
+        ),
+        Err(StoreError::InvalidTransition { .. }) => return true,
+        Err(_) => format!(
+            "the data disk is full ({e}), too full even to record the pause: free space in the data directory and the session continues by itself (retried every {} s)",
+            STORAGE_RETRY.as_secs()
+        ),
+    };
+    eprintln!("armcal: session {id}: {message}");
+    // On a full disk the audit row may not fit either; the message above is logged.
+    let _ = svc
+        .store()
+        .audit(
+            "runner",
+            "session.storage_full",
+            Some(&format!("session/{id}")),
+            serde_json::json!({ "error": e.to_string(), "paused": paused.is_ok() }),
+        )
+        .await;
+    let state = paused
+        .as_ref()
+        .map(|s| s.state)
+        .unwrap_or(SessionState::Running);
+    publish_with_message(svc, id, state, message);
+    let go_on = if paused.is_ok() {
+        wake.changed().await.is_ok()
+    } else {
+        tokio::select! {
+            woken = wake.changed() => woken.is_ok(),
+            () = tokio::time::sleep(STORAGE_RETRY) => true,
+        }
+    };
+    svc.restore_reserve();
+    go_on
+}
+
+/// Refuses the next capture while the data disk has less than `data.min_free_mb` free.
+/// A disk whose free space cannot be read is not a reason to stop (the write itself
+/// still fails cleanly when it is full).
+fn check_space(svc: &Service) -> Result<(), StoreError> {
+    let required_mb = svc.inner.data.min_free_mb;
+    let store = svc.store();
+    match store.available_bytes() {
+        Ok(free) if free < required_mb << 20 => Err(StoreError::StorageLow {
+            dir: store.data_dir().display().to_string(),
+            available_mb: free >> 20,
+            required_mb,
+        }),
+        Ok(_) => Ok(()),
+        Err(e) => {
+            eprintln!("armcal: cannot read the data disk's free space: {e}");
+            Ok(())
+        }
+    }
+}
+
+/// Marks a session failed with the runner's error and says so.
+async fn fail(svc: &Service, id: SessionId, e: ServiceError) {
+    let message = e.to_string();
+    eprintln!("armcal: session {id} failed: {message}");
+    let state = match svc
+        .store()
+        .set_session_state(id, SessionState::Failed)
+        .await
+    {
+        Ok(s) => s.state,
+        Err(_) => svc
+            .store()
+            .get_session(id)
+            .await
+            .map(|s| s.state)
+            .unwrap_or(SessionState::Failed),
+    };
+    let _ = svc
+        .store()
+        .audit(
+            "runner",
+            "session.failed",
+            Some(&format!("session/{id}")),
+            serde_json::json!({ "error": message }),
+        )
+        .await;
+    publish_with_message(svc, id, state, message);
+}
+
+/// Publishes the session's last progress with its (new) state and a message.
+fn publish_with_message(svc: &Service, id: SessionId, state: SessionState, message: String) {
+    let mut p = super::lock(&svc.inner.progress)
+        .get(&id)
+        .cloned()
+        .unwrap_or_else(|| empty_progress(id));
+    p.state = state;
+    p.current = None;
+    p.message = Some(message);
+    svc.publish(ServiceEvent::Session(p));
 }
 
 fn empty_progress(id: SessionId) -> SessionProgress {
@@ -261,6 +388,7 @@ async fn run_inner(
             },
             Err(reason) => Err(reason.clone()),
         };
+        check_space(svc)?;
         let step = match target {
             Ok(pose) => capture_one(svc, &session, &pose, placement, split, &key).await?,
             Err(reason) => Step::Skipped(reason),

@@ -72,6 +72,18 @@ pub enum StoreError {
         /// Parser message.
         reason: String,
     },
+    /// Too little free space on the data disk to take another capture safely.
+    #[error(
+        "only {available_mb} MB free on the data disk ({dir}), less than the {required_mb} MB `data.min_free_mb` asks to keep"
+    )]
+    StorageLow {
+        /// The data directory.
+        dir: String,
+        /// MB available.
+        available_mb: u64,
+        /// MB required.
+        required_mb: u64,
+    },
     /// File-system error.
     #[error("{path}: {source}")]
     Io {
@@ -115,12 +127,55 @@ impl StoreError {
         }
     }
 
+    /// Whether this failed because the data directory's file system is full (the OS's
+    /// ENOSPC on an image write, SQLite's SQLITE_FULL on a commit). Nothing was stored;
+    /// the same write succeeds once space is freed.
+    pub fn is_storage_full(&self) -> bool {
+        match self {
+            StoreError::StorageLow { .. } => true,
+            StoreError::Io { source, .. } => io_is_storage_full(source),
+            StoreError::Database { source, .. } => match source {
+                sqlx::Error::Io(e) => io_is_storage_full(e),
+                sqlx::Error::Database(e) => {
+                    // SQLITE_FULL is 13; SQLite also reports it in the message.
+                    e.code().as_deref() == Some("13")
+                        || e.message().contains("database or disk is full")
+                }
+                _ => false,
+            },
+            _ => false,
+        }
+    }
+
     pub(crate) fn conflict(what: impl Into<String>, reason: impl Into<String>) -> Self {
         StoreError::Conflict {
             what: what.into(),
             reason: reason.into(),
         }
     }
+}
+
+impl StoreError {
+    /// Whether the database was locked by another connection or program for longer
+    /// than the busy timeout (SQLITE_BUSY or SQLITE_LOCKED, with their extended codes).
+    /// Nothing was written; the same request succeeds once the lock is released.
+    pub fn is_busy(&self) -> bool {
+        match self {
+            StoreError::Database {
+                source: sqlx::Error::Database(e),
+                ..
+            } => e
+                .code()
+                .and_then(|c| c.parse::<i32>().ok())
+                .is_some_and(|c| matches!(c & 0xff, 5 | 6)),
+            _ => false,
+        }
+    }
+}
+
+fn io_is_storage_full(e: &std::io::Error) -> bool {
+    // ENOSPC, and EDQUOT (a user's disk quota) which calls for the same remedy.
+    e.kind() == std::io::ErrorKind::StorageFull || e.kind() == std::io::ErrorKind::QuotaExceeded
 }
 
 /// An `Io` error builder for `map_err`.

@@ -59,10 +59,12 @@ mod images;
 mod schedules;
 mod sessions;
 mod solves;
+mod space;
 pub mod types;
 
 pub use admin::MetricCounts;
 pub use error::StoreError;
+pub use space::RESERVE_FILE;
 pub use types::*;
 
 use error::db;
@@ -80,8 +82,9 @@ pub const DB_FILE: &str = "armcal.sqlite";
 /// File name of the lock file inside the data directory.
 pub const LOCK_FILE: &str = "armcal.lock";
 
-/// How long a writer waits for another writer's transaction before failing.
-const BUSY_TIMEOUT: Duration = Duration::from_secs(10);
+/// How long a writer waits for another writer's transaction before failing, unless
+/// the store is opened with [`Store::open_with`] (`data.busy_timeout_ms`).
+pub const BUSY_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// Connections in the pool (SQLite allows one writer at a time anyway).
 const MAX_CONNECTIONS: u32 = 4;
@@ -151,6 +154,15 @@ impl Store {
     /// `armcal.sqlite` in WAL mode with foreign keys on and a busy timeout, and applies
     /// pending migrations. Call [`Store::recover`] next, before serving requests.
     pub async fn open(data_dir: impl AsRef<Path>) -> Result<Store, StoreError> {
+        Store::open_with(data_dir, BUSY_TIMEOUT).await
+    }
+
+    /// [`Store::open`] with how long a write waits for another program's lock on the
+    /// database before it fails with a "busy" error ([`StoreError::is_busy`]).
+    pub async fn open_with(
+        data_dir: impl AsRef<Path>,
+        busy_timeout: Duration,
+    ) -> Result<Store, StoreError> {
         let data_dir = data_dir.as_ref().to_path_buf();
         let dir = data_dir.clone();
         let dir_lock = blocking(move || {
@@ -184,7 +196,7 @@ impl Store {
             // FULL: a committed capture survives power loss, like its image file.
             .synchronous(SqliteSynchronous::Full)
             .foreign_keys(true)
-            .busy_timeout(BUSY_TIMEOUT);
+            .busy_timeout(busy_timeout);
         let pool = SqlitePoolOptions::new()
             .max_connections(MAX_CONNECTIONS)
             .connect_with(options)

@@ -216,3 +216,70 @@ impl Server {
         }
     }
 }
+
+/// SHA-256 of bytes, lower-case hex (as the store records it).
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    hex::encode(sha2::Sha256::digest(bytes))
+}
+
+/// Every file under `dir`, recursively (none when `dir` does not exist).
+pub fn files_under(dir: &Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    let Ok(rd) = std::fs::read_dir(dir) else {
+        return out;
+    };
+    for e in rd.flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            out.extend(files_under(&p));
+        } else {
+            out.push(p);
+        }
+    }
+    out
+}
+
+/// Checks the captures of `sessions` in the store of data directory `data`: keys are
+/// unique per session; every image file exists, hashes to its stored SHA-256 and
+/// decodes; the image files on disk are exactly the referenced ones (no orphans) and
+/// `tmp/` is empty. Returns the captures per session.
+pub async fn assert_captures_intact(
+    store: &armcal::store::Store,
+    data: &Path,
+    sessions: &[i64],
+) -> Vec<Vec<armcal::store::CaptureRecord>> {
+    let mut referenced = std::collections::BTreeSet::new();
+    let mut all = Vec::new();
+    for &id in sessions {
+        let caps = store
+            .list_captures(armcal::store::SessionId(id))
+            .await
+            .expect("captures");
+        let keys: std::collections::HashSet<&str> = caps.iter().map(|c| c.key.as_str()).collect();
+        assert_eq!(keys.len(), caps.len(), "session {id}: duplicated keys");
+        for c in &caps {
+            let path = data.join(&c.image_path);
+            let bytes = std::fs::read(&path)
+                .unwrap_or_else(|e| panic!("capture {} image {}: {e}", c.key, path.display()));
+            assert_eq!(
+                sha256_hex(&bytes),
+                c.image_sha256,
+                "capture {} image hash",
+                c.key
+            );
+            image::load_from_memory(&bytes).expect("the stored image decodes");
+            referenced.insert(path);
+        }
+        all.push(caps);
+    }
+    let on_disk: std::collections::BTreeSet<_> =
+        files_under(&data.join("images")).into_iter().collect();
+    assert_eq!(
+        on_disk, referenced,
+        "image files without rows, or rows without files"
+    );
+    let temps = files_under(&data.join("tmp"));
+    assert!(temps.is_empty(), "temp files left: {temps:?}");
+    all
+}

@@ -1,17 +1,18 @@
-//! Faults of the simulated cell injected into a running daemon session (over real
-//! HTTP): a corrupt frame is retried and the capture stored; a camera that times out
-//! on every grab makes the pose skipped with the reason; a protective stop mid-session
-//! fails the session with the robot's message while every capture stored before it
-//! stays intact; after the fault is cleared a new session completes.
+//! Faults injected into a running daemon session (over real HTTP). The simulated
+//! cell's: a corrupt frame is retried and the capture stored; a camera that times out
+//! on every grab makes the pose skipped with the reason; a protective stop, a robot
+//! disconnect or a stalled state stream mid-move pauses the session with the robot's
+//! message, the arm stopped and every capture stored before intact, and a resume after
+//! the fault is cleared completes it. The store's: a full data disk and a database
+//! locked by another program.
 
 mod common;
 use armcal::hardware::sim::SimFault;
 use common::*;
 use serde_json::json;
-use std::time::Duration;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn session_survives_frame_faults_and_reports_a_protective_stop() {
+async fn session_survives_frame_faults_and_pauses_on_robot_faults() {
     let dir = tempfile::tempdir().unwrap();
     let srv = Server::start(&dir.path().join("data"), false).await;
     let faults = srv.service.sim().expect("simulated cell").faults();
@@ -44,46 +45,55 @@ async fn session_survives_frame_faults_and_reports_a_protective_stop() {
         "{v}"
     );
 
-    // A protective stop mid-session: the session fails and says why; what was stored
-    // before stays, byte for byte.
-    let stopped = srv
-        .start_session(json!({"placements": 2, "poses_per_placement": 4}))
+    // Robot faults mid-move: the arm is stopped and the session paused (not failed)
+    // with the robot's message; every capture stored before stays, byte for byte; once
+    // the fault is cleared a resume completes the session.
+    let data = dir.path().join("data");
+    let mut sessions = vec![id, timeouts];
+    for (fault, says) in [
+        (SimFault::ProtectiveStop, "protective stop"),
+        (SimFault::Disconnect, "connection lost"),
+        (SimFault::StallStream, "timed out"),
+    ] {
+        let id = srv
+            .start_session(json!({"placements": 2, "poses_per_placement": 3}))
+            .await;
+        sessions.push(id);
+        srv.wait_session(
+            id,
+            |v| v["progress"]["captured"].as_u64() >= Some(1),
+            "a capture",
+        )
         .await;
-    srv.wait_session(
-        stopped,
-        |v| v["progress"]["captured"].as_u64() >= Some(1),
-        "a capture",
-    )
-    .await;
-    faults.inject_mid_move(SimFault::ProtectiveStop);
-    let v = srv
-        .wait_session(stopped, |v| v["state"] != "running", "the session to stop")
-        .await;
-    assert_eq!(v["state"], "failed", "{v}");
-    let message = v["progress"]["message"]
-        .as_str()
-        .unwrap_or_default()
-        .to_lowercase();
-    assert!(
-        message.contains("protective") || message.contains("stop"),
-        "{v}"
-    );
-    let (_, caps) = srv.get(&format!("/sessions/{stopped}/captures")).await;
-    let caps = caps.as_array().unwrap().clone();
-    assert!(!caps.is_empty());
-    for c in &caps {
-        let url = format!("http://{}{}", srv.addr, c["image_url"].as_str().unwrap());
-        let bytes = reqwest::get(url).await.unwrap().bytes().await.unwrap();
-        image::load_from_memory(&bytes).expect("a stored capture still decodes");
-    }
+        faults.inject_mid_move(fault);
+        let v = srv
+            .wait_session(id, |v| v["state"] != "running", "the session to stop")
+            .await;
+        assert_eq!(v["state"], "paused", "{fault:?}: {v}");
+        let message = v["progress"]["message"].as_str().unwrap_or_default();
+        assert!(
+            message.contains(says) && message.contains("resume"),
+            "{fault:?}: {v}"
+        );
+        let arm = faults.arm_state();
+        assert!(!arm.moving, "{fault:?}: the arm was left moving");
+        let before = assert_captures_intact(srv.service.store(), &data, &sessions).await;
+        let stored_before = before.last().map_or(0, Vec::len);
+        assert!(stored_before > 0);
 
-    // Cleared: the cell works again.
-    faults.clear();
-    faults.unlock_protective_stop();
-    tokio::time::sleep(Duration::from_millis(50)).await;
-    let again = srv.run_session(1, 2, 0).await;
-    let (_, v) = srv.get(&format!("/sessions/{again}")).await;
-    assert_eq!(v["progress"]["captured"], 2, "{v}");
+        faults.clear();
+        let (s, r) = srv.post(&format!("/sessions/{id}/resume"), json!({})).await;
+        assert_eq!(s, 200, "{fault:?}: {r}");
+        let v = srv
+            .wait_session(id, |v| v["state"] != "running", "the session to end")
+            .await;
+        assert_eq!(v["state"], "done", "{fault:?}: {v}");
+        let after = assert_captures_intact(srv.service.store(), &data, &sessions).await;
+        let stored = after.last().map_or(0, Vec::len);
+        let skipped = v["progress"]["skipped"].as_array().map_or(0, Vec::len);
+        assert_eq!(stored + skipped, 6, "{fault:?}: {v}");
+        assert!(stored > stored_before, "{fault:?}: {v}");
+    }
     srv.stop().await;
 }
 

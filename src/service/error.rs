@@ -33,7 +33,7 @@ pub enum ServiceError {
     Cell(String),
     /// A robot command failed.
     #[error("robot: {0}")]
-    Robot(String),
+    Robot(#[from] crate::hardware::RobotError),
     /// Something that should not happen (a task panicked, …).
     #[error("internal error: {0}")]
     Internal(String),

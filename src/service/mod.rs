@@ -683,8 +683,7 @@ impl Service {
         let robot = self.inner.robot.clone();
         tokio::task::spawn_blocking(move || robot.stop())
             .await
-            .map_err(|e| ServiceError::Internal(format!("stopping the robot: {e}")))?
-            .map_err(|e| ServiceError::Robot(e.to_string()))?;
+            .map_err(|e| ServiceError::Internal(format!("stopping the robot: {e}")))??;
         let owner = *lock(&self.inner.owner);
         let mut paused = None;
         if let Some(id) = owner

@@ -164,10 +164,14 @@ async fn locate(
         };
         let robot = svc.inner.robot.clone();
         let limits = svc.inner.motion_limits.clone();
-        if let Err(e) = blocking(move || robot.move_joints(&q, &limits)).await? {
-            return Ok(Err(format!(
-                "moving to the seed view of placement {p}: {e}"
-            )));
+        match blocking(move || robot.move_joints(&q, &limits)).await? {
+            Ok(_) => {}
+            Err(e) if super::runner::refuses_target(&e) => {
+                return Ok(Err(format!(
+                    "moving to the seed view of placement {p}: {e}"
+                )));
+            }
+            Err(e) => return Err(ServiceError::Robot(e)),
         }
         tokio::time::sleep(svc.inner.settle).await;
     }
@@ -186,10 +190,7 @@ async fn locate(
         Err(e) => return Ok(Err(e)),
     };
     let robot = svc.inner.robot.clone();
-    let joints = blocking(move || robot.joint_state())
-        .await?
-        .map_err(|e| ServiceError::Robot(e.to_string()))?
-        .positions;
+    let joints = blocking(move || robot.joint_state()).await??.positions;
     let pnp = match solve_pnp(
         &est.intrinsics,
         &board.object_points(),
@@ -199,6 +200,9 @@ async fn locate(
         Ok(r) => r,
         Err(e) => return Ok(Err(format!("locating the board of placement {p}: {e}"))),
     };
-    let t_base_ee = fk(&est.mdh, &joints).map_err(|e| ServiceError::Robot(e.to_string()))?;
+    let t_base_ee = fk(&est.mdh, &joints).map_err(|e| ServiceError::Invalid {
+        what: format!("the robot's joint state at the seed view of placement {p}"),
+        reason: format!("{e}; does robot.model match the connected arm?"),
+    })?;
     Ok(Ok(t_base_ee * est.t_ee_cam * pnp.pose))
 }

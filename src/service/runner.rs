@@ -84,7 +84,12 @@ pub(super) async fn run(svc: Service, id: SessionId, mut wake: watch::Receiver<u
         match run_inner(&svc, id, &mut wake).await {
             Ok(()) => return,
             Err(ServiceError::Store(e)) if e.is_storage_full() => {
-                if !wait_for_space(&svc, id, &e, &mut wake).await {
+                if !pause_for(&svc, id, PauseCause::StorageFull(&e), &mut wake).await {
+                    return;
+                }
+            }
+            Err(ServiceError::Robot(e)) => {
+                if !pause_for(&svc, id, PauseCause::Robot(&e), &mut wake).await {
                     return;
                 }
             }
@@ -127,16 +132,58 @@ async fn wait_out_lock(
     }
 }
 
-/// A capture did not fit on the data disk: nothing of it was stored (the store removes
-/// a half-written image), so the session is paused rather than failed, and waits for
-/// the technician to free space and resume it. `false` when the runner should end.
-async fn wait_for_space(
+/// Why a runner pauses its own session: something a technician must fix, after which
+/// a resume continues at the next missing capture.
+enum PauseCause<'a> {
+    /// A capture did not fit on the data disk; the store removed what it had written.
+    StorageFull(&'a StoreError),
+    /// The robot failed mid-session (disconnected, protective stop, stalled state
+    /// stream); the arm has been told to stop.
+    Robot(&'a RobotError),
+}
+
+impl PauseCause<'_> {
+    fn what(&self) -> String {
+        match self {
+            PauseCause::StorageFull(e) => format!("the data disk is full ({e})"),
+            PauseCause::Robot(e) => format!("robot fault: {e}"),
+        }
+    }
+
+    fn remedy(&self) -> &'static str {
+        match self {
+            PauseCause::StorageFull(_) => "free space in the data directory",
+            PauseCause::Robot(_) => "make the robot ready as the message says",
+        }
+    }
+
+    fn audit_action(&self) -> &'static str {
+        match self {
+            PauseCause::StorageFull(_) => "session.storage_full",
+            PauseCause::Robot(_) => "session.robot_fault",
+        }
+    }
+}
+
+/// Pauses the session for `cause` rather than failing it (every capture stored so far
+/// stays valid), says why and what to do, and waits for a wake-up (a resume or an
+/// abort). If the disk is too full even to record the pause, the reserve file gives
+/// its space; if that is not enough, the runner retries every [`STORAGE_RETRY`]
+/// without a pause. `false` when the runner should end.
+async fn pause_for(
     svc: &Service,
     id: SessionId,
-    e: &StoreError,
+    cause: PauseCause<'_>,
     wake: &mut watch::Receiver<u64>,
 ) -> bool {
     let store = svc.store();
+    if let PauseCause::Robot(_) = cause {
+        // Stop first, record after. A disconnected robot cannot be told; it halts by itself.
+        let robot = svc.inner.robot.clone();
+        if let Ok(Err(e)) = blocking(move || robot.stop()).await {
+            eprintln!("armcal: session {id}: stopping the robot: {e}");
+        }
+    }
     let mut paused = store.set_session_state(id, SessionState::Paused).await;
     if paused.as_ref().is_err_and(StoreError::is_storage_full)
         && store.release_reserve().unwrap_or(false)
@@ -144,25 +191,26 @@ async fn wait_for_space(
         eprintln!("armcal: the data disk is full: deleted the reserve file to record the pause");
         paused = store.set_session_state(id, SessionState::Paused).await;
     }
+    let (what, remedy) = (cause.what(), cause.remedy());
     let message = match &paused {
         Ok(_) => format!(
-            "the data disk is full ({e}); the session is paused and every capture stored so far is kept: free space in the data directory, then resume the session"
+            "{what}; the session is paused and every capture stored so far is kept: {remedy}, then resume the session"
         ),
+        // Paused or aborted meanwhile: the loop handles the new state.
         Err(StoreError::InvalidTransition { .. }) => return true,
-        Err(_) => format!(
-            "the data disk is full ({e}), too full even to record the pause: free space in the data directory and the session continues by itself (retried every {} s)",
+        Err(pe) => format!(
+            "{what}; the pause could not be recorded ({pe}): {remedy} and the session continues by itself (retried every {} s)",
             STORAGE_RETRY.as_secs()
         ),
     };
     eprintln!("armcal: session {id}: {message}");
     // On a full disk the audit row may not fit either; the message above is logged.
-    let _ = svc
-        .store()
+    let _ = store
         .audit(
             "runner",
-            "session.storage_full",
+            cause.audit_action(),
             Some(&format!("session/{id}")),
-            serde_json::json!({ "error": e.to_string(), "paused": paused.is_ok() }),
+            serde_json::json!({ "error": what, "paused": paused.is_ok() }),
         )
         .await;
     let state = paused
@@ -427,6 +475,17 @@ pub(super) async fn blocking<T: Send + 'static>(
         .map_err(|e| ServiceError::Internal(format!("a blocking task failed: {e}")))
 }
 
+/// Whether a move failed because of its target (out of limits, refused by the
+/// controller): the pose is skipped. Any other robot error is a fault of the cell.
+pub(super) fn refuses_target(e: &RobotError) -> bool {
+    matches!(
+        e,
+        RobotError::LimitViolation { .. }
+            | RobotError::InvalidRequest { .. }
+            | RobotError::Rejected { .. }
+    )
+}
+
 async fn still_running(svc: &Service, id: SessionId) -> Result<bool, ServiceError> {
     Ok(svc.store().get_session(id).await?.state == SessionState::Running)
 }
@@ -449,7 +508,7 @@ async fn capture_one(
             if !still_running(svc, id).await? {
                 return Ok(Step::Interrupted);
             }
-            return Err(ServiceError::Robot(e.to_string()));
+            return Err(ServiceError::Robot(e));
         }
     }
     let q = pose.joints.clone();
@@ -460,11 +519,10 @@ async fn capture_one(
         if !still_running(svc, id).await? {
             return Ok(Step::Interrupted);
         }
-        return match e {
-            RobotError::LimitViolation { .. }
-            | RobotError::InvalidRequest { .. }
-            | RobotError::Rejected { .. } => Ok(Step::Skipped(format!("unreachable: {e}"))),
-            other => Err(ServiceError::Robot(other.to_string())),
+        return if refuses_target(&e) {
+            Ok(Step::Skipped(format!("unreachable: {e}")))
+        } else {
+            Err(ServiceError::Robot(e))
         };
     }
     // Settle.
@@ -477,7 +535,7 @@ async fn capture_one(
     // Where the arm is (at rest after the move).
     let robot = svc.inner.robot.clone();
     let (joints, flange) = blocking(move || (robot.joint_state(), robot.flange_pose())).await?;
-    let joints = joints.map_err(|e| ServiceError::Robot(e.to_string()))?;
+    let joints = joints?;
     let captured_at_ms = Some((frame.unix_seconds() * 1e3) as i64);
     // Encode and detect.
     let board = session.board;

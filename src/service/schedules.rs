@@ -715,10 +715,16 @@ impl Service {
             }
             if Instant::now() >= deadline {
                 let _ = self.abort_session(id).await;
+                // A session paused by a fault says why (robot, full disk).
+                let why = lock(&self.inner.progress)
+                    .get(&id)
+                    .and_then(|p| p.message.clone())
+                    .map(|m| format!(": {m}"))
+                    .unwrap_or_default();
                 return Err(ServiceError::Invalid {
                     what: format!("session {id}"),
                     reason: format!(
-                        "not done after run_timeout_s = {} s (state '{}'); aborted",
+                        "not done after run_timeout_s = {} s (state '{}'{why}); aborted",
                         self.inner.schedules.run_timeout_s, s.state
                     ),
                 });

@@ -74,7 +74,7 @@ async fn move_to(svc: &Service, q: Vec<f64>) -> Result<(), ServiceError> {
                     reason: e.to_string(),
                 }
             }
-            other => ServiceError::Robot(other.to_string()),
+            other => ServiceError::Robot(other),
         })?;
     tokio::time::sleep(svc.inner.settle).await;
     Ok(())
@@ -82,10 +82,7 @@ async fn move_to(svc: &Service, q: Vec<f64>) -> Result<(), ServiceError> {
 
 async fn joints(svc: &Service) -> Result<Vec<f64>, ServiceError> {
     let robot = svc.inner.robot.clone();
-    Ok(blocking(move || robot.joint_state())
-        .await?
-        .map_err(|e| ServiceError::Robot(e.to_string()))?
-        .positions)
+    Ok(blocking(move || robot.joint_state()).await??.positions)
 }
 
 /// The camera's reading at the end pose from one grey image, with details for the

@@ -896,6 +896,24 @@ async fn the_document_is_complete_and_consistent() {
             ids.insert(op["operationId"].to_string()),
             "{what}: operationId"
         );
+        // The extractors' and the store's answers (schemathesis found them missing).
+        let mut expected: Vec<&str> = Vec::new();
+        if op.get("requestBody").is_some() {
+            expected.extend(["413", "415", "422"]);
+        }
+        if r.path.contains('{') {
+            expected.push("422");
+        }
+        if r.method != "get" {
+            expected.extend(["503", "507"]);
+        }
+        for s in expected {
+            assert_eq!(
+                op["responses"][s]["content"]["application/json"]["schema"]["$ref"],
+                "#/components/schemas/Error",
+                "{what}: {s}"
+            );
+        }
         for name in r
             .path
             .split('{')

@@ -177,12 +177,77 @@ impl Modify for Roles {
     }
 }
 
+/// Adds the error answers that come from the shared extractors and the store rather
+/// than from a handler, to every operation they apply to (unless it documents them
+/// itself): a JSON body's 413/415/422, a path id's 422, a query's 400, and a write's
+/// 503 (database locked by another program) and 507 (data disk full).
+pub struct CommonErrors;
+
+impl Modify for CommonErrors {
+    fn modify(&self, openapi: &mut OpenApi) {
+        use utoipa::openapi::path::ParameterIn;
+        for item in openapi.paths.paths.values_mut() {
+            for (writes, op) in [
+                (false, &mut item.get),
+                (true, &mut item.put),
+                (true, &mut item.post),
+                (true, &mut item.delete),
+                (true, &mut item.patch),
+            ] {
+                let Some(op) = op else { continue };
+                let params = op.parameters.as_deref().unwrap_or_default();
+                let has = |place: ParameterIn| {
+                    params
+                        .iter()
+                        .any(|p| matches!(p, RefOr::T(p) if p.parameter_in == place))
+                };
+                let mut add: Vec<(&str, &str)> = Vec::new();
+                if op.request_body.is_some() {
+                    add.extend([
+                        ("413", "The body is larger than the limit (64 KiB)"),
+                        ("415", "The body is not sent as `Content-Type: application/json`"),
+                        (
+                            "422",
+                            "The body is not JSON of the documented shape, or a value in it is out of range",
+                        ),
+                    ]);
+                }
+                if has(ParameterIn::Path) {
+                    add.push(("422", "A path id is not an integer"));
+                }
+                if has(ParameterIn::Query) {
+                    add.push(("400", "A query parameter is unknown or out of range"));
+                }
+                if writes {
+                    add.extend([
+                        (
+                            "503",
+                            "The database is locked by another program (`store_busy`): retry",
+                        ),
+                        (
+                            "507",
+                            "The data disk is full (`storage_full`): nothing was stored",
+                        ),
+                    ]);
+                }
+                for (status, text) in add {
+                    op.responses
+                        .responses
+                        .entry(status.into())
+                        .or_insert_with(|| error_response(text));
+                }
+            }
+        }
+    }
+}
+
 /// The document, built once from the routers that serve the routes, with [`Roles`]
-/// applied.
+/// and [`CommonErrors`] applied.
 pub fn document() -> &'static OpenApi {
     static DOC: LazyLock<OpenApi> = LazyLock::new(|| {
         let mut doc = super::documented_router().into_openapi();
         Roles.modify(&mut doc);
+        CommonErrors.modify(&mut doc);
         doc
     });
     &DOC

@@ -4,6 +4,7 @@
 //! fails once (proving the retry); a run that finds the arm busy is `skipped`.
 
 mod common;
+use armcal::jobs::webhook;
 use common::*;
 use serde_json::{Value, json};
 use std::time::{Duration, Instant};
@@ -252,11 +253,23 @@ async fn schedules_crud_validation_and_roles() {
     srv.stop().await;
 }
 
+/// One request the webhook receiver got.
+struct Received {
+    /// The status it answered.
+    status: u16,
+    /// The body as JSON.
+    json: Value,
+    /// The raw body.
+    raw: Vec<u8>,
+    /// Header lines, names lower-cased.
+    headers: std::collections::HashMap<String, String>,
+}
+
 /// A webhook receiver on a random port: answers each request with the next status of
-/// `statuses` (then 200) and sends the received bodies on the channel.
+/// `statuses` (then 200) and sends what it received on the channel.
 async fn webhook_server(
     statuses: Vec<u16>,
-) -> (String, tokio::sync::mpsc::UnboundedReceiver<(u16, Value)>) {
+) -> (String, tokio::sync::mpsc::UnboundedReceiver<Received>) {
     let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let url = format!("http://{}/mes/armcal", l.local_addr().unwrap());
     let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
@@ -287,22 +300,33 @@ async fn webhook_server(
                     .and_then(|v| v.trim().parse::<usize>().ok())
                     .unwrap_or(0);
                 if buf.len() >= end + 4 + len {
-                    break Some(buf[end + 4..end + 4 + len].to_vec());
+                    let headers = head
+                        .lines()
+                        .skip(1)
+                        .filter_map(|l| l.split_once(':'))
+                        .map(|(k, v)| (k.trim().to_string(), v.trim().to_string()))
+                        .collect();
+                    break Some((buf[end + 4..end + 4 + len].to_vec(), headers));
                 }
             };
-            let Some(body) = body else { continue };
+            let Some((raw, headers)) = body else { continue };
             let status = statuses.next().unwrap_or(200);
             let resp =
                 format!("HTTP/1.1 {status} X\r\ncontent-length: 0\r\nconnection: close\r\n\r\n");
             let _ = s.write_all(resp.as_bytes()).await;
-            let v: Value = serde_json::from_slice(&body).unwrap_or(Value::Null);
-            let _ = tx.send((status, v));
+            let json: Value = serde_json::from_slice(&raw).unwrap_or(Value::Null);
+            let _ = tx.send(Received {
+                status,
+                json,
+                raw,
+                headers,
+            });
         }
     });
     (url, rx)
 }
 
-async fn recv(hook: &mut tokio::sync::mpsc::UnboundedReceiver<(u16, Value)>) -> (u16, Value) {
+async fn recv(hook: &mut tokio::sync::mpsc::UnboundedReceiver<Received>) -> Received {
     tokio::time::timeout(Duration::from_secs(240), hook.recv())
         .await
         .expect("webhook timed out")
@@ -318,6 +342,8 @@ async fn a_cron_run_compares_with_the_active_calibration_and_retries_its_webhook
     opts.config.schedules.webhook_url = Some(url);
     opts.config.schedules.webhook_backoff_s = 0.05;
     opts.config.schedules.webhook_retries = 3;
+    const SECRET: &str = "a shared secret of the MES";
+    opts.config.schedules.webhook_secret = Some(armcal::config::Secret(SECRET.into()));
     let srv = Server::start_with(opts, false).await;
 
     // The calibration in use.
@@ -342,8 +368,42 @@ async fn a_cron_run_compares_with_the_active_calibration_and_retries_its_webhook
     let id = created["id"].as_i64().unwrap();
 
     // First delivery fails with a 500, the retry gets a 200: same body twice.
-    let (first_status, first) = recv(&mut hook).await;
-    let (second_status, body) = recv(&mut hook).await;
+    let first = recv(&mut hook).await;
+    let second = recv(&mut hook).await;
+    // Both attempts signed over their raw bytes; one delivery id for both.
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs() as i64;
+    for r in [&first, &second] {
+        let h = |name: &str| r.headers.get(name).cloned().unwrap_or_default();
+        webhook::verify(
+            SECRET.as_bytes(),
+            &h(webhook::TIMESTAMP_HEADER),
+            &h(webhook::SIGNATURE_HEADER),
+            &r.raw,
+            now,
+            300,
+        )
+        .expect("a valid signature");
+        assert!(
+            webhook::verify(
+                b"not the secret",
+                &h(webhook::TIMESTAMP_HEADER),
+                &h(webhook::SIGNATURE_HEADER),
+                &r.raw,
+                now,
+                300
+            )
+            .is_err()
+        );
+    }
+    assert_eq!(
+        first.headers.get(webhook::DELIVERY_HEADER),
+        second.headers.get(webhook::DELIVERY_HEADER)
+    );
+    let (first_status, second_status) = (first.status, second.status);
+    let (first, body) = (first.json, second.json);
     eprintln!("webhook delivered after {:?}", t0.elapsed());
     // Stop further firings.
     let (s, v) = put(&srv, &format!("/schedules/{id}"), json!({"enabled": false})).await;

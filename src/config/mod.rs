@@ -138,6 +138,23 @@ pub struct SchedulesSection {
     pub webhook_backoff_s: f64,
     /// `webhook_timeout_s`: time limit of one attempt, s.
     pub webhook_timeout_s: f64,
+    /// `webhook_secret`: when set (at least 16 characters), every delivery is signed
+    /// with HMAC-SHA256 (see [`crate::jobs::webhook`]) so the MES can check it came from
+    /// this daemon. Better given as `ARMCAL__SCHEDULES__WEBHOOK_SECRET` than in the file.
+    pub webhook_secret: Option<Secret>,
+}
+
+/// A secret from the configuration: serialised as is (environment overrides pass the
+/// configuration through TOML), but never shown by `Debug`, so it cannot end up in a
+/// log line.
+#[derive(Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct Secret(pub String);
+
+impl std::fmt::Debug for Secret {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("\"<redacted>\"")
+    }
 }
 
 impl Default for SchedulesSection {
@@ -152,6 +169,7 @@ impl Default for SchedulesSection {
             webhook_retries: 5,
             webhook_backoff_s: 1.0,
             webhook_timeout_s: 10.0,
+            webhook_secret: None,
         }
     }
 }
@@ -583,6 +601,15 @@ impl ArmcalConfig {
                 "schedules.webhook_retries",
                 &sc.webhook_retries,
                 "must be at most 20 (the wait doubles with each retry)",
+            );
+        }
+        if let Some(secret) = &sc.webhook_secret
+            && secret.0.len() < 16
+        {
+            return invalid(
+                "schedules.webhook_secret",
+                &secret,
+                "must be at least 16 characters; generate one, e.g. with `openssl rand -hex 32`",
             );
         }
         if let Some(url) = &sc.webhook_url {

@@ -526,7 +526,11 @@ impl Service {
             Ok(client) => {
                 let body = json!(view);
                 let delays = webhook::backoff_delays(cfg.webhook_retries, cfg.webhook_backoff_s);
-                webhook::deliver(&client, &url, &body, &delays).await
+                let signing = cfg.webhook_secret.as_ref().map(|secret| webhook::Signing {
+                    secret: secret.0.as_bytes().to_vec(),
+                    delivery_id: format!("schedule-run-{}", run.id),
+                });
+                webhook::deliver(&client, &url, &body, &delays, signing.as_ref()).await
             }
             Err(e) => webhook::Delivery {
                 delivered: false,

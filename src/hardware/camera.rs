@@ -96,4 +96,8 @@ pub enum CameraError {
     Exhausted { what: String },
     #[error("camera I/O error: {what}")]
     Io { what: String },
+    /// The device cannot do what was asked (a mode, a control) or is not a camera;
+    /// `what` says what it offers and what to change.
+    #[error("{what}")]
+    Unsupported { what: String },
 }

@@ -4,7 +4,9 @@
 //! * [`camera`] — the [`Camera`](camera::Camera) trait and frame types.
 //! * [`replay`] — a camera that replays a directory of images.
 //! * [`decode`] — YUYV and MJPG frame decoding into RGB8.
-//! * [`realsense`] — finding the RealSense D435 colour node in sysfs (no V4L2 capture yet).
+//! * [`realsense`] — finding the RealSense D435 colour node in sysfs.
+//! * [`v4l2`] — V4L2 capture (UVC cameras, the D435 colour stream): mode negotiation,
+//!   freshness, exposure; the device layer needs feature `v4l2` (on by default).
 //! * [`ur`] — Universal Robots native client (RTDE, URScript, dashboard) and a fake controller.
 //! * [`sim`] — the simulated cell (the default hardware): robot and camera on the truth world.
 //! * [`conformance`] — one behaviour suite every `Robot`/`Camera` implementation must pass.
@@ -39,6 +41,7 @@ pub mod replay;
 pub mod robot;
 pub mod sim;
 pub mod ur;
+pub mod v4l2;
 
 pub use camera::{Camera, CameraError, CameraInfo, DepthImage, Frame, PixelFormat};
 pub use robot::{

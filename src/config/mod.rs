@@ -30,6 +30,7 @@ use serde::{Deserialize, Serialize};
 use crate::hardware::replay::{EndBehaviour, ReplayCamera};
 use crate::hardware::sim::{SimCell, SimCellError, SimOptions};
 use crate::hardware::ur::{UrConfig, UrRobot};
+use crate::hardware::v4l2::{DeviceSelector, Exposure, ModeRequest, V4l2Options};
 use crate::hardware::{Camera, CameraError, MotionLimits, Robot, RobotError};
 use crate::kinematics::RobotModel;
 use crate::sim::WorldOptions;
@@ -273,18 +274,100 @@ pub enum CameraKind {
     Sim,
     /// Replay a directory of images (`path`).
     Replay,
-    /// A V4L2 device (`path`, e.g. `/dev/video4`); not supported in this build.
+    /// A V4L2 device (`path`: a device node such as `/dev/video4`, or `"auto"` for the
+    /// colour node of a RealSense D435).
     V4l2,
 }
 
+/// `camera.format`: the pixel format on the wire of a V4L2 camera.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CameraFormat {
+    /// Packed YUV 4:2:2 (uncompressed).
+    Yuyv,
+    /// Motion-JPEG.
+    Mjpg,
+}
+
+/// `camera.path` value that finds a RealSense D435's colour node through sysfs.
+pub const CAMERA_PATH_AUTO: &str = "auto";
+
 /// `[camera]`.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CameraSection {
     /// `kind`: `"sim"`, `"replay"` or `"v4l2"`.
     pub kind: CameraKind,
-    /// `path`: image directory (replay) or device node (v4l2).
+    /// `path`: image directory (replay), or device node (v4l2) or `"auto"` (v4l2: the
+    /// colour node of a RealSense D435, found through sysfs).
     pub path: Option<PathBuf>,
+    /// `serial`: with `path = "auto"`, the USB serial number of the RealSense to use.
+    pub serial: Option<String>,
+    /// `format` (v4l2): `"yuyv"` or `"mjpg"`; unset: YUYV where the size has it.
+    pub format: Option<CameraFormat>,
+    /// `width` (v4l2), px; set with `height`; unset: the largest size offered.
+    pub width: Option<u32>,
+    /// `height` (v4l2), px.
+    pub height: Option<u32>,
+    /// `fps` (v4l2), frames a second; unset: the highest offered at that size.
+    pub fps: Option<f64>,
+    /// `exposure_us` (v4l2): manual exposure time, microseconds (the device's
+    /// resolution is 100 µs); unset: automatic exposure.
+    pub exposure_us: Option<u32>,
+    /// `timeout_s` (v4l2): longest wait for a fresh frame, seconds.
+    pub timeout_s: f64,
+}
+
+impl Default for CameraSection {
+    fn default() -> Self {
+        CameraSection {
+            kind: CameraKind::Sim,
+            path: None,
+            serial: None,
+            format: None,
+            width: None,
+            height: None,
+            fps: None,
+            exposure_us: None,
+            timeout_s: 2.0,
+        }
+    }
+}
+
+impl CameraSection {
+    /// Whether `path` is `"auto"` (find a RealSense D435).
+    pub fn path_is_auto(&self) -> bool {
+        self.path
+            .as_deref()
+            .is_some_and(|p| p == Path::new(CAMERA_PATH_AUTO))
+    }
+
+    /// The V4L2 camera options of this section (`path`, mode, exposure, timeout).
+    pub fn v4l2_options(&self) -> V4l2Options {
+        use crate::hardware::PixelFormat;
+        let device = if self.path_is_auto() {
+            DeviceSelector::RealSense {
+                serial: self.serial.clone(),
+            }
+        } else {
+            DeviceSelector::Path(self.path.clone().unwrap_or_default())
+        };
+        let mut o = V4l2Options::new(device);
+        o.mode = ModeRequest {
+            format: self.format.map(|f| match f {
+                CameraFormat::Yuyv => PixelFormat::Yuyv,
+                CameraFormat::Mjpg => PixelFormat::Mjpeg,
+            }),
+            size: self.width.zip(self.height),
+            fps: self.fps,
+        };
+        o.exposure = match self.exposure_us {
+            Some(us) => Exposure::Manual { us },
+            None => Exposure::Auto,
+        };
+        o.timeout = std::time::Duration::from_secs_f64(self.timeout_s);
+        o
+    }
 }
 
 /// `[sim]`.
@@ -406,6 +489,7 @@ impl ArmcalConfig {
         if let Some(dir) = path.parent() {
             if let Some(p) = &cfg.camera.path
                 && p.is_relative()
+                && !(cfg.camera.kind == CameraKind::V4l2 && cfg.camera.path_is_auto())
             {
                 cfg.camera.path = Some(dir.join(p));
             }
@@ -640,10 +724,74 @@ impl ArmcalConfig {
                 return invalid(
                     "camera.path",
                     &c.path,
-                    "is required for this camera kind: an image directory (replay) or device node (v4l2)",
+                    "is required for this camera kind: an image directory (replay), or a device node such as \"/dev/video4\" or \"auto\" for a RealSense D435 (v4l2)",
                 );
             }
             _ => {}
+        }
+        if c.kind != CameraKind::V4l2 {
+            for (key, set) in [
+                ("camera.serial", c.serial.is_some()),
+                ("camera.format", c.format.is_some()),
+                ("camera.width", c.width.is_some()),
+                ("camera.height", c.height.is_some()),
+                ("camera.fps", c.fps.is_some()),
+                ("camera.exposure_us", c.exposure_us.is_some()),
+            ] {
+                if set {
+                    return invalid(
+                        key,
+                        &c.kind,
+                        "applies only to camera.kind = \"v4l2\"; remove it",
+                    );
+                }
+            }
+        }
+        if c.serial.is_some() && !c.path_is_auto() {
+            return invalid(
+                "camera.serial",
+                &c.serial,
+                "selects a RealSense with camera.path = \"auto\"; set that path or remove serial",
+            );
+        }
+        if c.width.is_some() != c.height.is_some() {
+            return invalid(
+                "camera.width",
+                &(c.width, c.height),
+                "camera.width and camera.height go together: set both or neither",
+            );
+        }
+        for (key, v) in [("camera.width", c.width), ("camera.height", c.height)] {
+            if let Some(v) = v
+                && !(1..=16384).contains(&v)
+            {
+                return invalid(key, &v, "must be in 1..=16384 px, e.g. 1920");
+            }
+        }
+        if let Some(fps) = c.fps
+            && !(fps.is_finite() && fps > 0.0 && fps <= 1000.0)
+        {
+            return invalid(
+                "camera.fps",
+                &fps,
+                "must be in (0, 1000] frames a second, e.g. 30",
+            );
+        }
+        if let Some(us) = c.exposure_us
+            && !(1..=10_000_000).contains(&us)
+        {
+            return invalid(
+                "camera.exposure_us",
+                &us,
+                "must be in 1..=10000000 µs, e.g. 10000 (10 ms); remove it for automatic exposure",
+            );
+        }
+        if !(c.timeout_s.is_finite() && c.timeout_s > 0.0 && c.timeout_s <= 600.0) {
+            return invalid(
+                "camera.timeout_s",
+                &c.timeout_s,
+                "must be in (0, 600] s, e.g. 2.0",
+            );
         }
         let s = &self.sim;
         if !(s.time_scale.is_finite() && s.time_scale >= 0.0) {
@@ -842,10 +990,18 @@ pub fn open_camera(
                     source,
                 })
         }
+        #[cfg(feature = "v4l2")]
+        CameraKind::V4l2 => crate::hardware::v4l2::V4l2Camera::open(&c.v4l2_options())
+            .map(|cam| Box::new(cam) as Box<dyn Camera>)
+            .map_err(|source| OpenError::Camera {
+                kind: "v4l2",
+                source,
+            }),
+        #[cfg(not(feature = "v4l2"))]
         CameraKind::V4l2 => Err(OpenError::Unsupported {
             key: "camera.kind",
             value: "v4l2".into(),
-            reason: "V4L2 capture is not implemented yet; use kind = \"replay\" with recorded images or kind = \"sim\"".into(),
+            reason: "this armcal was built without the `v4l2` feature; rebuild with default features (needs libclang-dev), or use kind = \"replay\" with recorded images".into(),
         }),
     }
 }
@@ -975,6 +1131,12 @@ mod tests {
             },
             camera: CameraSection {
                 path: Some("p".into()),
+                serial: Some("s".into()),
+                format: Some(CameraFormat::Yuyv),
+                width: Some(1),
+                height: Some(1),
+                fps: Some(1.0),
+                exposure_us: Some(1),
                 ..Default::default()
             },
             schedules: SchedulesSection {
@@ -1093,7 +1255,7 @@ mod tests {
     }
 
     #[test]
-    fn open_builds_sim_and_refuses_v4l2() {
+    fn open_builds_sim_and_names_missing_robots() {
         let cfg = parse("[sim]\ntime_scale = 0.0\nplacements = 2\n").unwrap();
         let cell = open_cell(&cfg).unwrap();
         assert_eq!(cell.robot.model(), "panda");
@@ -1101,11 +1263,6 @@ mod tests {
         assert_eq!(cell.camera.info().width, 1920);
         let robot = open_robot(&cfg).unwrap();
         assert_eq!(robot.joint_state().unwrap().positions.len(), 7);
-        let v = parse("[camera]\nkind = \"v4l2\"\npath = \"/dev/video4\"\n").unwrap();
-        let Err(e) = open_camera(&v, None) else {
-            panic!("v4l2 opened")
-        };
-        assert!(e.to_string().contains("not supported in this build"), "{e}");
         // A UR robot with the simulated camera: the robot alone opens, the cell does not.
         let mixed = parse("[robot]\nkind = \"ur\"\nhost = \"127.0.0.1\"\nrtde_port = 1\n").unwrap();
         let e = open_cell(&mixed)
@@ -1127,5 +1284,128 @@ mod tests {
             ),
             "{e:?}"
         );
+    }
+
+    #[test]
+    fn v4l2_section_keys_are_checked_and_mapped() {
+        let cfg = parse(
+            "[camera]\nkind = \"v4l2\"\npath = \"auto\"\nserial = \"012345678901\"\nformat = \"mjpg\"\nwidth = 1280\nheight = 720\nfps = 15.0\nexposure_us = 8000\ntimeout_s = 0.5\n",
+        )
+        .unwrap();
+        let o = cfg.camera.v4l2_options();
+        assert_eq!(
+            o.device,
+            DeviceSelector::RealSense {
+                serial: Some("012345678901".into())
+            }
+        );
+        assert_eq!(
+            o.mode,
+            ModeRequest {
+                format: Some(crate::hardware::PixelFormat::Mjpeg),
+                size: Some((1280, 720)),
+                fps: Some(15.0),
+            }
+        );
+        assert_eq!(o.exposure, Exposure::Manual { us: 8000 });
+        assert_eq!(o.timeout, std::time::Duration::from_millis(500));
+        let plain = parse("[camera]\nkind = \"v4l2\"\npath = \"/dev/video4\"\n").unwrap();
+        let o = plain.camera.v4l2_options();
+        assert_eq!(o.device, DeviceSelector::Path("/dev/video4".into()));
+        assert_eq!(
+            (o.mode, o.exposure),
+            (ModeRequest::default(), Exposure::Auto)
+        );
+        for (text, key) in [
+            ("[camera]\nkind = \"v4l2\"\n", "camera.path"),
+            (
+                "[camera]\nkind = \"v4l2\"\npath = \"/dev/video4\"\nwidth = 640\n",
+                "camera.width",
+            ),
+            (
+                "[camera]\nkind = \"v4l2\"\npath = \"/dev/video4\"\nwidth = 0\nheight = 480\n",
+                "camera.width",
+            ),
+            (
+                "[camera]\nkind = \"v4l2\"\npath = \"/dev/video4\"\nfps = 0.0\n",
+                "camera.fps",
+            ),
+            (
+                "[camera]\nkind = \"v4l2\"\npath = \"/dev/video4\"\nexposure_us = 0\n",
+                "camera.exposure_us",
+            ),
+            (
+                "[camera]\nkind = \"v4l2\"\npath = \"/dev/video4\"\ntimeout_s = 0.0\n",
+                "camera.timeout_s",
+            ),
+            (
+                "[camera]\nkind = \"v4l2\"\npath = \"/dev/video4\"\nserial = \"1\"\n",
+                "camera.serial",
+            ),
+            (
+                "[camera]\nkind = \"v4l2\"\npath = \"/dev/video4\"\nformat = \"rgb\"\n",
+                "camera.format",
+            ),
+            (
+                "[camera]\nkind = \"replay\"\npath = \"x\"\nfps = 30.0\n",
+                "camera.fps",
+            ),
+        ] {
+            let e = parse(text).unwrap_err().to_string();
+            assert!(e.contains(key), "{text}: {e}");
+        }
+    }
+
+    #[test]
+    fn load_keeps_the_auto_camera_path() {
+        let dir = std::env::temp_dir().join(format!("armcal-config-auto-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("armcal.toml");
+        std::fs::write(&file, "[camera]\nkind = \"v4l2\"\npath = \"auto\"\n").unwrap();
+        let cfg = ArmcalConfig::load(&file).unwrap();
+        assert!(cfg.camera.path_is_auto(), "{:?}", cfg.camera.path);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// A device path that does not exist, a regular file and a character device that is
+    /// not a camera each fail at open with a typed error that says what to set.
+    #[cfg(feature = "v4l2")]
+    #[test]
+    fn v4l2_open_names_bad_device_paths() {
+        let open = |path: &Path| {
+            let text = format!(
+                "[camera]\nkind = \"v4l2\"\npath = {:?}\ntimeout_s = 0.2\n",
+                path.display().to_string()
+            );
+            match open_camera(&parse(&text).unwrap(), None) {
+                Ok(_) => panic!("{} opened as a camera", path.display()),
+                Err(OpenError::Camera { kind, source }) => {
+                    assert_eq!(kind, "v4l2");
+                    source
+                }
+                Err(other) => panic!("{other:?}"),
+            }
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let missing = dir.path().join("video99");
+        let e = open(&missing);
+        assert!(matches!(e, CameraError::Disconnected { .. }), "{e:?}");
+        assert!(
+            e.to_string().contains("no device file") && e.to_string().contains("ls /dev/video*"),
+            "{e}"
+        );
+        let file = dir.path().join("not-a-camera");
+        std::fs::write(&file, b"frames").unwrap();
+        let e = open(&file);
+        assert!(matches!(e, CameraError::Unsupported { .. }), "{e:?}");
+        assert!(
+            e.to_string().contains("is not a V4L2 capture device")
+                && e.to_string().contains("v4l2-ctl --list-devices"),
+            "{e}"
+        );
+        // A character device that answers no V4L2 ioctl (VIDIOC_QUERYCAP: ENOTTY).
+        let e = open(Path::new("/dev/null"));
+        assert!(matches!(e, CameraError::Unsupported { .. }), "{e:?}");
+        assert!(e.to_string().contains("VIDIOC_QUERYCAP"), "{e}");
     }
 }

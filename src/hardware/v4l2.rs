@@ -130,44 +130,54 @@ impl Interval {
     }
 }
 
+/// The sizes along one axis of a stepwise size offer: `min`, `min + step`, … up to `max`, px.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Steps {
+    /// Smallest, px.
+    pub min: u32,
+    /// Largest, px (need not be on the grid).
+    pub max: u32,
+    /// Step, px (0 is read as 1: continuous).
+    pub step: u32,
+}
+
+impl Steps {
+    fn contains(self, v: u32) -> bool {
+        v >= self.min && v <= self.max && (v - self.min).is_multiple_of(self.step.max(1))
+    }
+
+    fn largest(self) -> u32 {
+        self.max - (self.max.saturating_sub(self.min)) % self.step.max(1)
+    }
+}
+
+impl fmt::Display for Steps {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}..{} (step {})", self.min, self.max, self.step)
+    }
+}
+
 /// Frame sizes a device offers for one pixel format (`VIDIOC_ENUM_FRAMESIZES`), px.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum SizeOffer {
     /// One size.
     Discrete { width: u32, height: u32 },
     /// Every size on a grid (continuous: steps of 1).
-    Stepwise {
-        min_width: u32,
-        max_width: u32,
-        step_width: u32,
-        min_height: u32,
-        max_height: u32,
-        step_height: u32,
-    },
+    Stepwise { width: Steps, height: Steps },
 }
 
 impl SizeOffer {
     /// Whether `width x height` is one of the offered sizes.
     pub fn contains(&self, width: u32, height: u32) -> bool {
-        let on_grid = |v: u32, min: u32, max: u32, step: u32| {
-            v >= min && v <= max && (v - min).is_multiple_of(step.max(1))
-        };
         match *self {
             SizeOffer::Discrete {
                 width: w,
                 height: h,
             } => (w, h) == (width, height),
             SizeOffer::Stepwise {
-                min_width,
-                max_width,
-                step_width,
-                min_height,
-                max_height,
-                step_height,
-            } => {
-                on_grid(width, min_width, max_width, step_width)
-                    && on_grid(height, min_height, max_height, step_height)
-            }
+                width: sw,
+                height: sh,
+            } => sw.contains(width) && sh.contains(height),
         }
     }
 
@@ -175,36 +185,16 @@ impl SizeOffer {
     pub fn largest(&self) -> (u32, u32) {
         match *self {
             SizeOffer::Discrete { width, height } => (width, height),
-            SizeOffer::Stepwise {
-                min_width,
-                max_width,
-                step_width,
-                min_height,
-                max_height,
-                step_height,
-            } => (
-                max_width - (max_width - min_width) % step_width.max(1),
-                max_height - (max_height - min_height) % step_height.max(1),
-            ),
+            SizeOffer::Stepwise { width, height } => (width.largest(), height.largest()),
         }
     }
 }
 
 impl fmt::Display for SizeOffer {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match *self {
+        match self {
             SizeOffer::Discrete { width, height } => write!(f, "{width}x{height}"),
-            SizeOffer::Stepwise {
-                min_width,
-                max_width,
-                step_width,
-                min_height,
-                max_height,
-                step_height,
-            } => write!(
-                f,
-                "{min_width}..{max_width} (step {step_width}) x {min_height}..{max_height} (step {step_height})"
-            ),
+            SizeOffer::Stepwise { width, height } => write!(f, "{width} x {height}"),
         }
     }
 }
@@ -557,6 +547,10 @@ mod tests {
     const YUYV: [u8; 4] = *b"YUYV";
     const MJPG: [u8; 4] = *b"MJPG";
 
+    fn ask(format: Option<PixelFormat>, size: Option<(u32, u32)>, fps: Option<f64>) -> ModeRequest {
+        ModeRequest { format, size, fps }
+    }
+
     fn d(num: u32, den: u32) -> RateOffer {
         RateOffer::Discrete(Interval { num, den })
     }
@@ -606,10 +600,7 @@ mod tests {
         let m = negotiate(&webcam(), &ModeRequest::default()).unwrap();
         assert_eq!((m.format, m.width), (PixelFormat::Mjpeg, 1920));
         // At 640x480 both exist: YUYV wins the tie.
-        let req = ModeRequest {
-            size: Some((640, 480)),
-            ..Default::default()
-        };
+        let req = ask(None, Some((640, 480)), None);
         assert_eq!(
             negotiate(&webcam(), &req).unwrap().format,
             PixelFormat::Yuyv
@@ -618,35 +609,21 @@ mod tests {
 
     #[test]
     fn requested_format_size_and_rate_are_honoured() {
-        let req = ModeRequest {
-            format: Some(PixelFormat::Yuyv),
-            size: Some((640, 480)),
-            fps: Some(15.0),
-        };
+        let req = ask(Some(PixelFormat::Yuyv), Some((640, 480)), Some(15.0));
         let m = negotiate(&d435(), &req).unwrap();
         assert_eq!(m.interval, Some(Interval { num: 1, den: 15 }));
         // 29.97 matches 30 within the tolerance.
-        let req = ModeRequest {
-            fps: Some(29.97),
-            ..Default::default()
-        };
+        let req = ask(None, None, Some(29.97));
         assert_eq!(negotiate(&d435(), &req).unwrap().interval.unwrap().den, 30);
         // 60 fps is offered only at 640x480: the size follows the rate.
-        let req = ModeRequest {
-            fps: Some(60.0),
-            ..Default::default()
-        };
+        let req = ask(None, None, Some(60.0));
         let m = negotiate(&d435(), &req).unwrap();
         assert_eq!((m.width, m.height), (640, 480));
     }
 
     #[test]
     fn refusal_lists_what_the_device_offers() {
-        let req = ModeRequest {
-            format: Some(PixelFormat::Mjpeg),
-            size: Some((1920, 1080)),
-            fps: Some(30.0),
-        };
+        let req = ask(Some(PixelFormat::Mjpeg), Some((1920, 1080)), Some(30.0));
         let e = negotiate(&d435(), &req).unwrap_err();
         let text = e.to_string();
         assert!(text.contains("MJPG 1920x1080 @ 30 fps"), "{text}");
@@ -659,15 +636,9 @@ mod tests {
             "{text}"
         );
         assert!(text.contains("camera.format"), "{text}");
-        let req = ModeRequest {
-            size: Some((800, 600)),
-            ..Default::default()
-        };
+        let req = ask(None, Some((800, 600)), None);
         assert!(negotiate(&d435(), &req).is_err());
-        let req = ModeRequest {
-            fps: Some(90.0),
-            ..Default::default()
-        };
+        let req = ask(None, None, Some(90.0));
         assert!(negotiate(&d435(), &req).is_err());
         let e = negotiate(&[], &ModeRequest::default()).unwrap_err();
         assert!(e.offered.contains("enumerates no capture format"), "{e}");
@@ -681,12 +652,16 @@ mod tests {
         let o = Offer {
             fourcc: YUYV,
             size: SizeOffer::Stepwise {
-                min_width: 160,
-                max_width: 1281,
-                step_width: 16,
-                min_height: 120,
-                max_height: 720,
-                step_height: 8,
+                width: Steps {
+                    min: 160,
+                    max: 1281,
+                    step: 16,
+                },
+                height: Steps {
+                    min: 120,
+                    max: 720,
+                    step: 8,
+                },
             },
             rates: vec![RateOffer::Stepwise {
                 min: Interval { num: 1, den: 60 },
@@ -700,17 +675,10 @@ mod tests {
         let m = negotiate(std::slice::from_ref(&o), &ModeRequest::default()).unwrap();
         assert_eq!((m.width, m.height), (1280, 720));
         assert_eq!(m.interval, Some(Interval { num: 1, den: 60 }));
-        let req = ModeRequest {
-            size: Some((640, 480)),
-            fps: Some(25.0),
-            ..Default::default()
-        };
+        let req = ask(None, Some((640, 480)), Some(25.0));
         let m = negotiate(std::slice::from_ref(&o), &req).unwrap();
         assert!((m.interval.unwrap().fps() - 25.0).abs() < 1e-9);
-        let req = ModeRequest {
-            fps: Some(120.0),
-            ..Default::default()
-        };
+        let req = ask(None, None, Some(120.0));
         let e = negotiate(std::slice::from_ref(&o), &req).unwrap_err();
         assert!(e.offered.contains("160..1281 (step 16)"), "{e}");
         assert!(e.offered.contains("1..60 fps"), "{e}");
@@ -728,10 +696,7 @@ mod tests {
         };
         let m = negotiate(std::slice::from_ref(&o), &ModeRequest::default()).unwrap();
         assert_eq!(m.interval, None);
-        let req = ModeRequest {
-            fps: Some(10.0),
-            ..Default::default()
-        };
+        let req = ask(None, None, Some(10.0));
         let m = negotiate(std::slice::from_ref(&o), &req).unwrap();
         assert_eq!(
             m.interval,

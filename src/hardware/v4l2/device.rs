@@ -20,7 +20,7 @@ use v4l::{Device, Format, FourCC, Fraction};
 
 use super::{
     DeviceSelector, Exposure, FreshnessGate, Interval, Mode, ModeRequest, Offer, RateOffer,
-    SizeOffer, StampClock, V4l2Options, Verdict, exposure_units, negotiate,
+    SizeOffer, StampClock, Steps, V4l2Options, Verdict, exposure_units, negotiate,
 };
 use crate::hardware::camera::{Camera, CameraError, CameraInfo, Frame, PixelFormat};
 use crate::hardware::decode::{mjpg_to_rgb, yuyv_to_rgb};
@@ -175,12 +175,16 @@ fn enumerate(dev: &Device, req: &ModeRequest) -> io::Result<Vec<Offer>> {
                     height: d.height,
                 },
                 FrameSizeEnum::Stepwise(s) => SizeOffer::Stepwise {
-                    min_width: s.min_width,
-                    max_width: s.max_width,
-                    step_width: s.step_width,
-                    min_height: s.min_height,
-                    max_height: s.max_height,
-                    step_height: s.step_height,
+                    width: Steps {
+                        min: s.min_width,
+                        max: s.max_width,
+                        step: s.step_width,
+                    },
+                    height: Steps {
+                        min: s.min_height,
+                        max: s.max_height,
+                        step: s.step_height,
+                    },
                 },
             };
             let (w, h) = match req.size {

@@ -87,6 +87,30 @@ fn replay_camera_fresh_frames() {
     conformance::camera_fresh_frames(&cam, 5).unwrap();
 }
 
+/// A real camera: `ARMCAL_V4L2_DEVICE=/dev/videoN` (or `auto` for a RealSense D435)
+/// `cargo test --test conformance -- --ignored v4l2`. Ignored by default: CI has no
+/// camera, and a container cannot load the `vivid` virtual driver.
+#[cfg(feature = "v4l2")]
+#[test]
+#[ignore = "needs a V4L2 camera named by ARMCAL_V4L2_DEVICE"]
+fn v4l2_camera_fresh_frames() {
+    use armcal::hardware::v4l2::{DeviceSelector, V4l2Camera, V4l2Options};
+    let dev = std::env::var("ARMCAL_V4L2_DEVICE")
+        .expect("set ARMCAL_V4L2_DEVICE to a /dev/videoN capture node or to auto");
+    let device = match dev.as_str() {
+        "auto" => DeviceSelector::RealSense { serial: None },
+        path => DeviceSelector::Path(path.into()),
+    };
+    let cam = V4l2Camera::open(&V4l2Options::new(device)).unwrap();
+    eprintln!(
+        "{} ({}): {:?}",
+        cam.path().display(),
+        cam.card(),
+        cam.mode()
+    );
+    conformance::camera_fresh_frames(&cam, 10).unwrap();
+}
+
 fn sim(scale: f64) -> SimCell {
     let world = WorldOptions {
         placements: 2,

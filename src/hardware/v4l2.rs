@@ -17,19 +17,23 @@
 //! therefore reads `CLOCK_MONOTONIC` at its start and dequeues (and re-queues) buffers
 //! until one passes the [`FreshnessGate`]:
 //! * buffers stamped on `CLOCK_MONOTONIC` (flag `TIMESTAMP_MONOTONIC`, what uvcvideo
-//!   sets) are compared with the call time. A start-of-exposure stamp (`TSTAMP_SRC_SOE`,
-//!   uvcvideo) must be at or after it; an end-of-frame stamp (`TSTAMP_SRC_EOF`) is moved
-//!   back by one frame interval (read-out) plus the exposure time (the configured one,
-//!   or one frame interval when exposure is automatic) before the comparison;
+//!   sets) are compared with the call time after moving them back to the earliest
+//!   moment the exposure can have begun. A start-of-exposure stamp (`TSTAMP_SRC_SOE`,
+//!   what uvcvideo declares) goes back by the exposure time: without hardware
+//!   timestamps uvcvideo takes it when the frame's first packet arrives, which is
+//!   after the first rows' exposure began. An end-of-frame stamp (`TSTAMP_SRC_EOF`)
+//!   goes back by one frame interval (read-out) plus the exposure time. The exposure
+//!   time is the configured one, or one frame interval (its upper bound) when
+//!   exposure is automatic;
 //! * buffers with any other stamp (`COPY`, `UNKNOWN`) cannot be compared: the queue is
 //!   drained instead. The first `buffers` dequeued frames may sit in buffers queued
 //!   before the call; the next one was captured into a buffer re-queued during the call,
 //!   but its exposure may have begun just before its transfer did, so it is dropped too
 //!   and the one after is returned ([`fallback_drops`]).
 //!
-//! Buffers flagged `ERROR` (corrupted in transfer) are dropped as well. The cost is one
-//! to two frame periods with timestamps (≈ 33-66 ms at 30 fps), `buffers + 2` periods
-//! without. Every wait is bounded by the grab timeout ([`CameraError::Timeout`]).
+//! Buffers flagged `ERROR` (corrupted in transfer) are dropped as well. The cost is
+//! about one to three frame periods with timestamps (≈ 33-100 ms at 30 fps; less with
+//! a short manual exposure), `buffers + 2` periods without. Every wait is bounded by the grab timeout ([`CameraError::Timeout`]).
 
 use std::fmt;
 use std::path::PathBuf;
@@ -500,15 +504,14 @@ impl FreshnessGate {
     /// The verdict on the next dequeued buffer, stamped `stamp` on `clock`, `corrupt`
     /// when the driver flagged it `ERROR`.
     pub fn judge(&mut self, clock: StampClock, stamp: Duration, corrupt: bool) -> Verdict {
+        let exposure = self.exposure.unwrap_or(self.frame_interval);
         let start = match clock {
-            StampClock::MonotonicStartOfExposure => Some(stamp),
-            StampClock::MonotonicEndOfFrame => {
-                let back = self.frame_interval + self.exposure.unwrap_or(self.frame_interval);
-                // A stamp too early to move back by that much is stale anyway.
-                Some(stamp.checked_sub(back).unwrap_or(Duration::ZERO))
-            }
+            StampClock::MonotonicStartOfExposure => Some(exposure),
+            StampClock::MonotonicEndOfFrame => Some(self.frame_interval + exposure),
             StampClock::Other => None,
-        };
+        }
+        // A stamp too early to move back by that much is stale anyway.
+        .map(|back| stamp.checked_sub(back).unwrap_or(Duration::ZERO));
         let fresh = match start {
             Some(s) => s >= self.call_start,
             None => {
@@ -721,20 +724,32 @@ mod tests {
     #[test]
     fn start_of_exposure_stamps_are_compared_with_the_call() {
         let call = 1000 * MS;
+        // Auto exposure at 30 fps: back by one interval (33 ms).
         let mut g = FreshnessGate::new(call, 33 * MS, None, 3);
-        // Three buffered frames from before the call, then a fresh one.
-        for t in [934, 967, 999] {
+        // Three buffered frames from before the call, one stamped after the call but
+        // whose exposure may have begun before it, then a fresh one.
+        for t in [934, 967, 999, 1020] {
             assert_eq!(
                 g.judge(StampClock::MonotonicStartOfExposure, t * MS, false),
                 Verdict::Stale
             );
         }
         assert_eq!(
-            g.judge(StampClock::MonotonicStartOfExposure, 1000 * MS, false),
+            g.judge(StampClock::MonotonicStartOfExposure, 1033 * MS, false),
             Verdict::Fresh {
                 exposure_start: Some(call)
             }
         );
+        // Manual 2 ms exposure: back by 2 ms.
+        let mut m = FreshnessGate::new(call, 33 * MS, Some(2 * MS), 3);
+        assert_eq!(
+            m.judge(StampClock::MonotonicStartOfExposure, 1001 * MS, false),
+            Verdict::Stale
+        );
+        assert!(matches!(
+            m.judge(StampClock::MonotonicStartOfExposure, 1002 * MS, false),
+            Verdict::Fresh { .. }
+        ));
         // A fresh but corrupt buffer is dropped.
         assert_eq!(
             g.judge(StampClock::MonotonicStartOfExposure, 1033 * MS, true),

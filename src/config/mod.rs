@@ -5,7 +5,7 @@
 //! data in `armcal-data`, the server on `127.0.0.1:8080`. Unknown keys are errors, and
 //! every value is checked by [`ArmcalConfig::validate`], whose errors name the key.
 //! Relative paths in a file (`camera.path`, `data.dir`) are relative to the file's
-//! directory.
+//! directory (except `camera.path = "auto"` of a V4L2 camera).
 //!
 //! ```
 //! use armcal::config::{ArmcalConfig, RobotKind};

@@ -466,7 +466,9 @@ impl Camera for V4l2Camera {
             let Some(stream) = state.stream.as_mut() else {
                 continue;
             };
-            stream.set_timeout(remaining.max(Duration::from_millis(1)));
+            // v4l takes whole milliseconds as an i32 (and panics beyond it): 1 ms to 1 h.
+            stream
+                .set_timeout(remaining.clamp(Duration::from_millis(1), Duration::from_secs(3600)));
             let got = stream.next().map(|(bytes, meta)| {
                 let stamp = Duration::new(
                     meta.timestamp.sec.max(0) as u64,

@@ -721,72 +721,51 @@ mod tests {
 
     const MS: Duration = Duration::from_millis(1);
 
-    #[test]
-    fn start_of_exposure_stamps_are_compared_with_the_call() {
-        let call = 1000 * MS;
-        // Auto exposure at 30 fps: back by one interval (33 ms).
-        let mut g = FreshnessGate::new(call, 33 * MS, None, 3);
-        // Three buffered frames from before the call, one stamped after the call but
-        // whose exposure may have begun before it, then a fresh one.
-        for t in [934, 967, 999, 1020] {
-            assert_eq!(
-                g.judge(StampClock::MonotonicStartOfExposure, t * MS, false),
-                Verdict::Stale
-            );
-        }
-        assert_eq!(
-            g.judge(StampClock::MonotonicStartOfExposure, 1033 * MS, false),
-            Verdict::Fresh {
-                exposure_start: Some(call)
-            }
-        );
-        // Manual 2 ms exposure: back by 2 ms.
-        let mut m = FreshnessGate::new(call, 33 * MS, Some(2 * MS), 3);
-        assert_eq!(
-            m.judge(StampClock::MonotonicStartOfExposure, 1001 * MS, false),
-            Verdict::Stale
-        );
-        assert!(matches!(
-            m.judge(StampClock::MonotonicStartOfExposure, 1002 * MS, false),
-            Verdict::Fresh { .. }
-        ));
-        // A fresh but corrupt buffer is dropped.
-        assert_eq!(
-            g.judge(StampClock::MonotonicStartOfExposure, 1033 * MS, true),
-            Verdict::Stale
-        );
+    /// Whether a buffer stamped `stamp_ms` on `clock` is fresh for a grab called at
+    /// 1000 ms on a 33 ms stream, with manual exposure `exposure_ms` (None: auto).
+    fn fresh(clock: StampClock, exposure_ms: Option<u64>, stamp_ms: u32) -> bool {
+        let exposure = exposure_ms.map(Duration::from_millis);
+        let mut g = FreshnessGate::new(1000 * MS, 33 * MS, exposure, 3);
+        matches!(g.judge(clock, stamp_ms * MS, false), Verdict::Fresh { .. })
     }
 
     #[test]
-    fn end_of_frame_stamps_are_moved_back_by_readout_and_exposure() {
-        let call = 1000 * MS;
-        // Auto exposure: back by two intervals (66 ms).
-        let mut g = FreshnessGate::new(call, 33 * MS, None, 3);
+    fn monotonic_stamps_are_moved_back_to_the_earliest_exposure_start() {
+        use StampClock::{MonotonicEndOfFrame as Eof, MonotonicStartOfExposure as Soe};
+        for (clock, exposure_ms, stamp_ms, want) in [
+            // Buffered before the call.
+            (Soe, None, 934, false),
+            (Soe, None, 999, false),
+            // Start of exposure, auto: back by one interval (33 ms).
+            (Soe, None, 1020, false),
+            (Soe, None, 1033, true),
+            // Manual 2 ms exposure: back by 2 ms.
+            (Soe, Some(2), 1001, false),
+            (Soe, Some(2), 1002, true),
+            // End of frame, auto: back by read-out plus exposure (66 ms).
+            (Eof, None, 1040, false),
+            (Eof, None, 1066, true),
+            // Manual 5 ms exposure: back by 38 ms.
+            (Eof, Some(5), 1037, false),
+            (Eof, Some(5), 1038, true),
+            // A stamp near the clock's origin does not underflow.
+            (Eof, None, 10, false),
+        ] {
+            assert_eq!(
+                fresh(clock, exposure_ms, stamp_ms),
+                want,
+                "{clock:?} exposure {exposure_ms:?} ms, stamp {stamp_ms} ms"
+            );
+        }
+        // The exposure start handed back is the moved stamp; corrupt buffers are dropped.
+        let mut g = FreshnessGate::new(1000 * MS, 33 * MS, None, 3);
         assert_eq!(
-            g.judge(StampClock::MonotonicEndOfFrame, 1040 * MS, false),
-            Verdict::Stale
-        );
-        assert_eq!(
-            g.judge(StampClock::MonotonicEndOfFrame, 1066 * MS, false),
+            g.judge(Soe, 1040 * MS, false),
             Verdict::Fresh {
-                exposure_start: Some(call)
+                exposure_start: Some(1007 * MS)
             }
         );
-        // Manual 5 ms exposure: back by 38 ms.
-        let mut g = FreshnessGate::new(call, 33 * MS, Some(5 * MS), 3);
-        assert_eq!(
-            g.judge(StampClock::MonotonicEndOfFrame, 1037 * MS, false),
-            Verdict::Stale
-        );
-        assert!(matches!(
-            g.judge(StampClock::MonotonicEndOfFrame, 1038 * MS, false),
-            Verdict::Fresh { .. }
-        ));
-        // A stamp near the clock's origin does not underflow.
-        assert_eq!(
-            g.judge(StampClock::MonotonicEndOfFrame, 10 * MS, false),
-            Verdict::Stale
-        );
+        assert_eq!(g.judge(Soe, 1073 * MS, true), Verdict::Stale);
     }
 
     #[test]

@@ -131,12 +131,7 @@ fn check_device_file(path: &Path) -> Result<(), CameraError> {
                 path.display()
             ),
         },
-        io::ErrorKind::PermissionDenied => CameraError::Disconnected {
-            what: format!(
-                "{}: permission denied; add the daemon's user to the `video` group (or run it with access to the device)",
-                path.display()
-            ),
-        },
+        io::ErrorKind::PermissionDenied => permission_denied(path),
         _ => CameraError::Io {
             what: format!("{}: {e}", path.display()),
         },
@@ -145,6 +140,15 @@ fn check_device_file(path: &Path) -> Result<(), CameraError> {
         return Err(not_v4l2(path, "it is not a character device"));
     }
     Ok(())
+}
+
+fn permission_denied(path: &Path) -> CameraError {
+    CameraError::Disconnected {
+        what: format!(
+            "{}: permission denied; add the daemon's user to the `video` group (or run it with access to the device)",
+            path.display()
+        ),
+    }
 }
 
 fn not_v4l2(path: &Path, why: impl std::fmt::Display) -> CameraError {
@@ -268,12 +272,7 @@ impl V4l2Camera {
         let path = resolve(&options.device)?;
         check_device_file(&path)?;
         let device = Device::with_path(&path).map_err(|e| match e.kind() {
-            io::ErrorKind::PermissionDenied => CameraError::Disconnected {
-                what: format!(
-                    "{}: permission denied; add the daemon's user to the `video` group",
-                    path.display()
-                ),
-            },
+            io::ErrorKind::PermissionDenied => permission_denied(&path),
             _ => io_err(&path, "open", e),
         })?;
         let caps = device

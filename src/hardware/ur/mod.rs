@@ -1,10 +1,11 @@
 //! Universal Robots native client: RTDE state stream, URScript over the secondary
-//! interface, dashboard server, a fake controller speaking the same bytes, and the
+//! interface, the calibrated kinematics from the primary interface, dashboard server, a fake controller speaking the same bytes, and the
 //! [`UrRobot`](driver::UrRobot) implementation of [`Robot`](crate::hardware::robot::Robot).
 
 pub mod dashboard;
 pub mod driver;
 pub mod fake;
+pub mod primary;
 pub mod rtde;
 pub mod script;
 
@@ -15,6 +16,7 @@ use crate::hardware::robot::{RobotMode, SafetyState};
 
 /// Default TCP ports of a UR controller.
 pub const RTDE_PORT: u16 = 30004;
+pub const PRIMARY_PORT: u16 = primary::PRIMARY_PORT;
 pub const SECONDARY_PORT: u16 = 30002;
 pub const DASHBOARD_PORT: u16 = 29999;
 

@@ -41,7 +41,7 @@
 use super::{ExportError, checked, fmt_list, parse_list, safe_name};
 use crate::calib::Calibration;
 use crate::geometry::{Pose, pose_from_rows, pose_to_rows};
-use crate::kinematics::{Mdh, RobotModel, fk_all};
+use crate::kinematics::{Mdh, MdhRow, RobotModel, fk_all};
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use std::f64::consts::PI;
 use std::fmt::Write;
@@ -239,6 +239,148 @@ pub fn nominal_dh(model: &RobotModel) -> Result<Vec<DhRow>, ExportError> {
             alpha: rows[k + 1].alpha,
         })
         .collect())
+}
+
+/// Below this `|z_k x z_{k+1}|` two consecutive axes count as parallel when the next
+/// row has no `beta` (its x axis cannot then be a common normal; see
+/// [`standard_dh_to_mdh`]).
+const PARALLEL_EPS: f64 = 1e-14;
+
+/// armcal's modified-DH rows (with Hayati's `beta` where `nominal.has_beta` says) of a
+/// UR standard-DH table, exactly: `fk(result, q) = dh_fk(rows, q)` for every `q`, in
+/// UR's base frame (armcal's base, as UR models' nominal first row is on joint 1's axis)
+/// and with armcal's flange at UR's DH flange frame.
+///
+/// UR's factory tables place the x axes of parallel joints (2-4) on the common normals
+/// of slightly tilted axes, hundreds of metres away (large opposite `d`). Here each
+/// armcal frame `P_k` keeps joint k's axis as its z axis, and where the next row has
+/// `beta` its origin stays at the nominal `d` and its x axis points at where the next
+/// axis crosses the plane normal to joint k's axis: the tilt goes into `beta` and every
+/// value stays near nominal. Rows without `beta` take the common normal as the MDH
+/// form requires. Signs follow the nominal table, so the result reads as offsets.
+pub fn standard_dh_to_mdh(rows: &[DhRow], nominal: &Mdh) -> Result<Mdh, ExportError> {
+    let n = nominal.joints();
+    let bad = |reason: String| ExportError::Parse {
+        format: UR,
+        line: 0,
+        reason,
+    };
+    if rows.len() != n {
+        return Err(bad(format!(
+            "the DH table has {} rows, the model {n} joints",
+            rows.len()
+        )));
+    }
+    // Joint axes as lines (point, direction) in the base frame at q = 0, then the flange z.
+    let mut frame = Pose::identity();
+    let mut lines = Vec::with_capacity(n + 1);
+    for r in rows {
+        lines.push((frame.translation.vector, frame.rotation * Vector3::z()));
+        frame *= r.transform(0.0);
+    }
+    let flange = frame;
+    lines.push((flange.translation.vector, flange.rotation * Vector3::z()));
+    let mut prev = Pose::identity();
+    let mut out = Vec::with_capacity(n + 1);
+    for r in 0..=n {
+        let (point, dir) = lines[r];
+        let u = prev.rotation.inverse() * dir;
+        let c = prev.inverse() * nalgebra::Point3::from(point);
+        let alpha = (-u.y).atan2(u.z);
+        let beta = if nominal.has_beta[r] {
+            u.x.clamp(-1.0, 1.0).asin()
+        } else {
+            0.0
+        };
+        // The line meets P_{k-1}'s x axis (by the choice of P_{k-1} below): at x = a.
+        let t = -(c.y * u.y + c.z * u.z) / (u.y * u.y + u.z * u.z);
+        let a = c.x + t * u.x;
+        let m = prev
+            * rot_x(alpha)
+            * Isometry3::translation(a, 0.0, 0.0)
+            * Isometry3::from_parts(
+                Translation3::identity(),
+                UnitQuaternion::from_axis_angle(&Vector3::y_axis(), beta),
+            );
+        let (mx, my, mo) = (
+            m.rotation * Vector3::x(),
+            m.rotation * Vector3::y(),
+            m.translation.vector,
+        );
+        let (x, origin) = if r == n {
+            (flange.rotation * Vector3::x(), flange.translation.vector)
+        } else {
+            let nom = nominal.rows[r];
+            let guess = m.rotation
+                * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), nom.theta)
+                * Vector3::x();
+            let (p2, u2) = lines[r + 1];
+            let w = dir.cross(&u2);
+            let toward = |v: Vector3<f64>| {
+                let v = v - v.dot(&dir) * dir;
+                let x = if v.norm() < 1e-12 {
+                    guess - guess.dot(&dir) * dir
+                } else {
+                    v
+                };
+                let x = x.normalize();
+                if x.dot(&guess) < 0.0 { -x } else { x }
+            };
+            if nominal.has_beta[r + 1] || w.norm() < PARALLEL_EPS {
+                let origin = mo + nom.d * dir;
+                let along = u2.dot(&dir);
+                if along.abs() < 1e-6 {
+                    return Err(bad(format!(
+                        "joint {} axis is nearly perpendicular to joint {}'s, unlike this model's parallel pair",
+                        r + 2,
+                        r + 1
+                    )));
+                }
+                let cross_at = p2 + ((origin - p2).dot(&dir) / along) * u2;
+                (toward(cross_at - origin), origin)
+            } else {
+                let s = (p2 - point).cross(&u2).dot(&w) / w.norm_squared();
+                (toward(w), point + s * dir)
+            }
+        };
+        let theta = x.dot(&my).atan2(x.dot(&mx));
+        let d = (origin - mo).dot(&dir);
+        let row = MdhRow {
+            a,
+            alpha,
+            d,
+            theta,
+            beta,
+        };
+        prev =
+            m * Isometry3::from_parts(
+                Translation3::new(0.0, 0.0, 0.0),
+                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), theta),
+            ) * Isometry3::translation(0.0, 0.0, d);
+        out.push(row);
+    }
+    Ok(Mdh {
+        rows: out,
+        has_beta: nominal.has_beta.clone(),
+    })
+}
+
+/// `model` with its nominal kinematics replaced by a UR controller's calibrated DH table
+/// (limits and home kept), through [`standard_dh_to_mdh`].
+pub fn model_with_dh(model: &RobotModel, rows: &[DhRow]) -> Result<RobotModel, ExportError> {
+    if !is_ur(&model.name) {
+        return Err(ExportError::NotUr {
+            robot: model.name.clone(),
+        });
+    }
+    nominal_dh(model)?;
+    let mut out = model.clone();
+    out.nominal = standard_dh_to_mdh(rows, &model.nominal)?;
+    out.description = format!(
+        "{} with the controller's calibrated kinematics",
+        model.description
+    );
+    Ok(out)
 }
 
 /// `v` wrapped into `(-pi, pi]`.
@@ -481,7 +623,7 @@ pub fn parse_ur_calibration_conf(text: &str) -> Result<UrCalibrationFile, Export
 mod tests {
     use super::*;
     use crate::export::testing::{perturbed, pose_error, random_joints};
-    use crate::kinematics::fk;
+    use crate::kinematics::{ParamKind, fk};
 
     /// armcal's FK against the UR FK of the file read back, over seeded joint vectors.
     fn read_back_error(model: &RobotModel, cal: &Calibration) -> f64 {
@@ -571,6 +713,93 @@ mod tests {
         let d = dh.rows.iter().fold(0.0f64, |m, r| m.max(r.d.abs()));
         eprintln!("UR read-back with a 1e-6 rad tilt: {e:e} (largest |d| {d:.0} m)");
         assert!(dh.dropped_tilts.is_empty() && e < 1e-9, "{e:e}");
+    }
+
+    /// Largest FK difference between armcal's rows and the DH table over seeded joints.
+    fn dh_vs_mdh(model: &RobotModel, rows: &[DhRow], mdh: &Mdh) -> f64 {
+        random_joints(model, 200, 5)
+            .iter()
+            .map(|q| pose_error(&dh_fk(rows, q).unwrap(), &fk(mdh, q).unwrap()))
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn standard_dh_converts_to_mdh_exactly_and_near_nominal() {
+        use rand::{Rng, SeedableRng};
+        for robot in ["ur5e", "ur10e"] {
+            let model = RobotModel::load(robot).unwrap();
+            let nominal = nominal_dh(&model).unwrap();
+            // The nominal table gives the nominal rows back.
+            let back = standard_dh_to_mdh(&nominal, &model.nominal).unwrap();
+            for (got, want) in back.rows.iter().zip(&model.nominal.rows) {
+                for k in [
+                    ParamKind::Alpha,
+                    ParamKind::A,
+                    ParamKind::Beta,
+                    ParamKind::Theta,
+                    ParamKind::D,
+                ] {
+                    assert!(
+                        (got.get(k) - want.get(k)).abs() < 1e-15,
+                        "{robot} {got:?} {want:?}"
+                    );
+                }
+            }
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+            for scale in [1e-5, 1e-3, 1e-2] {
+                // Deltas added to the nominal standard-DH table, as calibration.conf has them.
+                let rows: Vec<DhRow> = nominal
+                    .iter()
+                    .map(|r| DhRow {
+                        theta: r.theta + rng.random_range(-scale..scale),
+                        d: r.d + rng.random_range(-scale..scale),
+                        a: r.a + rng.random_range(-scale..scale),
+                        alpha: r.alpha + rng.random_range(-scale..scale),
+                    })
+                    .collect();
+                let mdh = standard_dh_to_mdh(&rows, &model.nominal).unwrap();
+                let e = dh_vs_mdh(&model, &rows, &mdh);
+                assert!(e < 1e-12, "{robot} scale {scale}: FK differs by {e:e}");
+                let worst = mdh
+                    .rows
+                    .iter()
+                    .zip(&model.nominal.rows)
+                    .fold(0.0f64, |m, (a, b)| {
+                        m.max((a.a - b.a).abs()).max((a.d - b.d).abs())
+                    });
+                assert!(
+                    worst < 0.1,
+                    "{robot} scale {scale}: lengths {worst} m from nominal"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn factory_style_tables_with_far_common_normals_convert_exactly() {
+        // A tilted calibration written as UR does (d of tens to hundreds of metres) comes
+        // back as rows near nominal with the tilt in beta.
+        for (robot, seed, scale) in [("ur5e", 1, 1e-3), ("ur10e", 3, 2e-3), ("ur5e", 4, 1e-4)] {
+            let (model, cal) = perturbed(robot, seed, scale);
+            let truth = cal.mdh_for(&model.nominal).unwrap();
+            let dh = mdh_to_standard_dh(&truth).unwrap();
+            let largest_d = dh.rows.iter().fold(0.0f64, |m, r| m.max(r.d.abs()));
+            assert!(
+                largest_d > 1.0,
+                "{robot}: expected far common normals, got {largest_d}"
+            );
+            let mdh = standard_dh_to_mdh(&dh.rows, &model.nominal).unwrap();
+            let e = dh_vs_mdh(&model, &dh.rows, &mdh);
+            let d_back = mdh.rows.iter().fold(0.0f64, |m, r| m.max(r.d.abs()));
+            eprintln!(
+                "{robot}: DH |d| up to {largest_d:.1} m -> MDH |d| up to {d_back:.3} m, FK {e:e}"
+            );
+            assert!(
+                e < 1e-12 * largest_d.max(1.0),
+                "{robot}: FK differs by {e:e}"
+            );
+            assert!(d_back < 1.0, "{robot}: MDH d {d_back}");
+        }
     }
 
     #[test]

@@ -1,5 +1,6 @@
-//! `armcal fake-ur`: a fake UR controller on 127.0.0.1 (RTDE, URScript, dashboard) that
-//! drives the nominal kinematics of a robot model, for trying the UR driver, the CLI
+//! `armcal fake-ur`: a fake UR controller on 127.0.0.1 (RTDE, URScript, dashboard,
+//! primary interface) that drives a robot model's kinematics (nominal, or calibrated by
+//! a `calibration.conf`'s deltas, which it also reports as KinematicsInfo), for trying the UR driver, the CLI
 //! and the daemon without an arm.
 //!
 //! It runs until the process is ended: Ctrl-C (the default SIGINT action ends the
@@ -7,6 +8,9 @@
 //! standard input closes (for scripts that pipe into it).
 
 use super::hint;
+use armcal::export::ur::{
+    DhRow, kinematics_info_of, model_with_dh, nominal_dh, parse_ur_calibration_conf,
+};
 use armcal::geometry::pose_to_rows;
 use armcal::hardware::ur::{FakeUr, FakeUrConfig};
 use armcal::kinematics::{RobotModel, fk};
@@ -24,6 +28,13 @@ pub struct FakeUrArgs {
     /// Dashboard-server port (0 = any free port).
     #[arg(long, default_value_t = 29999)]
     dashboard_port: u16,
+    /// Primary-interface port, streaming the calibrated kinematics (0 = any free port).
+    #[arg(long, default_value_t = 30001)]
+    primary_port: u16,
+    /// A UR `calibration.conf` whose `[mounting]` deltas (on the model's nominal DH
+    /// table) the fake reports and moves with; default: the nominal table.
+    #[arg(long)]
+    calibration_conf: Option<std::path::PathBuf>,
     /// Robot model whose nominal kinematics give the TCP pose (a 6-joint model).
     #[arg(long, default_value = "ur5e")]
     robot: String,
@@ -36,6 +47,28 @@ pub struct FakeUrArgs {
     /// Print the bound ports as one JSON line.
     #[arg(long)]
     json: bool,
+}
+
+/// The DH table the fake reports: the model's nominal one plus a file's deltas.
+fn fake_dh(model: &RobotModel, file: Option<&std::path::Path>) -> anyhow::Result<Vec<DhRow>> {
+    let nominal = nominal_dh(model).map_err(|e| hint(e, "pass --robot ur5e or ur10e"))?;
+    let Some(path) = file else {
+        return Ok(nominal);
+    };
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        hint(
+            anyhow::anyhow!("cannot read {}: {e}", path.display()),
+            "pass an existing calibration.conf with --calibration-conf",
+        )
+    })?;
+    parse_ur_calibration_conf(&text)
+        .and_then(|f| f.effective(&nominal))
+        .map_err(|e| {
+            hint(
+                e,
+                "the file needs [mounting] delta_theta, delta_a, delta_d and delta_alpha with one value per joint",
+            )
+        })
 }
 
 /// `Ur5e` -> `UR5`: what a controller answers to the dashboard's `get robot model`.
@@ -62,7 +95,15 @@ pub fn run(a: FakeUrArgs) -> anyhow::Result<()> {
             "pass --robot ur5e or ur10e",
         ));
     };
-    let nominal = model.nominal.clone();
+    let dh = fake_dh(&model, a.calibration_conf.as_deref())?;
+    let info = kinematics_info_of(&dh, 2).map_err(|e| hint(e, "pass --robot ur5e or ur10e"))?;
+    let calibrated = model_with_dh(&model, &dh).map_err(|e| {
+        hint(
+            e,
+            "the fake reports UR kinematics: pass --robot ur5e or ur10e",
+        )
+    })?;
+    let nominal = calibrated.nominal.clone();
     let identity = [
         [1.0, 0.0, 0.0, 0.0],
         [0.0, 1.0, 0.0, 0.0],
@@ -78,6 +119,8 @@ pub fn run(a: FakeUrArgs) -> anyhow::Result<()> {
     cfg.rtde_port = a.rtde_port;
     cfg.script_port = a.script_port;
     cfg.dashboard_port = a.dashboard_port;
+    cfg.primary_port = a.primary_port;
+    cfg.kinematics_info = Some(info);
     cfg.robot_model = dashboard_model(&model.name);
     let fake = FakeUr::start(cfg).map_err(|e| {
         hint(
@@ -89,15 +132,22 @@ pub fn run(a: FakeUrArgs) -> anyhow::Result<()> {
         let v = serde_json::json!({
             "robot": model.name, "host": "127.0.0.1", "rtde_port": fake.rtde_port(),
             "script_port": fake.script_port(), "dashboard_port": fake.dashboard_port(),
+            "primary_port": fake.primary_port(),
         });
         println!("{v}");
     } else {
         println!(
-            "fake UR ({}, nominal kinematics) on 127.0.0.1: rtde_port {} script_port {} dashboard_port {}",
+            "fake UR ({}, {} kinematics) on 127.0.0.1: rtde_port {} script_port {} dashboard_port {} primary_port {}",
             model.name,
+            if a.calibration_conf.is_some() {
+                "calibration.conf"
+            } else {
+                "nominal"
+            },
             fake.rtde_port(),
             fake.script_port(),
-            fake.dashboard_port()
+            fake.dashboard_port(),
+            fake.primary_port()
         );
         println!(
             "use [robot] kind = \"ur\", host = \"127.0.0.1\" and these ports in armcal.toml; Ctrl-C stops it"

@@ -41,6 +41,7 @@
 use super::{ExportError, checked, fmt_list, parse_list, safe_name};
 use crate::calib::Calibration;
 use crate::geometry::{Pose, pose_from_rows, pose_to_rows};
+use crate::hardware::ur::primary::KinematicsInfo;
 use crate::kinematics::{Mdh, MdhRow, RobotModel, fk_all};
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use std::f64::consts::PI;
@@ -381,6 +382,41 @@ pub fn model_with_dh(model: &RobotModel, rows: &[DhRow]) -> Result<RobotModel, E
         model.description
     );
     Ok(out)
+}
+
+/// The standard-DH table of a controller's KinematicsInfo, one row per joint.
+pub fn dh_rows_of(info: &KinematicsInfo) -> Vec<DhRow> {
+    (0..6)
+        .map(|i| DhRow {
+            theta: info.dh_theta[i],
+            d: info.dh_d[i],
+            a: info.dh_a[i],
+            alpha: info.dh_alpha[i],
+        })
+        .collect()
+}
+
+/// A KinematicsInfo carrying a 6-row DH table (checksums 0), e.g. for the fake controller.
+pub fn kinematics_info_of(
+    rows: &[DhRow],
+    calibration_status: u32,
+) -> Result<KinematicsInfo, ExportError> {
+    let rows: &[DhRow; 6] = rows.try_into().map_err(|_| ExportError::Parse {
+        format: UR,
+        line: 0,
+        reason: format!(
+            "KinematicsInfo holds 6 joints, the table has {}",
+            rows.len()
+        ),
+    })?;
+    Ok(KinematicsInfo {
+        checksum: [0; 6],
+        dh_theta: rows.map(|r| r.theta),
+        dh_a: rows.map(|r| r.a),
+        dh_d: rows.map(|r| r.d),
+        dh_alpha: rows.map(|r| r.alpha),
+        calibration_status,
+    })
 }
 
 /// `v` wrapped into `(-pi, pi]`.

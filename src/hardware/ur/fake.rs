@@ -1,5 +1,7 @@
 //! A fake UR controller speaking the real bytes on 127.0.0.1: RTDE (v2) server,
-//! secondary interface accepting URScript `movej`/`stopj`, and the dashboard server,
+//! secondary interface accepting URScript `movej`/`stopj`, the primary interface
+//! streaming Robot State messages with a KinematicsInfo package (10 Hz, as
+//! controllers send them; no other sub-packages), and the dashboard server,
 //! driving six simulated joints. Faults can be injected to test client error paths.
 //!
 //! Modelling choices (not claims about real controllers): an output recipe with any
@@ -16,6 +18,7 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use super::primary::{self, KinematicsInfo};
 use super::rtde::codec::{self, ClientPacket, DataType, Framer, ServerPacket, Value};
 use super::script::{ScriptCommand, parse_commands};
 use super::{robot_mode, robot_mode_name, runtime_state, safety_mode, safety_mode_name};
@@ -30,6 +33,11 @@ pub struct FakeUrConfig {
     pub rtde_port: u16,
     pub script_port: u16,
     pub dashboard_port: u16,
+    /// Primary-interface port (0 picks a free port).
+    pub primary_port: u16,
+    /// Calibrated kinematics sent on the primary interface; None sends Robot State
+    /// messages without a KinematicsInfo package (as software before 3.6 does).
+    pub kinematics_info: Option<KinematicsInfo>,
     /// Reported controller version (major 5+ = e-Series: 500 Hz maximum; else 125 Hz).
     pub controller_version: (u32, u32, u32, u32),
     /// Initial joint positions, rad.
@@ -53,6 +61,8 @@ impl FakeUrConfig {
             rtde_port: 0,
             script_port: 0,
             dashboard_port: 0,
+            primary_port: 0,
+            kinematics_info: None,
             controller_version: (5, 11, 1, 108_318),
             initial_q,
             powered: true,
@@ -75,6 +85,9 @@ pub enum Fault {
     StallStream,
     /// Leave remote control: the dashboard says `false` and URScript programs are ignored.
     NotInRemote,
+    /// A controller reboot: close every RTDE connection and refuse new ones until
+    /// [`FakeUrHandle::clear_faults`] (the other ports stay up).
+    Unreachable,
 }
 
 /// Errors starting a fake controller.
@@ -106,13 +119,15 @@ impl FakeUr {
         let rtde = bind(config.rtde_port, "RTDE")?;
         let script = bind(config.script_port, "secondary/URScript")?;
         let dash = bind(config.dashboard_port, "dashboard")?;
+        let prim = bind(config.primary_port, "primary interface")?;
         let addr = |l: &TcpListener| l.local_addr().map(|a| a.port()).unwrap_or(0);
-        let ports = (addr(&rtde), addr(&script), addr(&dash));
+        let ports = (addr(&rtde), addr(&script), addr(&dash), addr(&prim));
         let shared = Arc::new(Shared {
             sim: Mutex::new(Sim::new(&config)),
             stop: AtomicBool::new(false),
             stall: AtomicBool::new(false),
             remote: AtomicBool::new(true),
+            unreachable: AtomicBool::new(false),
             drop_gen: AtomicU64::new(0),
             rtde_clients: AtomicUsize::new(0),
             data_packets: AtomicU64::new(0),
@@ -123,6 +138,7 @@ impl FakeUr {
             config_version: config.controller_version,
             robot_model: config.robot_model.clone(),
             kin: config.kinematics,
+            kinematics_info: config.kinematics_info,
             start: Instant::now(),
         });
         let mut threads = Vec::new();
@@ -140,6 +156,7 @@ impl FakeUr {
             (rtde, Service::Rtde),
             (script, Service::Script),
             (dash, Service::Dashboard),
+            (prim, Service::Primary),
         ] {
             let s = shared.clone();
             threads.push(spawn(
@@ -159,7 +176,7 @@ impl FakeUr {
 pub struct FakeUrHandle {
     shared: Arc<Shared>,
     threads: Vec<JoinHandle<()>>,
-    ports: (u16, u16, u16),
+    ports: (u16, u16, u16, u16),
 }
 
 /// Snapshot of the simulated arm.
@@ -184,6 +201,9 @@ impl FakeUrHandle {
     pub fn dashboard_port(&self) -> u16 {
         self.ports.2
     }
+    pub fn primary_port(&self) -> u16 {
+        self.ports.3
+    }
 
     /// Apply a fault now.
     pub fn inject(&self, fault: Fault) {
@@ -195,9 +215,11 @@ impl FakeUrHandle {
         self.shared.lock_sim().armed.push(fault);
     }
 
-    /// Clear stall and not-in-remote, release a protective stop, drop armed faults.
+    /// Clear stall, not-in-remote and unreachable, release a protective stop, drop
+    /// armed faults.
     pub fn clear_faults(&self) {
         self.shared.stall.store(false, Ordering::SeqCst);
+        self.shared.unreachable.store(false, Ordering::SeqCst);
         self.shared.remote.store(true, Ordering::SeqCst);
         let mut sim = self.shared.lock_sim();
         sim.armed.clear();
@@ -279,6 +301,7 @@ struct Shared {
     stop: AtomicBool,
     stall: AtomicBool,
     remote: AtomicBool,
+    unreachable: AtomicBool,
     drop_gen: AtomicU64,
     rtde_clients: AtomicUsize,
     data_packets: AtomicU64,
@@ -289,6 +312,7 @@ struct Shared {
     config_version: (u32, u32, u32, u32),
     robot_model: String,
     kin: Kinematics,
+    kinematics_info: Option<KinematicsInfo>,
     start: Instant,
 }
 
@@ -306,6 +330,7 @@ enum Service {
     Rtde,
     Script,
     Dashboard,
+    Primary,
 }
 
 fn close_all(shared: &Shared) {
@@ -318,6 +343,10 @@ fn close_all(shared: &Shared) {
 
 fn apply_fault(shared: &Shared, fault: Fault) {
     match fault {
+        Fault::Unreachable => {
+            shared.unreachable.store(true, Ordering::SeqCst);
+            apply_fault(shared, Fault::DropConnection);
+        }
         Fault::DropConnection => {
             shared.drop_gen.fetch_add(1, Ordering::SeqCst);
             if let Ok(mut conns) = shared.conns.lock() {
@@ -560,6 +589,10 @@ fn accept_loop(shared: Arc<Shared>, listener: TcpListener, kind: Service) {
     while !shared.stopped() {
         match listener.accept() {
             Ok((stream, peer)) => {
+                if kind == Service::Rtde && shared.unreachable.load(Ordering::SeqCst) {
+                    let _ = stream.shutdown(Shutdown::Both);
+                    continue;
+                }
                 let _ = stream.set_nonblocking(false);
                 let _ = stream.set_nodelay(true);
                 if let Ok(clone) = stream.try_clone()
@@ -578,6 +611,7 @@ fn accept_loop(shared: Arc<Shared>, listener: TcpListener, kind: Service) {
                         }
                         Service::Script => script_conn(&s, stream),
                         Service::Dashboard => dashboard_conn(&s, stream),
+                        Service::Primary => primary_conn(&s, stream),
                     });
                 if let (Ok(h), Ok(mut t)) = (handle, shared.threads.lock()) {
                     t.retain(|h| !h.is_finished());
@@ -967,6 +1001,27 @@ fn execute_program(shared: &Shared, program: String) {
         return; // not powered / brakes engaged
     }
     sim.run_program(cmds, name);
+}
+
+/// Robot State messages every 100 ms until the client leaves or the fake stops.
+fn primary_conn(shared: &Shared, mut stream: TcpStream) {
+    let _ = stream.set_write_timeout(Some(Duration::from_secs(2)));
+    let payload = shared
+        .kinematics_info
+        .map(|k| {
+            primary::encode_sub_package(
+                primary::KINEMATICS_INFO,
+                &primary::encode_kinematics_info(&k),
+            )
+        })
+        .unwrap_or_default();
+    let message = primary::encode_message(primary::ROBOT_STATE, &payload);
+    while !shared.stopped() {
+        if stream.write_all(&message).is_err() {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
 }
 
 fn dashboard_conn(shared: &Shared, stream: TcpStream) {

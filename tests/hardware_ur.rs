@@ -626,3 +626,76 @@ fn cb3_controller_uses_125_hz_and_skips_the_remote_check() {
     let r = robot.move_joints(&target(), &fast()).unwrap();
     assert!(r.max_joint_error <= 1e-3);
 }
+
+/// The fake controller reports a calibrated table; armcal reads it as its nominal model,
+/// from the controller and from the same deltas in a calibration.conf.
+#[test]
+fn factory_kinematics_from_the_controller_become_the_nominal_model() {
+    use armcal::config::{ArmcalConfig, OpenError, nominal_model};
+    use armcal::export::ur::{dh_fk, kinematics_info_of, nominal_dh, parse_ur_calibration_conf};
+    use armcal::hardware::ur::primary::PrimaryError;
+    use armcal::kinematics::{RobotModel, fk};
+    let conf = "[mounting]\n\
+        delta_theta = [ 2.1e-05, -0.3201, 0.6672, -0.3470, 4.2e-05, -1.1e-05]\n\
+        delta_a = [ 0.000197, 0.0177, 0.00178, 4.27e-05, 0.000106, 0]\n\
+        delta_d = [ 0.000113, 27.61, -44.33, 16.72, -5.1e-05, 0.00023]\n\
+        delta_alpha = [ 0.000311, 0.00074, 0.00431, -0.000232, 0.000291, 0]\n";
+    let model = RobotModel::load("ur5e").unwrap();
+    let dh = parse_ur_calibration_conf(conf)
+        .unwrap()
+        .effective(&nominal_dh(&model).unwrap())
+        .unwrap();
+    let fake = fake_with(|c| c.kinematics_info = Some(kinematics_info_of(&dh, 2).unwrap()));
+    let toml = format!(
+        "[robot]\nkind = \"ur\"\nhost = \"127.0.0.1\"\nprimary_port = {}\nnominal = \"controller\"\n",
+        fake.primary_port()
+    );
+    let cfg = ArmcalConfig::from_toml_str(&toml, "t.toml").unwrap();
+    let from_controller = nominal_model(&cfg).unwrap();
+    let mut worst: f64 = 0.0;
+    for i in 0..100 {
+        let q: Vec<f64> = (0..6)
+            .map(|j| ((i * 7 + j * 3) as f64 * 0.37).sin() * 3.0)
+            .collect();
+        let a = dh_fk(&dh, &q).unwrap().to_homogeneous();
+        let b = fk(&from_controller.nominal, &q).unwrap().to_homogeneous();
+        worst = worst.max((a - b).abs().max());
+    }
+    // The table's own rounding: d of tens of metres cancels in the DH product.
+    assert!(worst < 1e-12, "FK of the read model differs by {worst:e}");
+    assert_eq!(from_controller.limits, model.limits);
+
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("calibration.conf");
+    std::fs::write(&path, conf).unwrap();
+    let toml = format!(
+        "[robot]\nkind = \"ur\"\nhost = \"127.0.0.1\"\nnominal = \"calibration_conf\"\ncalibration_conf = {:?}\n",
+        path.to_str().unwrap()
+    );
+    let cfg = ArmcalConfig::from_toml_str(&toml, "t.toml").unwrap();
+    assert_eq!(
+        nominal_model(&cfg).unwrap().nominal,
+        from_controller.nominal
+    );
+
+    // A controller that sends no KinematicsInfo: a typed timeout, not a hang.
+    let silent = fake_with(|_| {});
+    let toml = format!(
+        "[robot]\nkind = \"ur\"\nhost = \"127.0.0.1\"\nprimary_port = {}\nnominal = \"controller\"\n",
+        silent.primary_port()
+    );
+    let cfg = ArmcalConfig::from_toml_str(&toml, "t.toml").unwrap();
+    let t0 = Instant::now();
+    let e = nominal_model(&cfg).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            OpenError::Kinematics {
+                source: PrimaryError::Timeout { messages: 1.., .. },
+                ..
+            }
+        ),
+        "{e}"
+    );
+    assert!(t0.elapsed() < Duration::from_secs(8));
+}

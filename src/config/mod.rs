@@ -4,8 +4,8 @@
 //! No file means the defaults: a simulated cell (simulated Panda and wrist camera),
 //! data in `armcal-data`, the server on `127.0.0.1:8080`. Unknown keys are errors, and
 //! every value is checked by [`ArmcalConfig::validate`], whose errors name the key.
-//! Relative paths in a file (`camera.path`, `data.dir`) are relative to the file's
-//! directory.
+//! Relative paths in a file (`camera.path`, `data.dir`, `robot.calibration_conf`) are
+//! relative to the file's directory.
 //!
 //! ```
 //! use armcal::config::{ArmcalConfig, RobotKind};
@@ -202,6 +202,21 @@ pub enum RobotKind {
     Ur,
 }
 
+/// Where the nominal kinematics (the solver's starting point) come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NominalSource {
+    /// The model file's published values (`robot.model`).
+    #[default]
+    Model,
+    /// The calibrated DH table a UR controller reports on its primary interface
+    /// (KinematicsInfo), read when the robot is opened; `kind = "ur"` only.
+    Controller,
+    /// The `[mounting]` deltas of a UR `calibration.conf` (`robot.calibration_conf`) on
+    /// the model's nominal DH table.
+    CalibrationConf,
+}
+
 /// `[robot]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -218,6 +233,12 @@ pub struct RobotSection {
     pub script_port: u16,
     /// `dashboard_port`.
     pub dashboard_port: u16,
+    /// `primary_port`: the primary interface, read for the calibrated kinematics.
+    pub primary_port: u16,
+    /// `nominal`: `"model"`, `"controller"` or `"calibration_conf"` (see [`NominalSource`]).
+    pub nominal: NominalSource,
+    /// `calibration_conf`: a UR `calibration.conf`, with `nominal = "calibration_conf"`.
+    pub calibration_conf: Option<PathBuf>,
     /// `speed_fraction`, in (0, 1].
     pub speed_fraction: f64,
     /// `acceleration_fraction`, in (0, 1].
@@ -236,6 +257,9 @@ impl Default for RobotSection {
             rtde_port: crate::hardware::ur::RTDE_PORT,
             script_port: crate::hardware::ur::SECONDARY_PORT,
             dashboard_port: crate::hardware::ur::DASHBOARD_PORT,
+            primary_port: crate::hardware::ur::PRIMARY_PORT,
+            nominal: NominalSource::Model,
+            calibration_conf: None,
             speed_fraction: m.speed_fraction,
             acceleration_fraction: m.acceleration_fraction,
             limit_margin: m.limit_margin,
@@ -395,8 +419,8 @@ impl ArmcalConfig {
         Ok(cfg)
     }
 
-    /// Read, parse and validate a file; relative `camera.path` and `data.dir` become
-    /// relative to the file's directory.
+    /// Read, parse and validate a file; relative `camera.path`, `data.dir` and
+    /// `robot.calibration_conf` become relative to the file's directory.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
             path: path.display().to_string(),
@@ -411,6 +435,11 @@ impl ArmcalConfig {
             }
             if cfg.data.dir.is_relative() {
                 cfg.data.dir = dir.join(&cfg.data.dir);
+            }
+            if let Some(p) = &cfg.robot.calibration_conf
+                && p.is_relative()
+            {
+                cfg.robot.calibration_conf = Some(dir.join(p));
             }
         }
         Ok(cfg)
@@ -596,6 +625,7 @@ impl ArmcalConfig {
             ("robot.rtde_port", r.rtde_port),
             ("robot.script_port", r.script_port),
             ("robot.dashboard_port", r.dashboard_port),
+            ("robot.primary_port", r.primary_port),
         ] {
             if p == 0 {
                 return invalid(key, &p, "must be a TCP port in 1..=65535");
@@ -633,6 +663,39 @@ impl ArmcalConfig {
                     );
                 }
             }
+        }
+        match (r.nominal, &r.calibration_conf) {
+            (NominalSource::Controller, _) if r.kind != RobotKind::Ur => {
+                return invalid(
+                    "robot.nominal",
+                    &"controller",
+                    "reads the kinematics of a UR controller: needs robot.kind = \"ur\" (or use \"model\" / \"calibration_conf\")",
+                );
+            }
+            (NominalSource::CalibrationConf, None) => {
+                return invalid(
+                    "robot.calibration_conf",
+                    &r.calibration_conf,
+                    "is required with robot.nominal = \"calibration_conf\": the path of the controller's calibration.conf",
+                );
+            }
+            (NominalSource::Model | NominalSource::Controller, Some(p)) => {
+                return invalid(
+                    "robot.calibration_conf",
+                    p,
+                    "is only read with robot.nominal = \"calibration_conf\": set that, or remove the key",
+                );
+            }
+            _ => {}
+        }
+        // The file itself is read by `nominal_model`, after `load` made its path relative
+        // to the configuration file.
+        if r.nominal != NominalSource::Model && !crate::export::ur::is_ur(r.model_name()) {
+            return invalid(
+                "robot.nominal",
+                &r.nominal,
+                "factory kinematics exist for UR models only: set robot.model to a UR arm, or robot.nominal = \"model\"",
+            );
         }
         let c = &self.camera;
         match c.kind {
@@ -756,6 +819,22 @@ pub enum OpenError {
     /// The simulated cell could not be made.
     #[error(transparent)]
     Sim(#[from] SimCellError),
+    /// The controller's calibrated kinematics could not be read.
+    #[error("robot kinematics from the UR controller at {host}: {source}")]
+    Kinematics {
+        /// `robot.host`.
+        host: String,
+        /// Primary-interface error.
+        source: crate::hardware::ur::primary::PrimaryError,
+    },
+    /// A `calibration.conf` that cannot be read or does not fit the model.
+    #[error("calibration.conf {path}: {reason}")]
+    CalibrationConf {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
     /// A configured device this build cannot drive.
     #[error("{key} = {value:?} is not supported in this build: {reason}")]
     Unsupported {
@@ -796,6 +875,85 @@ pub fn open_sim(cfg: &ArmcalConfig) -> Result<SimCell, OpenError> {
         cfg.sim.seed,
         cfg.sim_options(),
     )?)
+}
+
+/// Largest `calibration.conf` read (real ones are about 2 KB).
+const MAX_CALIBRATION_CONF_BYTES: u64 = 1 << 20;
+
+/// The effective DH table of a `calibration.conf` on `model`'s nominal one. The file must
+/// be a regular file of at most 1 MiB (a device named in a config would be read forever).
+pub fn read_calibration_conf(
+    path: &Path,
+    model: &RobotModel,
+) -> Result<Vec<crate::export::ur::DhRow>, OpenError> {
+    use std::io::Read;
+    let io = |reason: String| OpenError::CalibrationConf {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let file = std::fs::File::open(path).map_err(|e| io(format!("cannot read: {e}")))?;
+    let meta = file
+        .metadata()
+        .map_err(|e| io(format!("cannot read: {e}")))?;
+    if !meta.is_file() {
+        return Err(io("not a regular file".into()));
+    }
+    let mut text = String::new();
+    file.take(MAX_CALIBRATION_CONF_BYTES + 1)
+        .read_to_string(&mut text)
+        .map_err(|e| io(format!("cannot read: {e}")))?;
+    if text.len() as u64 > MAX_CALIBRATION_CONF_BYTES {
+        return Err(io("larger than 1 MiB: not a calibration.conf".into()));
+    }
+    let nominal = crate::export::ur::nominal_dh(model).map_err(|e| io(e.to_string()))?;
+    crate::export::ur::parse_ur_calibration_conf(&text)
+        .and_then(|f| f.effective(&nominal))
+        .map_err(|e| io(e.to_string()))
+}
+
+/// How long [`nominal_model`] waits for the controller's KinematicsInfo.
+pub const KINEMATICS_READ_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// The calibrated DH table (standard DH, m and rad) the configured UR controller reports
+/// on its primary interface (`robot.host`, `robot.primary_port`).
+pub fn read_controller_kinematics(
+    cfg: &ArmcalConfig,
+) -> Result<crate::hardware::ur::primary::KinematicsInfo, OpenError> {
+    let host = cfg.robot.host.clone().unwrap_or_default();
+    crate::hardware::ur::primary::read_kinematics_info(
+        (host.as_str(), cfg.robot.primary_port),
+        KINEMATICS_READ_TIMEOUT,
+    )
+    .map_err(|source| OpenError::Kinematics { host, source })
+}
+
+/// The robot model with the nominal kinematics `robot.nominal` selects: the model file's,
+/// the controller's calibrated table (read now, over the network) or a
+/// `calibration.conf`'s, converted exactly to armcal's rows
+/// ([`crate::export::ur::standard_dh_to_mdh`]).
+pub fn nominal_model(cfg: &ArmcalConfig) -> Result<RobotModel, OpenError> {
+    cfg.validate()?;
+    let r = &cfg.robot;
+    let model = RobotModel::load(r.model_name()).map_err(|e| {
+        OpenError::Config(ConfigError::Invalid {
+            key: "robot.model",
+            value: format!("{:?}", r.model_name()),
+            reason: e.to_string(),
+        })
+    })?;
+    let rows = match (r.nominal, &r.calibration_conf) {
+        (NominalSource::Model, _) => return Ok(model),
+        (NominalSource::Controller, _) => {
+            crate::export::ur::dh_rows_of(&read_controller_kinematics(cfg)?)
+        }
+        (NominalSource::CalibrationConf, path) => {
+            read_calibration_conf(path.as_deref().unwrap_or(Path::new("")), &model)?
+        }
+    };
+    crate::export::ur::model_with_dh(&model, &rows).map_err(|e| OpenError::CalibrationConf {
+        path: r.calibration_conf.clone().unwrap_or_default(),
+        reason: e.to_string(),
+    })
 }
 
 /// The configured robot alone (a simulated one gets a cell of its own).
@@ -894,6 +1052,48 @@ mod tests {
         assert_eq!(d.server.listen, "127.0.0.1:8080");
         d.validate().unwrap();
         assert_eq!(ArmcalConfig::load_or_default(None).unwrap(), d);
+    }
+
+    #[test]
+    fn nominal_sources_are_validated() {
+        let ur = "[robot]\nkind = \"ur\"\nhost = \"10.0.0.2\"\n";
+        let err = |text: &str| {
+            parse(text)
+                .and_then(|c| c.validate())
+                .unwrap_err()
+                .to_string()
+        };
+        assert_eq!(parse(ur).unwrap().robot.nominal, NominalSource::Model);
+        parse(&format!("{ur}nominal = \"controller\"\n"))
+            .unwrap()
+            .validate()
+            .unwrap();
+        let e = err("[robot]\nnominal = \"controller\"\n");
+        assert!(
+            e.contains("robot.nominal") && e.contains("robot.kind = \"ur\""),
+            "{e}"
+        );
+        let e = err(&format!("{ur}nominal = \"calibration_conf\"\n"));
+        assert!(
+            e.contains("robot.calibration_conf") && e.contains("is required"),
+            "{e}"
+        );
+        let e = err(&format!("{ur}calibration_conf = \"c.conf\"\n"));
+        assert!(e.contains("only read with robot.nominal"), "{e}");
+        let dev = parse(&format!(
+            "{ur}nominal = \"calibration_conf\"\ncalibration_conf = \"/dev/zero\"\n"
+        ))
+        .unwrap();
+        let e = nominal_model(&dev).unwrap_err().to_string();
+        assert!(e.contains("not a regular file"), "{e}");
+        let e = err(
+            "[robot]\nkind = \"sim\"\nmodel = \"panda\"\nnominal = \"calibration_conf\"\ncalibration_conf = \"c.conf\"\n",
+        );
+        assert!(e.contains("UR models only"), "{e}");
+        let e = err(&format!("{ur}nominal = \"factory\"\n"));
+        assert!(e.contains("nominal"), "{e}");
+        let e = err(&format!("{ur}primary_port = 0\n"));
+        assert!(e.contains("robot.primary_port"), "{e}");
     }
 
     #[test]

@@ -952,6 +952,14 @@ fn open_cell(
         let camera: Arc<dyn Camera> = Arc::new(cell.camera());
         return Ok((robot, camera, Some(cell)));
     }
+    if cfg.robot.nominal != crate::config::NominalSource::Model {
+        // Sessions, solves and validations load the model by name; refuse rather than
+        // silently calibrate against the model file's values.
+        return Err(ServiceError::Cell(format!(
+            "robot.nominal = {:?} is not used by the daemon yet (only by `armcal robot kinematics` and config::nominal_model); set robot.nominal = \"model\"",
+            cfg.robot.nominal
+        )));
+    }
     let c = crate::config::open_cell(cfg).map_err(|e| ServiceError::Cell(e.to_string()))?;
     Ok((Arc::from(c.robot), Arc::from(c.camera), c.sim))
 }

@@ -106,6 +106,8 @@ fn fake_ur_serves_the_ur_driver() {
             "0",
             "--dashboard-port",
             "0",
+            "--primary-port",
+            "0",
             "--json",
             "--stdin",
             "--seconds",
@@ -159,5 +161,87 @@ fn fake_ur_serves_the_ur_driver() {
         !out.status.success() && err.contains("hint: check robot.host"),
         "{err}"
     );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Deltas of the shape UR's factory calibrations have (far common normals on 2-4).
+const CALIBRATION_CONF: &str = "[mounting]\n\
+delta_theta = [ 2.1e-05, -0.3201, 0.6672, -0.3470, 4.2e-05, -1.1e-05]\n\
+delta_a = [ 0.000197, 0.0177, 0.00178, 4.27e-05, 0.000106, 0]\n\
+delta_d = [ 0.000113, 27.61, -44.33, 16.72, -5.1e-05, 0.00023]\n\
+delta_alpha = [ 0.000311, 0.00074, 0.00431, -0.000232, 0.000291, 0]\n\
+joint_checksum = [ 1, 2, 3, 4, 5, 6]\n";
+
+#[test]
+fn robot_kinematics_prints_the_fake_controllers_deltas() {
+    let dir = std::env::temp_dir().join(format!("armcal-cli-kin-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let conf = dir.join("calibration.conf");
+    std::fs::write(&conf, CALIBRATION_CONF).unwrap();
+    let child = Command::new(env!("CARGO_BIN_EXE_armcal"))
+        .args(["fake-ur", "--rtde-port", "0", "--script-port", "0"])
+        .args([
+            "--dashboard-port",
+            "0",
+            "--primary-port",
+            "0",
+            "--json",
+            "--stdin",
+        ])
+        .args([
+            "--seconds",
+            "60",
+            "--calibration-conf",
+            conf.to_str().unwrap(),
+        ])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("start fake-ur");
+    let mut child = KillOnDrop(child);
+    let mut line = String::new();
+    BufReader::new(child.0.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let ports: serde_json::Value = serde_json::from_str(&line).expect("port line");
+    let cfg = dir.join("armcal.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[robot]\nkind = \"ur\"\nhost = \"127.0.0.1\"\nprimary_port = {}\n",
+            ports["primary_port"]
+        ),
+    )
+    .unwrap();
+    let c = cfg.to_str().unwrap();
+    let out = armcal(&["robot", "kinematics", "--config", c, "--json"]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let got: Vec<f64> = serde_json::from_value(v["delta"]["d"].clone()).unwrap();
+    let want = [0.000113, 27.61, -44.33, 16.72, -5.1e-05, 0.00023];
+    for (g, w) in got.iter().zip(want) {
+        assert!((g - w).abs() < 1e-12, "{got:?}");
+    }
+    assert_eq!(v["calibration_status"], 2);
+    let mdh = v["mdh"].as_array().unwrap();
+    assert_eq!(mdh.len(), 7);
+    for row in mdh {
+        assert!(row["d"].as_f64().unwrap().abs() < 1.0, "{row}");
+    }
+    let out = armcal(&["robot", "kinematics", "--config", c]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(text(&out.stdout).contains("standard DH (UR)"));
+    drop(child.0.stdin.take());
+    assert!(child.0.wait().unwrap().success());
+    // The controller gone: one line and a hint.
+    let out = armcal(&["robot", "kinematics", "--config", c]);
+    let err = text(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("hint: check robot.host"),
+        "{err}"
+    );
+    // The simulated cell has no controller to read.
+    let out = armcal(&["robot", "kinematics"]);
+    assert!(text(&out.stderr).contains("reads a UR controller"));
     let _ = std::fs::remove_dir_all(&dir);
 }

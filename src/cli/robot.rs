@@ -1,10 +1,15 @@
-//! `armcal robot status|move`: read or move the configured robot (default: the
-//! simulated cell, which lives only for the one command and starts at home).
+//! `armcal robot status|move|kinematics`: read or move the configured robot (default:
+//! the simulated cell, which lives only for the one command and starts at home), or
+//! print a UR controller's calibrated kinematics.
 
 use super::hint;
-use armcal::config::{ArmcalConfig, ConfigError, OpenError, RobotKind, open_robot};
+use armcal::config::{
+    ArmcalConfig, ConfigError, OpenError, RobotKind, open_robot, read_controller_kinematics,
+};
+use armcal::export::ur::{DhRow, dh_rows_of, model_with_dh, nominal_dh};
 use armcal::hardware::robot::rotvec_from_pose;
 use armcal::hardware::{Robot, RobotError};
+use armcal::kinematics::RobotModel;
 use clap::{Args, Subcommand};
 use std::path::PathBuf;
 
@@ -14,6 +19,9 @@ pub enum RobotCommand {
     Status(StatusArgs),
     /// Move to joint positions and wait until the arm has settled.
     Move(MoveArgs),
+    /// Print the calibrated DH table a UR controller reports (primary interface), its
+    /// deltas from the model's nominal table, and armcal's rows converted from it.
+    Kinematics(StatusArgs),
 }
 
 /// Which configuration to use.
@@ -54,6 +62,7 @@ pub fn run(cmd: RobotCommand) -> anyhow::Result<()> {
     match cmd {
         RobotCommand::Status(a) => status(a),
         RobotCommand::Move(a) => move_to(a),
+        RobotCommand::Kinematics(a) => kinematics(a),
     }
 }
 
@@ -196,6 +205,97 @@ fn move_to(a: MoveArgs) -> anyhow::Result<()> {
             fmt_joints(&rep.final_positions),
             rep.elapsed.as_secs_f64(),
             rep.max_joint_error
+        );
+    }
+    Ok(())
+}
+
+fn kinematics(a: StatusArgs) -> anyhow::Result<()> {
+    let cfg = load(&a.cfg)?;
+    if cfg.robot.kind != RobotKind::Ur {
+        return Err(hint(
+            anyhow::anyhow!(
+                "`armcal robot kinematics` reads a UR controller; the configured robot is kind \"{}\"",
+                kind_name(&cfg)
+            ),
+            "pass a config with robot.kind = \"ur\" and robot.host (`armcal fake-ur` runs a fake controller)",
+        ));
+    }
+    let model = RobotModel::load(cfg.robot.model_name())
+        .map_err(|e| hint(e, "set robot.model to a UR arm (ur5e, ur10e)"))?;
+    let info = read_controller_kinematics(&cfg).map_err(|e| {
+        hint(
+            e,
+            "check robot.host and robot.primary_port, and that the controller is on (or `armcal fake-ur` runs)",
+        )
+    })?;
+    let dh = dh_rows_of(&info);
+    let nominal = nominal_dh(&model).map_err(|e| hint(e, "set robot.model to a UR arm"))?;
+    let converted =
+        model_with_dh(&model, &dh).map_err(|e| hint(e, "set robot.model to a UR arm"))?;
+    let delta = |f: fn(&DhRow) -> f64| -> Vec<f64> {
+        dh.iter().zip(&nominal).map(|(e, n)| f(e) - f(n)).collect()
+    };
+    if a.json {
+        let col = |f: fn(&DhRow) -> f64| -> Vec<f64> { dh.iter().map(f).collect() };
+        let v = serde_json::json!({
+            "robot": model.name, "host": cfg.robot.host, "port": cfg.robot.primary_port,
+            "calibration_status": info.calibration_status, "checksum": info.checksum,
+            "dh": {"theta": col(|r| r.theta), "a": col(|r| r.a), "d": col(|r| r.d), "alpha": col(|r| r.alpha)},
+            "delta": {"theta": delta(|r| r.theta), "a": delta(|r| r.a), "d": delta(|r| r.d), "alpha": delta(|r| r.alpha)},
+            "mdh": converted.nominal.rows,
+        });
+        println!("{v}");
+        return Ok(());
+    }
+    println!(
+        "{} at {}:{} (primary interface), calibration_status {}, checksums {:?}",
+        model.name,
+        cfg.robot.host.as_deref().unwrap_or(""),
+        cfg.robot.primary_port,
+        info.calibration_status,
+        info.checksum
+    );
+    println!("standard DH (UR): RotZ(q + theta) TransZ(d) TransX(a) RotX(alpha); m, rad");
+    println!(
+        "{:>6} {:>14} {:>14} {:>14} {:>14} | {:>11} {:>11} {:>11} {:>11}",
+        "joint", "theta", "a", "d", "alpha", "dtheta", "da", "dd", "dalpha"
+    );
+    let (dt, da, dd, dal) = (
+        delta(|r| r.theta),
+        delta(|r| r.a),
+        delta(|r| r.d),
+        delta(|r| r.alpha),
+    );
+    for (i, r) in dh.iter().enumerate() {
+        println!(
+            "{:>6} {:>14.9} {:>14.9} {:>14.9} {:>14.9} | {:>11.3e} {:>11.3e} {:>11.3e} {:>11.3e}",
+            i + 1,
+            r.theta,
+            r.a,
+            r.d,
+            r.alpha,
+            dt[i],
+            da[i],
+            dd[i],
+            dal[i]
+        );
+    }
+    println!("armcal rows (modified DH + beta, exact; robot.nominal = \"controller\" uses them):");
+    println!(
+        "{:>6} {:>14} {:>14} {:>14} {:>14} {:>14}",
+        "row", "alpha", "a", "beta", "theta", "d"
+    );
+    let mdh = &converted.nominal;
+    for (i, r) in mdh.rows.iter().enumerate() {
+        println!(
+            "{:>6} {:>14.9} {:>14.9} {:>14.9} {:>14.9} {:>14.9}",
+            mdh.row_name(i),
+            r.alpha,
+            r.a,
+            r.beta,
+            r.theta,
+            r.d
         );
     }
     Ok(())

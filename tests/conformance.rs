@@ -39,6 +39,8 @@ fn connect(fake: &FakeUrHandle) -> UrRobot {
     c.dashboard_port = fake.dashboard_port();
     c.stream_timeout = Duration::from_millis(400);
     c.stop_deceleration = 20.0;
+    c.reconnect_attempts = 2;
+    c.reconnect_backoff = Duration::from_millis(50);
     UrRobot::connect(c).expect("connect to fake UR")
 }
 
@@ -65,7 +67,9 @@ fn ur_on_fake_stop_from_other_thread() {
 fn ur_on_fake_faults_mid_move() {
     for (fault, kind) in [
         (Fault::ProtectiveStop, MidMoveFault::ProtectiveStop),
-        (Fault::DropConnection, MidMoveFault::Disconnect),
+        // The driver reconnects after a plain drop; an unreachable controller keeps
+        // failing with the typed error until it is back.
+        (Fault::Unreachable, MidMoveFault::Disconnect),
         (Fault::StallStream, MidMoveFault::StalledStream),
     ] {
         let f = fake();

@@ -40,6 +40,8 @@ fn driver_cfg(fake: &FakeUrHandle) -> UrConfig {
     c.stream_timeout = Duration::from_millis(400);
     c.io_timeout = Duration::from_secs(2);
     c.stop_deceleration = 20.0;
+    c.reconnect_attempts = 3;
+    c.reconnect_backoff = Duration::from_millis(50);
     c
 }
 
@@ -253,18 +255,67 @@ fn dropped_connection_mid_move_is_disconnected_and_arm_stopped() {
     assert_arm_stops(&fake);
     assert!(stopj_sent(&fake));
     assert!(fake.arm_state().q[0] < 1.4);
-    // Later calls keep failing with the typed error instead of hanging.
-    assert!(matches!(
-        robot.joint_state(),
-        Err(RobotError::Disconnected { .. })
-    ));
+    // The controller is still reachable: the next call reconnects.
+    let js = robot.joint_state().expect("reconnected");
+    assert_eq!(js.positions.len(), 6);
+    robot
+        .move_joints(&Q0, &fast())
+        .expect("a move after reconnecting");
+    assert_eq!(fake.rtde_clients(), 1, "the old connection is gone");
+}
+
+/// A controller reboot: the RTDE port refuses connections for a while.
+#[test]
+fn unreachable_controller_fails_boundedly_then_reconnects() {
+    let fake = fake_with(|_| {});
+    let robot = connect(&fake);
+    fake.inject_mid_move(Fault::Unreachable);
+    let (t, lim) = long_move();
+    let t0 = Instant::now();
+    let err = robot.move_joints(&t, &lim).unwrap_err();
+    let surfaced = t0.elapsed();
+    assert!(matches!(err, RobotError::Disconnected { .. }), "{err:?}");
+    assert!(surfaced < Duration::from_secs(4));
+    assert_arm_stops(&fake);
+    assert!(stopj_sent(&fake));
+    // While unreachable: bounded attempts (3, waits 50 + 100 ms), then a typed error.
+    let t0 = Instant::now();
+    let err = robot.joint_state().unwrap_err();
+    let took = t0.elapsed();
+    assert!(matches!(err, RobotError::Disconnected { .. }), "{err:?}");
+    assert!(err.to_string().contains("3 reconnect attempts"), "{err}");
+    assert!(took < Duration::from_secs(3), "{took:?}");
+    eprintln!("drop surfaced after {surfaced:?} of the move; unreachable reported after {took:?}");
     assert!(matches!(
         robot.move_joints(&Q0, &fast()),
         Err(RobotError::Disconnected { .. })
     ));
-    // A fresh driver can connect again.
-    let again = connect(&fake);
-    assert!(again.joint_state().is_ok());
+    assert!(!fake.arm_state().moving, "nothing moves while unreachable");
+    // The controller is back: the next calls work.
+    fake.clear_faults();
+    let t0 = Instant::now();
+    let js = robot.joint_state().expect("reconnected after the reboot");
+    eprintln!("reconnected in {:?}", t0.elapsed());
+    assert_eq!(js.positions.len(), 6);
+    let st = robot.status().unwrap();
+    assert_eq!(st.safety, SafetyState::Normal);
+    robot
+        .move_joints(&Q0, &fast())
+        .expect("a move after the reboot");
+}
+
+#[test]
+fn reconnect_can_be_disabled() {
+    let fake = fake_with(|_| {});
+    let mut c = driver_cfg(&fake);
+    c.reconnect_attempts = 0;
+    let robot = UrRobot::connect(c).unwrap();
+    fake.inject(Fault::DropConnection);
+    std::thread::sleep(Duration::from_millis(100));
+    assert!(matches!(
+        robot.joint_state(),
+        Err(RobotError::Disconnected { .. })
+    ));
 }
 
 #[test]

@@ -373,9 +373,9 @@ pub struct FaultHooks<'a> {
 ///
 /// * [`MidMoveFault::ProtectiveStop`] → [`RobotError::ProtectiveStop`]; status shows
 ///   it, the next move is refused with the same error, and after `clear` a move works.
-/// * [`MidMoveFault::Disconnect`] → [`RobotError::Disconnected`]; later joint reads and
-///   moves fail with it too instead of hanging (`clear` is called at the end; the
-///   caller reconnects as its driver requires).
+/// * [`MidMoveFault::Disconnect`] → [`RobotError::Disconnected`]; while the controller
+///   stays unreachable later joint reads and moves fail with it too instead of hanging
+///   (`clear` is called at the end; drivers that reconnect do so on their next call).
 /// * [`MidMoveFault::StalledStream`] → [`RobotError::Timeout`]; joint reads time out
 ///   too, and after `clear` they recover and a move works.
 pub fn robot_fault_mid_move(

@@ -3,6 +3,17 @@
 //! State comes from an RTDE output stream read by a background thread; motions are
 //! URScript `movej` programs sent to the secondary interface; remote-control mode is
 //! checked on the dashboard server before each motion (e-Series).
+//!
+//! # Reconnecting
+//! A daemon runs for months and controllers reboot. When the RTDE stream ends (the
+//! reader thread records why), the move in flight fails with that error after `stopj`
+//! was sent; if the secondary interface was unreachable too, the stop is sent again as
+//! soon as a connection is back. The next call (`joint_state`, `flange_pose`,
+//! `status`, `move_joints`) reconnects first: up to [`UrConfig::reconnect_attempts`]
+//! tries, waiting [`UrConfig::reconnect_backoff`] before the second and doubling up to
+//! [`UrConfig::reconnect_backoff_max`], then [`RobotError::Disconnected`] naming the
+//! attempts and the last failure. A stalled stream (no data, connection open) is not a
+//! disconnect: calls time out until data flows again.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
@@ -55,6 +66,13 @@ pub struct UrConfig {
     pub check_remote_control: bool,
     /// How long after sending a movej the program must have started (runtime PLAYING).
     pub program_start_timeout: Duration,
+    /// Connection attempts of one reconnect after the RTDE stream ended (0: never
+    /// reconnect; the driver then keeps failing with the disconnect).
+    pub reconnect_attempts: u32,
+    /// Wait before the second attempt; doubled after each failure.
+    pub reconnect_backoff: Duration,
+    /// Longest wait between two attempts.
+    pub reconnect_backoff_max: Duration,
 }
 
 impl UrConfig {
@@ -73,6 +91,9 @@ impl UrConfig {
             stop_deceleration: 3.0,
             check_remote_control: true,
             program_start_timeout: Duration::from_secs(2),
+            reconnect_attempts: 4,
+            reconnect_backoff: Duration::from_millis(250),
+            reconnect_backoff_max: Duration::from_secs(2),
         }
     }
 }
@@ -111,13 +132,20 @@ impl Inner {
     }
 }
 
+/// The current RTDE connection: its reader thread and a handle to close its socket.
+struct Link {
+    version: ControllerVersion,
+    reader: Option<JoinHandle<()>>,
+    closer: Option<std::net::TcpStream>,
+    /// A `stopj` could not be sent after a failure: send it once a connection is back.
+    stop_pending: bool,
+}
+
 /// A connected UR arm.
 pub struct UrRobot {
     cfg: UrConfig,
-    version: ControllerVersion,
     inner: Arc<Inner>,
-    reader: Mutex<Option<JoinHandle<()>>>,
-    closer: Option<std::net::TcpStream>,
+    link: Mutex<Link>,
     dashboard: Mutex<Option<DashboardClient>>,
     /// Serialises motions: one move at a time.
     motion: Mutex<()>,
@@ -210,6 +238,33 @@ fn reader_loop(mut client: RtdeClient, inner: Arc<Inner>) {
     client.shutdown();
 }
 
+/// Connects RTDE (negotiate v2, set up [`OUTPUT_RECIPE`], start) and starts a reader
+/// thread feeding `inner`.
+fn open_stream(cfg: &UrConfig, inner: &Arc<Inner>) -> Result<Link, RobotError> {
+    let mut client = RtdeClient::connect((cfg.host.as_str(), cfg.rtde_port), cfg.io_timeout)?;
+    let version = client.controller_version();
+    let freq = cfg
+        .frequency
+        .unwrap_or(if version.is_e_series() { 500.0 } else { 125.0 });
+    client.setup_outputs(&OUTPUT_RECIPE, freq)?;
+    client.start()?;
+    client.set_read_timeout(cfg.stream_timeout)?;
+    let closer = client.closer();
+    let inner2 = inner.clone();
+    let reader = std::thread::Builder::new()
+        .name("ur-rtde-reader".into())
+        .spawn(move || reader_loop(client, inner2))
+        .map_err(|e| RobotError::Disconnected {
+            what: format!("cannot start the RTDE reader thread: {e}"),
+        })?;
+    Ok(Link {
+        version,
+        reader: Some(reader),
+        closer,
+        stop_pending: false,
+    })
+}
+
 impl UrRobot {
     /// Connect RTDE (negotiate v2, set up [`OUTPUT_RECIPE`], start) and wait for the first sample.
     pub fn connect(cfg: UrConfig) -> Result<Self, RobotError> {
@@ -218,44 +273,102 @@ impl UrRobot {
                 what: "UR arms have 6 joints; joint_limits must have 6 entries".into(),
             });
         }
-        let mut client = RtdeClient::connect((cfg.host.as_str(), cfg.rtde_port), cfg.io_timeout)?;
-        let version = client.controller_version();
-        let freq = cfg
-            .frequency
-            .unwrap_or(if version.is_e_series() { 500.0 } else { 125.0 });
-        client.setup_outputs(&OUTPUT_RECIPE, freq)?;
-        client.start()?;
-        client.set_read_timeout(cfg.stream_timeout)?;
-        let closer = client.closer();
         let inner = Arc::new(Inner {
             state: Mutex::new(StreamState::default()),
             cond: Condvar::new(),
             shutdown: AtomicBool::new(false),
             abort_gen: AtomicU64::new(0),
         });
-        let inner2 = inner.clone();
-        let reader = std::thread::Builder::new()
-            .name("ur-rtde-reader".into())
-            .spawn(move || reader_loop(client, inner2))
-            .map_err(|e| RobotError::Disconnected {
-                what: format!("cannot start the RTDE reader thread: {e}"),
-            })?;
+        let link = open_stream(&cfg, &inner)?;
         let robot = UrRobot {
             cfg,
-            version,
             inner,
-            reader: Mutex::new(Some(reader)),
-            closer,
+            link: Mutex::new(link),
             dashboard: Mutex::new(None),
             motion: Mutex::new(()),
         };
-        robot.wait_sample(0, robot.cfg.io_timeout.max(robot.cfg.stream_timeout))?;
+        robot.wait_sample(0, robot.first_sample_timeout())?;
         Ok(robot)
     }
 
-    /// Controller software version reported by RTDE.
+    fn first_sample_timeout(&self) -> Duration {
+        self.cfg.io_timeout.max(self.cfg.stream_timeout)
+    }
+
+    fn lock_link(&self) -> MutexGuard<'_, Link> {
+        self.link.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Controller software version reported by RTDE (of the current connection).
     pub fn controller_version(&self) -> ControllerVersion {
-        self.version
+        self.lock_link().version
+    }
+
+    /// If the RTDE stream ended, reconnect (see the module doc); Ok when a stream runs.
+    fn ensure_connected(&self) -> Result<(), RobotError> {
+        let mut link = self.lock_link();
+        let Some(cause) = self.inner.lock().dead.clone() else {
+            return Ok(());
+        };
+        if self.cfg.reconnect_attempts == 0 || self.inner.shutdown.load(Ordering::SeqCst) {
+            return Err(cause);
+        }
+        if let Some(h) = link.reader.take() {
+            let _ = h.join(); // it ended when it recorded `dead`
+        }
+        let started = Instant::now();
+        let mut wait = self.cfg.reconnect_backoff;
+        let mut last = cause.clone();
+        for attempt in 0..self.cfg.reconnect_attempts {
+            if attempt > 0 {
+                std::thread::sleep(wait);
+                wait = (wait * 2).min(self.cfg.reconnect_backoff_max);
+            }
+            let seq = {
+                let mut st = self.inner.lock();
+                st.dead = None;
+                st.latest = None;
+                st.seq
+            };
+            match open_stream(&self.cfg, &self.inner) {
+                Ok(new) => {
+                    let stop_pending = link.stop_pending;
+                    *link = new;
+                    match self.wait_sample(seq, self.first_sample_timeout()) {
+                        Ok(_) => {
+                            if stop_pending && self.send_stopj().is_err() {
+                                link.stop_pending = true;
+                            }
+                            return Ok(());
+                        }
+                        Err(e) => {
+                            link.stop_pending = stop_pending;
+                            self.close_link(&mut link);
+                            last = e;
+                        }
+                    }
+                }
+                Err(e) => last = e,
+            }
+            self.inner.lock().dead = Some(last.clone());
+        }
+        Err(RobotError::Disconnected {
+            what: format!(
+                "RTDE stream ended ({cause}); {} reconnect attempts over {:.1} s failed, the last with: {last}",
+                self.cfg.reconnect_attempts,
+                started.elapsed().as_secs_f64()
+            ),
+        })
+    }
+
+    /// Closes the link's socket and joins its reader.
+    fn close_link(&self, link: &mut Link) {
+        if let Some(c) = &link.closer {
+            let _ = c.shutdown(std::net::Shutdown::Both);
+        }
+        if let Some(h) = link.reader.take() {
+            let _ = h.join();
+        }
     }
 
     /// Wait for a sample newer than `after_seq`.
@@ -290,8 +403,10 @@ impl UrRobot {
         }
     }
 
-    /// Latest sample, failing if the stream is dead or stale.
+    /// Latest sample, reconnecting first if the stream ended; fails if the stream is
+    /// (still) dead or stale.
     fn fresh(&self) -> Result<Sample, RobotError> {
+        self.ensure_connected()?;
         let st = self.inner.lock();
         if let Some(e) = &st.dead {
             return Err(e.clone());
@@ -371,9 +486,12 @@ impl UrRobot {
         )
     }
 
-    /// Stop the arm after a failure and return the failure.
+    /// Stop the arm after a failure and return the failure; a stop that cannot be sent
+    /// now is sent after the next reconnect.
     fn abort_with(&self, e: RobotError) -> RobotError {
-        let _ = self.send_stopj();
+        if self.send_stopj().is_err() {
+            self.lock_link().stop_pending = true;
+        }
         e
     }
 
@@ -384,7 +502,7 @@ impl UrRobot {
     }
 
     fn remote_check(&self) -> Result<(), RobotError> {
-        let v = self.version;
+        let v = self.controller_version();
         // `is in remote control` exists from PolyScope 5.6 on.
         if !self.cfg.check_remote_control || v.major < 5 || (v.major == 5 && v.minor < 6) {
             return Ok(());
@@ -402,12 +520,8 @@ impl UrRobot {
 impl Drop for UrRobot {
     fn drop(&mut self) {
         self.inner.shutdown.store(true, Ordering::SeqCst);
-        if let Some(c) = &self.closer {
-            let _ = c.shutdown(std::net::Shutdown::Both);
-        }
-        if let Some(h) = self.reader.lock().unwrap_or_else(|p| p.into_inner()).take() {
-            let _ = h.join();
-        }
+        let mut link = self.lock_link();
+        self.close_link(&mut link);
     }
 }
 
@@ -563,7 +677,7 @@ impl Robot for UrRobot {
 
     fn status(&self) -> Result<RobotStatus, RobotError> {
         let s = self.fresh()?;
-        let remote = if self.version.major >= 5 && self.cfg.check_remote_control {
+        let remote = if self.controller_version().major >= 5 && self.cfg.check_remote_control {
             self.is_in_remote_control().ok()
         } else {
             None

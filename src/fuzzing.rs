@@ -153,7 +153,8 @@ pub fn config(data: &[u8]) {
     assert!(again.is_ok(), "override of a valid config: {again:?}");
 }
 
-/// Target `rtde`: a byte stream from (or to) the controller. The first byte sets the
+/// Target `rtde`: a byte stream from (or to) the controller, read both as RTDE and as
+/// the primary interface (see `primary_stream`). The first byte sets the
 /// chunk size the bytes are pushed into the framer with; every packet is decoded in
 /// both directions, recipe types from a setup reply are parsed and used to decode later
 /// data packages, and every decoded server packet must encode and decode back.
@@ -205,6 +206,32 @@ pub fn rtde(data: &[u8]) {
         assert!(
             framer.pending() < u16::MAX as usize,
             "framer holds a whole packet"
+        );
+    }
+    primary_stream(chunk, stream);
+}
+
+/// The same bytes as a primary-interface stream (4-byte lengths): every message is
+/// split into sub-packages, and a decoded KinematicsInfo must encode and decode back.
+fn primary_stream(chunk: usize, stream: &[u8]) {
+    use crate::hardware::ur::primary;
+    let mut framer = primary::Framer::new();
+    'stream: for part in stream.chunks(chunk) {
+        framer.push(part);
+        loop {
+            let (kind, payload) = match framer.next_message() {
+                Ok(Some(m)) => m,
+                Ok(None) => break,
+                Err(_) => break 'stream,
+            };
+            if let Ok(Some(info)) = primary::kinematics_in_message(kind, &payload) {
+                let body = primary::encode_kinematics_info(&info);
+                assert_eq!(primary::parse_kinematics_info(&body), Ok(info));
+            }
+        }
+        assert!(
+            framer.pending() <= primary::MAX_MESSAGE_LEN,
+            "framer holds a whole message"
         );
     }
 }

@@ -297,6 +297,27 @@ fn write_seeds() {
         stream.extend(encode_client(p).unwrap());
     }
     write("rtde", "client_session", &stream);
+
+    // The primary interface through the same target: a robot message, then a robot
+    // state with an unknown sub-package and KinematicsInfo (chunk byte first).
+    use armcal::hardware::ur::primary;
+    let info = primary::KinematicsInfo {
+        checksum: [1, 2, 3, 4, 5, 6],
+        dh_theta: [2e-5, -0.32, 0.667, -0.347, 4e-5, -1e-5],
+        dh_a: [2e-4, -0.407, -0.390, 4e-5, 1e-4, 0.0],
+        dh_d: [0.1626, 27.6, -44.3, 16.85, 0.0997, 0.0998],
+        dh_alpha: [1.5711, 7e-4, 4e-3, 1.5706, -1.5705, 0.0],
+        calibration_status: 2,
+    };
+    let mut state = primary::encode_sub_package(0, &[0; 46]);
+    state.extend(primary::encode_sub_package(
+        primary::KINEMATICS_INFO,
+        &primary::encode_kinematics_info(&info),
+    ));
+    let mut stream = vec![63u8];
+    stream.extend(primary::encode_message(primary::ROBOT_MESSAGE, &[0; 16]));
+    stream.extend(primary::encode_message(primary::ROBOT_STATE, &state));
+    write("rtde", "primary_robot_state", &stream);
 }
 
 /// A chessboard of `sq_cols x sq_rows` squares of `px` pixels with a white `margin`.

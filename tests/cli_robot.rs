@@ -95,24 +95,14 @@ impl Drop for KillOnDrop {
     }
 }
 
-#[test]
-fn fake_ur_serves_the_ur_driver() {
+/// `armcal fake-ur` on free ports with `extra` arguments, ended by closing its stdin
+/// (or on drop), and the ports it printed.
+fn start_fake_ur(extra: &[&str]) -> (KillOnDrop, serde_json::Value) {
     let child = Command::new(env!("CARGO_BIN_EXE_armcal"))
-        .args([
-            "fake-ur",
-            "--rtde-port",
-            "0",
-            "--script-port",
-            "0",
-            "--dashboard-port",
-            "0",
-            "--primary-port",
-            "0",
-            "--json",
-            "--stdin",
-            "--seconds",
-            "60",
-        ])
+        .args(["fake-ur", "--rtde-port", "0", "--script-port", "0"])
+        .args(["--dashboard-port", "0", "--primary-port", "0", "--json"])
+        .args(["--stdin", "--seconds", "60"])
+        .args(extra)
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .spawn()
@@ -122,7 +112,13 @@ fn fake_ur_serves_the_ur_driver() {
     BufReader::new(child.0.stdout.take().unwrap())
         .read_line(&mut line)
         .unwrap();
-    let ports: serde_json::Value = serde_json::from_str(&line).expect("port line");
+    let ports = serde_json::from_str(&line).expect("port line");
+    (child, ports)
+}
+
+#[test]
+fn fake_ur_serves_the_ur_driver() {
+    let (mut child, ports) = start_fake_ur(&[]);
     let dir = std::env::temp_dir().join(format!("armcal-cli-fake-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let cfg = dir.join("armcal.toml");
@@ -178,32 +174,7 @@ fn robot_kinematics_prints_the_fake_controllers_deltas() {
     std::fs::create_dir_all(&dir).unwrap();
     let conf = dir.join("calibration.conf");
     std::fs::write(&conf, CALIBRATION_CONF).unwrap();
-    let child = Command::new(env!("CARGO_BIN_EXE_armcal"))
-        .args(["fake-ur", "--rtde-port", "0", "--script-port", "0"])
-        .args([
-            "--dashboard-port",
-            "0",
-            "--primary-port",
-            "0",
-            "--json",
-            "--stdin",
-        ])
-        .args([
-            "--seconds",
-            "60",
-            "--calibration-conf",
-            conf.to_str().unwrap(),
-        ])
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .spawn()
-        .expect("start fake-ur");
-    let mut child = KillOnDrop(child);
-    let mut line = String::new();
-    BufReader::new(child.0.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let ports: serde_json::Value = serde_json::from_str(&line).expect("port line");
+    let (mut child, ports) = start_fake_ur(&["--calibration-conf", conf.to_str().unwrap()]);
     let cfg = dir.join("armcal.toml");
     std::fs::write(
         &cfg,

@@ -211,19 +211,28 @@ fn long_move() -> (Vec<f64>, MotionLimits) {
     )
 }
 
-#[test]
-fn protective_stop_mid_move_is_typed_and_arm_stopped() {
+/// A fresh fake and driver, `fault` armed for half way through a long move, and the
+/// move's error with how long it took to surface; the arm must have stopped, told by
+/// `stopj`, within 4 s.
+fn fail_mid_move(fault: Fault) -> (FakeUrHandle, UrRobot, RobotError, Duration) {
     let fake = fake_with(|_| {});
     let robot = connect(&fake);
-    fake.inject_mid_move(Fault::ProtectiveStop);
+    fake.inject_mid_move(fault);
     let (t, lim) = long_move();
     let t0 = Instant::now();
     let err = robot.move_joints(&t, &lim).unwrap_err();
-    assert!(matches!(err, RobotError::ProtectiveStop { .. }), "{err:?}");
-    assert!(err.to_string().contains("PROTECTIVE_STOP"), "{err}");
-    assert!(t0.elapsed() < Duration::from_secs(4));
+    let took = t0.elapsed();
+    assert!(took < Duration::from_secs(4), "{fault:?}: {took:?}");
     assert_arm_stops(&fake);
     assert!(stopj_sent(&fake));
+    (fake, robot, err, took)
+}
+
+#[test]
+fn protective_stop_mid_move_is_typed_and_arm_stopped() {
+    let (fake, robot, err, _) = fail_mid_move(Fault::ProtectiveStop);
+    assert!(matches!(err, RobotError::ProtectiveStop { .. }), "{err:?}");
+    assert!(err.to_string().contains("PROTECTIVE_STOP"), "{err}");
     let q = fake.arm_state().q[0];
     assert!(q > 0.3 && q < 1.4, "stopped mid-way, q0 = {q}");
     // Status reports it; a new move is refused up front; unlocking clears it.
@@ -244,16 +253,8 @@ fn protective_stop_mid_move_is_typed_and_arm_stopped() {
 
 #[test]
 fn dropped_connection_mid_move_is_disconnected_and_arm_stopped() {
-    let fake = fake_with(|_| {});
-    let robot = connect(&fake);
-    fake.inject_mid_move(Fault::DropConnection);
-    let (t, lim) = long_move();
-    let t0 = Instant::now();
-    let err = robot.move_joints(&t, &lim).unwrap_err();
+    let (fake, robot, err, _) = fail_mid_move(Fault::DropConnection);
     assert!(matches!(err, RobotError::Disconnected { .. }), "{err:?}");
-    assert!(t0.elapsed() < Duration::from_secs(4));
-    assert_arm_stops(&fake);
-    assert!(stopj_sent(&fake));
     assert!(fake.arm_state().q[0] < 1.4);
     // The controller is still reachable: the next call reconnects.
     let js = robot.joint_state().expect("reconnected");
@@ -267,17 +268,8 @@ fn dropped_connection_mid_move_is_disconnected_and_arm_stopped() {
 /// A controller reboot: the RTDE port refuses connections for a while.
 #[test]
 fn unreachable_controller_fails_boundedly_then_reconnects() {
-    let fake = fake_with(|_| {});
-    let robot = connect(&fake);
-    fake.inject_mid_move(Fault::Unreachable);
-    let (t, lim) = long_move();
-    let t0 = Instant::now();
-    let err = robot.move_joints(&t, &lim).unwrap_err();
-    let surfaced = t0.elapsed();
+    let (fake, robot, err, surfaced) = fail_mid_move(Fault::Unreachable);
     assert!(matches!(err, RobotError::Disconnected { .. }), "{err:?}");
-    assert!(surfaced < Duration::from_secs(4));
-    assert_arm_stops(&fake);
-    assert!(stopj_sent(&fake));
     // While unreachable: bounded attempts (3, waits 50 + 100 ms), then a typed error.
     let t0 = Instant::now();
     let err = robot.joint_state().unwrap_err();
@@ -320,18 +312,9 @@ fn reconnect_can_be_disabled() {
 
 #[test]
 fn stalled_stream_mid_move_times_out_and_arm_stopped() {
-    let fake = fake_with(|_| {});
-    let robot = connect(&fake);
-    fake.inject_mid_move(Fault::StallStream);
-    let (t, lim) = long_move();
-    let t0 = Instant::now();
-    let err = robot.move_joints(&t, &lim).unwrap_err();
-    let took = t0.elapsed();
+    let (fake, robot, err, _) = fail_mid_move(Fault::StallStream);
     assert!(matches!(err, RobotError::Timeout { .. }), "{err:?}");
     assert!(err.to_string().contains("stalled"), "{err}");
-    assert!(took < Duration::from_secs(4), "{took:?}");
-    assert_arm_stops(&fake);
-    assert!(stopj_sent(&fake));
     assert!(fake.arm_state().q[0] < 1.4);
     assert!(matches!(
         robot.joint_state(),

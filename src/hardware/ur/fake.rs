@@ -789,16 +789,7 @@ fn rtde_conn(shared: &Arc<Shared>, mut stream: TcpStream, _peer: SocketAddr) {
         match stream.read(&mut buf) {
             Ok(0) => break,
             Ok(n) => framer.push(&buf[..n]),
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock
-                        | std::io::ErrorKind::TimedOut
-                        | std::io::ErrorKind::Interrupted
-                ) =>
-            {
-                continue;
-            }
+            Err(e) if super::is_transient(&e) => continue,
             Err(_) => break,
         }
         loop {

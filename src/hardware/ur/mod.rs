@@ -20,6 +20,16 @@ pub const PRIMARY_PORT: u16 = primary::PRIMARY_PORT;
 pub const SECONDARY_PORT: u16 = 30002;
 pub const DASHBOARD_PORT: u16 = 29999;
 
+/// Whether a socket read error only means "no bytes yet" (timeout or interrupt).
+pub(crate) fn is_transient(e: &std::io::Error) -> bool {
+    matches!(
+        e.kind(),
+        std::io::ErrorKind::WouldBlock
+            | std::io::ErrorKind::TimedOut
+            | std::io::ErrorKind::Interrupted
+    )
+}
+
 /// RTDE `robot_mode` values.
 pub mod robot_mode {
     pub const NO_CONTROLLER: i32 = -1;

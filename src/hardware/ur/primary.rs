@@ -365,16 +365,7 @@ pub fn read_kinematics_info(
                 });
             }
             Ok(n) => framer.push(&buf[..n]),
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock
-                        | std::io::ErrorKind::TimedOut
-                        | std::io::ErrorKind::Interrupted
-                ) =>
-            {
-                continue;
-            }
+            Err(e) if super::is_transient(&e) => continue,
             Err(e) => return Err(io(e)),
         }
         while let Some((kind, payload)) = framer.next_message()? {

@@ -217,6 +217,17 @@ pub enum NominalSource {
     CalibrationConf,
 }
 
+impl NominalSource {
+    /// The configuration spelling (`"model"`, `"controller"`, `"calibration_conf"`).
+    pub fn name(self) -> &'static str {
+        match self {
+            NominalSource::Model => "model",
+            NominalSource::Controller => "controller",
+            NominalSource::CalibrationConf => "calibration_conf",
+        }
+    }
+}
+
 /// `[robot]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -693,7 +704,7 @@ impl ArmcalConfig {
         if r.nominal != NominalSource::Model && !crate::export::ur::is_ur(r.model_name()) {
             return invalid(
                 "robot.nominal",
-                &r.nominal,
+                &r.nominal.name(),
                 "factory kinematics exist for UR models only: set robot.model to a UR arm, or robot.nominal = \"model\"",
             );
         }

@@ -956,8 +956,8 @@ fn open_cell(
         // Sessions, solves and validations load the model by name; refuse rather than
         // silently calibrate against the model file's values.
         return Err(ServiceError::Cell(format!(
-            "robot.nominal = {:?} is not used by the daemon yet (only by `armcal robot kinematics` and config::nominal_model); set robot.nominal = \"model\"",
-            cfg.robot.nominal
+            "robot.nominal = {:?} is not used by the daemon yet: set robot.nominal = \"model\" (`armcal robot kinematics` prints the controller's calibrated table)",
+            cfg.robot.nominal.name()
         )));
     }
     let c = crate::config::open_cell(cfg).map_err(|e| ServiceError::Cell(e.to_string()))?;

@@ -212,8 +212,8 @@ fn long_move() -> (Vec<f64>, MotionLimits) {
 }
 
 /// A fresh fake and driver, `fault` armed for half way through a long move, and the
-/// move's error with how long it took to surface; the arm must have stopped, told by
-/// `stopj`, within 4 s.
+/// move's error with how long it took to surface; the arm must have stopped within 4 s
+/// (told by `stopj`, except where the controller went away and halted by itself).
 fn fail_mid_move(fault: Fault) -> (FakeUrHandle, UrRobot, RobotError, Duration) {
     let fake = fake_with(|_| {});
     let robot = connect(&fake);
@@ -224,7 +224,7 @@ fn fail_mid_move(fault: Fault) -> (FakeUrHandle, UrRobot, RobotError, Duration) 
     let took = t0.elapsed();
     assert!(took < Duration::from_secs(4), "{fault:?}: {took:?}");
     assert_arm_stops(&fake);
-    assert!(stopj_sent(&fake));
+    assert_eq!(stopj_sent(&fake), fault != Fault::Unreachable);
     (fake, robot, err, took)
 }
 
@@ -283,11 +283,26 @@ fn unreachable_controller_fails_boundedly_then_reconnects() {
         Err(RobotError::Disconnected { .. })
     ));
     assert!(!fake.arm_state().moving, "nothing moves while unreachable");
-    // The controller is back: the next calls work.
+    // The controller is back: the next calls work, and the stop that could not be sent
+    // is sent first.
     fake.clear_faults();
     let t0 = Instant::now();
     let js = robot.joint_state().expect("reconnected after the reboot");
     eprintln!("reconnected in {:?}", t0.elapsed());
+    assert!(
+        stopj_sent(&fake),
+        "the pending stop is sent after reconnecting"
+    );
+    robot.joint_state().unwrap();
+    let stops = fake
+        .programs()
+        .iter()
+        .filter(|p| p.contains("stopj("))
+        .count();
+    assert_eq!(
+        stops, 1,
+        "sent once (the one during the outage never arrived)"
+    );
     assert_eq!(js.positions.len(), 6);
     let st = robot.status().unwrap();
     assert_eq!(st.safety, SafetyState::Normal);

@@ -7,8 +7,8 @@
 //! # Reconnecting
 //! A daemon runs for months and controllers reboot. When the RTDE stream ends (the
 //! reader thread records why), the move in flight fails with that error after `stopj`
-//! was sent; if the secondary interface was unreachable too, the stop is sent again as
-//! soon as a connection is back. The next call (`joint_state`, `flange_pose`,
+//! was sent, and the stop is sent again as soon as a connection is back (a controller
+//! that is going away may accept the program's bytes and never run it). The next call (`joint_state`, `flange_pose`,
 //! `status`, `move_joints`) reconnects first: up to [`UrConfig::reconnect_attempts`]
 //! tries, waiting [`UrConfig::reconnect_backoff`] before the second and doubling up to
 //! [`UrConfig::reconnect_backoff_max`], then [`RobotError::Disconnected`] naming the
@@ -486,10 +486,12 @@ impl UrRobot {
         )
     }
 
-    /// Stop the arm after a failure and return the failure; a stop that cannot be sent
-    /// now is sent after the next reconnect.
+    /// Stop the arm after a failure and return the failure. The stop is sent again after
+    /// the next reconnect when it could not be sent now, or when the failure is a lost
+    /// connection: a controller going away may accept the bytes and never run them.
     fn abort_with(&self, e: RobotError) -> RobotError {
-        if self.send_stopj().is_err() {
+        let sent = self.send_stopj().is_ok();
+        if !sent || matches!(e, RobotError::Disconnected { .. }) {
             self.lock_link().stop_pending = true;
         }
         e

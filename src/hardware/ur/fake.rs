@@ -85,8 +85,10 @@ pub enum Fault {
     StallStream,
     /// Leave remote control: the dashboard says `false` and URScript programs are ignored.
     NotInRemote,
-    /// A controller reboot: close every RTDE connection and refuse new ones until
-    /// [`FakeUrHandle::clear_faults`] (the other ports stay up).
+    /// A controller reboot: the joints halt, RTDE and dashboard connections close, and
+    /// RTDE, URScript and dashboard connections are refused until
+    /// [`FakeUrHandle::clear_faults`] (the primary interface stays up; the robot mode
+    /// stays as it was, a modelling shortcut).
     Unreachable,
 }
 
@@ -345,7 +347,17 @@ fn apply_fault(shared: &Shared, fault: Fault) {
     match fault {
         Fault::Unreachable => {
             shared.unreachable.store(true, Ordering::SeqCst);
+            shared.lock_sim().halt();
             apply_fault(shared, Fault::DropConnection);
+            if let Ok(mut conns) = shared.conns.lock() {
+                conns.retain(|(kind, c)| {
+                    let keep = *kind == Service::Primary;
+                    if !keep {
+                        let _ = c.shutdown(Shutdown::Both);
+                    }
+                    keep
+                });
+            }
         }
         Fault::DropConnection => {
             shared.drop_gen.fetch_add(1, Ordering::SeqCst);
@@ -589,7 +601,7 @@ fn accept_loop(shared: Arc<Shared>, listener: TcpListener, kind: Service) {
     while !shared.stopped() {
         match listener.accept() {
             Ok((stream, peer)) => {
-                if kind == Service::Rtde && shared.unreachable.load(Ordering::SeqCst) {
+                if kind != Service::Primary && shared.unreachable.load(Ordering::SeqCst) {
                     let _ = stream.shutdown(Shutdown::Both);
                     continue;
                 }

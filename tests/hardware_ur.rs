@@ -40,6 +40,8 @@ fn driver_cfg(fake: &FakeUrHandle) -> UrConfig {
     c.stream_timeout = Duration::from_millis(400);
     c.io_timeout = Duration::from_secs(2);
     c.stop_deceleration = 20.0;
+    c.reconnect_attempts = 3;
+    c.reconnect_backoff = Duration::from_millis(50);
     c
 }
 
@@ -209,19 +211,28 @@ fn long_move() -> (Vec<f64>, MotionLimits) {
     )
 }
 
-#[test]
-fn protective_stop_mid_move_is_typed_and_arm_stopped() {
+/// A fresh fake and driver, `fault` armed for half way through a long move, and the
+/// move's error with how long it took to surface; the arm must have stopped within 4 s
+/// (told by `stopj`, except where the controller went away and halted by itself).
+fn fail_mid_move(fault: Fault) -> (FakeUrHandle, UrRobot, RobotError, Duration) {
     let fake = fake_with(|_| {});
     let robot = connect(&fake);
-    fake.inject_mid_move(Fault::ProtectiveStop);
+    fake.inject_mid_move(fault);
     let (t, lim) = long_move();
     let t0 = Instant::now();
     let err = robot.move_joints(&t, &lim).unwrap_err();
+    let took = t0.elapsed();
+    assert!(took < Duration::from_secs(4), "{fault:?}: {took:?}");
+    assert_arm_stops(&fake);
+    assert_eq!(stopj_sent(&fake), fault != Fault::Unreachable);
+    (fake, robot, err, took)
+}
+
+#[test]
+fn protective_stop_mid_move_is_typed_and_arm_stopped() {
+    let (fake, robot, err, _) = fail_mid_move(Fault::ProtectiveStop);
     assert!(matches!(err, RobotError::ProtectiveStop { .. }), "{err:?}");
     assert!(err.to_string().contains("PROTECTIVE_STOP"), "{err}");
-    assert!(t0.elapsed() < Duration::from_secs(4));
-    assert_arm_stops(&fake);
-    assert!(stopj_sent(&fake));
     let q = fake.arm_state().q[0];
     assert!(q > 0.3 && q < 1.4, "stopped mid-way, q0 = {q}");
     // Status reports it; a new move is refused up front; unlocking clears it.
@@ -242,45 +253,83 @@ fn protective_stop_mid_move_is_typed_and_arm_stopped() {
 
 #[test]
 fn dropped_connection_mid_move_is_disconnected_and_arm_stopped() {
-    let fake = fake_with(|_| {});
-    let robot = connect(&fake);
-    fake.inject_mid_move(Fault::DropConnection);
-    let (t, lim) = long_move();
-    let t0 = Instant::now();
-    let err = robot.move_joints(&t, &lim).unwrap_err();
+    let (fake, robot, err, _) = fail_mid_move(Fault::DropConnection);
     assert!(matches!(err, RobotError::Disconnected { .. }), "{err:?}");
-    assert!(t0.elapsed() < Duration::from_secs(4));
-    assert_arm_stops(&fake);
-    assert!(stopj_sent(&fake));
     assert!(fake.arm_state().q[0] < 1.4);
-    // Later calls keep failing with the typed error instead of hanging.
-    assert!(matches!(
-        robot.joint_state(),
-        Err(RobotError::Disconnected { .. })
-    ));
+    // The controller is still reachable: the next call reconnects.
+    let js = robot.joint_state().expect("reconnected");
+    assert_eq!(js.positions.len(), 6);
+    robot
+        .move_joints(&Q0, &fast())
+        .expect("a move after reconnecting");
+    assert_eq!(fake.rtde_clients(), 1, "the old connection is gone");
+}
+
+/// A controller reboot: the RTDE port refuses connections for a while.
+#[test]
+fn unreachable_controller_fails_boundedly_then_reconnects() {
+    let (fake, robot, err, surfaced) = fail_mid_move(Fault::Unreachable);
+    assert!(matches!(err, RobotError::Disconnected { .. }), "{err:?}");
+    // While unreachable: bounded attempts (3, waits 50 + 100 ms), then a typed error.
+    let t0 = Instant::now();
+    let err = robot.joint_state().unwrap_err();
+    let took = t0.elapsed();
+    assert!(matches!(err, RobotError::Disconnected { .. }), "{err:?}");
+    assert!(err.to_string().contains("3 reconnect attempts"), "{err}");
+    assert!(took < Duration::from_secs(3), "{took:?}");
+    eprintln!("drop surfaced after {surfaced:?} of the move; unreachable reported after {took:?}");
     assert!(matches!(
         robot.move_joints(&Q0, &fast()),
         Err(RobotError::Disconnected { .. })
     ));
-    // A fresh driver can connect again.
-    let again = connect(&fake);
-    assert!(again.joint_state().is_ok());
+    assert!(!fake.arm_state().moving, "nothing moves while unreachable");
+    // The controller is back: the next calls work, and the stop that could not be sent
+    // is sent first.
+    fake.clear_faults();
+    let t0 = Instant::now();
+    let js = robot.joint_state().expect("reconnected after the reboot");
+    eprintln!("reconnected in {:?}", t0.elapsed());
+    assert!(
+        stopj_sent(&fake),
+        "the pending stop is sent after reconnecting"
+    );
+    robot.joint_state().unwrap();
+    let stops = fake
+        .programs()
+        .iter()
+        .filter(|p| p.contains("stopj("))
+        .count();
+    assert_eq!(
+        stops, 1,
+        "sent once (the one during the outage never arrived)"
+    );
+    assert_eq!(js.positions.len(), 6);
+    let st = robot.status().unwrap();
+    assert_eq!(st.safety, SafetyState::Normal);
+    robot
+        .move_joints(&Q0, &fast())
+        .expect("a move after the reboot");
+}
+
+#[test]
+fn reconnect_can_be_disabled() {
+    let fake = fake_with(|_| {});
+    let mut c = driver_cfg(&fake);
+    c.reconnect_attempts = 0;
+    let robot = UrRobot::connect(c).unwrap();
+    fake.inject(Fault::DropConnection);
+    std::thread::sleep(Duration::from_millis(100));
+    assert!(matches!(
+        robot.joint_state(),
+        Err(RobotError::Disconnected { .. })
+    ));
 }
 
 #[test]
 fn stalled_stream_mid_move_times_out_and_arm_stopped() {
-    let fake = fake_with(|_| {});
-    let robot = connect(&fake);
-    fake.inject_mid_move(Fault::StallStream);
-    let (t, lim) = long_move();
-    let t0 = Instant::now();
-    let err = robot.move_joints(&t, &lim).unwrap_err();
-    let took = t0.elapsed();
+    let (fake, robot, err, _) = fail_mid_move(Fault::StallStream);
     assert!(matches!(err, RobotError::Timeout { .. }), "{err:?}");
     assert!(err.to_string().contains("stalled"), "{err}");
-    assert!(took < Duration::from_secs(4), "{took:?}");
-    assert_arm_stops(&fake);
-    assert!(stopj_sent(&fake));
     assert!(fake.arm_state().q[0] < 1.4);
     assert!(matches!(
         robot.joint_state(),
@@ -625,4 +674,77 @@ fn cb3_controller_uses_125_hz_and_skips_the_remote_check() {
     assert_eq!(robot.status().unwrap().remote_control, None);
     let r = robot.move_joints(&target(), &fast()).unwrap();
     assert!(r.max_joint_error <= 1e-3);
+}
+
+/// The fake controller reports a calibrated table; armcal reads it as its nominal model,
+/// from the controller and from the same deltas in a calibration.conf.
+#[test]
+fn factory_kinematics_from_the_controller_become_the_nominal_model() {
+    use armcal::config::{ArmcalConfig, OpenError, nominal_model};
+    use armcal::export::ur::{dh_fk, kinematics_info_of, nominal_dh, parse_ur_calibration_conf};
+    use armcal::hardware::ur::primary::PrimaryError;
+    use armcal::kinematics::{RobotModel, fk};
+    let conf = "[mounting]\n\
+        delta_theta = [ 2.1e-05, -0.3201, 0.6672, -0.3470, 4.2e-05, -1.1e-05]\n\
+        delta_a = [ 0.000197, 0.0177, 0.00178, 4.27e-05, 0.000106, 0]\n\
+        delta_d = [ 0.000113, 27.61, -44.33, 16.72, -5.1e-05, 0.00023]\n\
+        delta_alpha = [ 0.000311, 0.00074, 0.00431, -0.000232, 0.000291, 0]\n";
+    let model = RobotModel::load("ur5e").unwrap();
+    let dh = parse_ur_calibration_conf(conf)
+        .unwrap()
+        .effective(&nominal_dh(&model).unwrap())
+        .unwrap();
+    let fake = fake_with(|c| c.kinematics_info = Some(kinematics_info_of(&dh, 2).unwrap()));
+    let toml = format!(
+        "[robot]\nkind = \"ur\"\nhost = \"127.0.0.1\"\nprimary_port = {}\nnominal = \"controller\"\n",
+        fake.primary_port()
+    );
+    let cfg = ArmcalConfig::from_toml_str(&toml, "t.toml").unwrap();
+    let from_controller = nominal_model(&cfg).unwrap();
+    let mut worst: f64 = 0.0;
+    for i in 0..100 {
+        let q: Vec<f64> = (0..6)
+            .map(|j| ((i * 7 + j * 3) as f64 * 0.37).sin() * 3.0)
+            .collect();
+        let a = dh_fk(&dh, &q).unwrap().to_homogeneous();
+        let b = fk(&from_controller.nominal, &q).unwrap().to_homogeneous();
+        worst = worst.max((a - b).abs().max());
+    }
+    // The table's own rounding: d of tens of metres cancels in the DH product.
+    assert!(worst < 1e-12, "FK of the read model differs by {worst:e}");
+    assert_eq!(from_controller.limits, model.limits);
+
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("calibration.conf");
+    std::fs::write(&path, conf).unwrap();
+    let toml = format!(
+        "[robot]\nkind = \"ur\"\nhost = \"127.0.0.1\"\nnominal = \"calibration_conf\"\ncalibration_conf = {:?}\n",
+        path.to_str().unwrap()
+    );
+    let cfg = ArmcalConfig::from_toml_str(&toml, "t.toml").unwrap();
+    assert_eq!(
+        nominal_model(&cfg).unwrap().nominal,
+        from_controller.nominal
+    );
+
+    // A controller that sends no KinematicsInfo: a typed timeout, not a hang.
+    let silent = fake_with(|_| {});
+    let toml = format!(
+        "[robot]\nkind = \"ur\"\nhost = \"127.0.0.1\"\nprimary_port = {}\nnominal = \"controller\"\n",
+        silent.primary_port()
+    );
+    let cfg = ArmcalConfig::from_toml_str(&toml, "t.toml").unwrap();
+    let t0 = Instant::now();
+    let e = nominal_model(&cfg).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            OpenError::Kinematics {
+                source: PrimaryError::Timeout { messages: 1.., .. },
+                ..
+            }
+        ),
+        "{e}"
+    );
+    assert!(t0.elapsed() < Duration::from_secs(8));
 }

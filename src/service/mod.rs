@@ -977,6 +977,14 @@ fn open_cell(
         let camera: Arc<dyn Camera> = Arc::new(cell.camera());
         return Ok((robot, camera, Some(cell)));
     }
+    if cfg.robot.nominal != crate::config::NominalSource::Model {
+        // Sessions, solves and validations load the model by name; refuse rather than
+        // silently calibrate against the model file's values.
+        return Err(ServiceError::Cell(format!(
+            "robot.nominal = {:?} is not used by the daemon yet: set robot.nominal = \"model\" (`armcal robot kinematics` prints the controller's calibrated table)",
+            cfg.robot.nominal.name()
+        )));
+    }
     let c = crate::config::open_cell(cfg).map_err(|e| ServiceError::Cell(e.to_string()))?;
     Ok((Arc::from(c.robot), Arc::from(c.camera), c.sim))
 }

@@ -1,10 +1,11 @@
 //! Universal Robots native client: RTDE state stream, URScript over the secondary
-//! interface, dashboard server, a fake controller speaking the same bytes, and the
+//! interface, the calibrated kinematics from the primary interface, dashboard server, a fake controller speaking the same bytes, and the
 //! [`UrRobot`](driver::UrRobot) implementation of [`Robot`](crate::hardware::robot::Robot).
 
 pub mod dashboard;
 pub mod driver;
 pub mod fake;
+pub mod primary;
 pub mod rtde;
 pub mod script;
 
@@ -15,8 +16,19 @@ use crate::hardware::robot::{RobotMode, SafetyState};
 
 /// Default TCP ports of a UR controller.
 pub const RTDE_PORT: u16 = 30004;
+pub const PRIMARY_PORT: u16 = primary::PRIMARY_PORT;
 pub const SECONDARY_PORT: u16 = 30002;
 pub const DASHBOARD_PORT: u16 = 29999;
+
+/// Whether a socket read error only means "no bytes yet" (timeout or interrupt).
+pub(crate) fn is_transient(e: &std::io::Error) -> bool {
+    matches!(
+        e.kind(),
+        std::io::ErrorKind::WouldBlock
+            | std::io::ErrorKind::TimedOut
+            | std::io::ErrorKind::Interrupted
+    )
+}
 
 /// RTDE `robot_mode` values.
 pub mod robot_mode {

@@ -652,13 +652,7 @@ mod tests {
     fn ba_jacobian_matches_central_differences() {
         for robot in ["panda", "ur5e"] {
             let (problem, state) = random_problem(robot);
-            let all = Blocks {
-                kinematics: true,
-                hand_eye: true,
-                intrinsics: true,
-                boards: true,
-                image_poses: false,
-            };
+            let all = Blocks::BA;
             let layout = Layout::new(&state.mdh, 2, 0, all, &|_| None);
             let h = 1e-6;
             for o in 0..problem.observations.len() {
@@ -696,13 +690,7 @@ mod tests {
         // the dense corner Jacobians (whose columns the test above checks).
         for (robot, loss) in [("panda", Loss::Huber(1.0)), ("ur5e", Loss::Cauchy(2.0))] {
             let (problem, state) = random_problem(robot);
-            let all = Blocks {
-                kinematics: true,
-                hand_eye: true,
-                intrinsics: true,
-                boards: true,
-                image_poses: false,
-            };
+            let all = Blocks::BA;
             let mut layout = Layout::new(&state.mdh, 2, 0, all, &|_| None);
             // Some fixed columns in every block, as identifiability leaves them.
             for name in ["joint2.d", "hand_eye.ty", "intrinsics.k3", "board1.rz"] {

@@ -295,13 +295,7 @@ pub fn solve(
             &state.mdh,
             problem.placements,
             0,
-            Blocks {
-                kinematics: false,
-                hand_eye: false,
-                intrinsics: false,
-                boards: false,
-                image_poses: false,
-            },
+            Blocks::NONE,
             &|_| None,
         );
         let (_, res) = ba_evaluate(&problem, &train, &state, &layout, Loss::None, &mask, false);
@@ -327,10 +321,7 @@ pub fn solve(
     }
     let blocks = Blocks {
         kinematics: method == Method::Ba,
-        hand_eye: true,
-        intrinsics: true,
-        boards: true,
-        image_poses: false,
+        ..Blocks::BA
     };
     let mut layout = Layout::new(&state.mdh, problem.placements, 0, blocks, &|_| None);
     for pat in opts.fix.iter().chain(&opts.free) {

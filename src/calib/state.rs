@@ -99,6 +99,25 @@ pub struct Blocks {
     pub image_poses: bool,
 }
 
+impl Blocks {
+    /// Nothing estimated (evaluating a given state).
+    pub const NONE: Blocks = Blocks {
+        kinematics: false,
+        hand_eye: false,
+        intrinsics: false,
+        boards: false,
+        image_poses: false,
+    };
+    /// The blocks of `ba`: everything but per-image poses.
+    pub const BA: Blocks = Blocks {
+        kinematics: true,
+        hand_eye: true,
+        intrinsics: true,
+        boards: true,
+        image_poses: false,
+    };
+}
+
 impl Layout {
     /// All parameters of the blocks, free unless `fixed(id)` returns a reason.
     pub fn new(

@@ -455,7 +455,7 @@ pub struct DataSection {
     /// than this, MB.
     pub min_free_mb: u64,
     /// `reserve_mb`: size of the reserve file kept in `dir` and deleted when the disk
-    /// fills up anyway, so the database can still record the pause, MB.
+    /// fills up anyway, so the database can still record the pause, MB (0: none).
     pub reserve_mb: u64,
     /// `busy_timeout_ms`: how long a database write waits for another program's lock
     /// (a backup tool, an open `sqlite3` shell) before it gives up, ms.

@@ -925,6 +925,9 @@ impl Service {
     /// disk has room for it above `data.min_free_mb`; see [`crate::store::RESERVE_FILE`].
     pub(crate) fn restore_reserve(&self) {
         let d = &self.inner.data;
+        if d.reserve_mb == 0 {
+            return;
+        }
         if let Err(e) = self
             .inner
             .store

@@ -3,24 +3,11 @@
 //! on refused ones, not at shutdown; a wrong token is never echoed; and no file in the
 //! data directory (SQLite database, WAL, audit log rows) holds a token, only its hash.
 
+mod common;
+use common::files_under;
 use std::io::{BufRead, BufReader, Read};
-use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-/// Every file under `dir`, recursively.
-fn files_under(dir: &Path) -> Vec<std::path::PathBuf> {
-    let mut out = Vec::new();
-    for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
-        let p = e.path();
-        if p.is_dir() {
-            out.extend(files_under(&p));
-        } else {
-            out.push(p);
-        }
-    }
-    out
-}
 
 #[test]
 fn tokens_are_printed_once_and_stored_only_hashed() {

@@ -2,10 +2,14 @@
 //!
 //! PnP: undistort the corners, fit the plane-to-image homography by normalised DLT,
 //! decompose it into `[r1 r2 t]`, then refine the 6 pose parameters by Gauss-Newton on
-//! the full (distorted) reprojection error. Robustness: corners whose reprojection
-//! error exceeds a threshold after the first refinement are dropped (a consensus step
-//! in the spirit of RANSAC; chessboard corners are ordered, so gross mismatches are
-//! rare and a single trim suffices) and the pose is refined again on the inliers.
+//! the full (distorted) reprojection error. Robustness: when every corner reprojects
+//! within the inlier threshold after that first fit (the usual case for an ordered
+//! chessboard), that is the answer. Otherwise RANSAC runs: homographies from random
+//! well-spread 4-corner samples (seeded, so results are reproducible) are scored by
+//! how many corners they transfer within the threshold; the largest consensus set
+//! gives the pose, refined on its inliers and re-trimmed once. A few grossly wrong
+//! corners can drag the all-corner fit so far that a plain trim drops good corners
+//! and keeps bad ones; the consensus set cannot be dragged.
 //!
 //! Zhang (2000): each homography gives two linear constraints on `B = K^-T K^-1`;
 //! with zero skew as a third constraint, three or more views determine fx, fy, cx, cy.
@@ -170,10 +174,63 @@ pub fn solve_pnp(
         normalised.push([n.x, n.y]);
     }
     let plane: Vec<[f64; 2]> = object.iter().map(|p| [p.x, p.y]).collect();
+    let all = vec![true; object.len()];
     let h = homography(&plane, &normalised)?;
-    let mut pose = pose_from_homography(&h)?;
-    let mut inliers = vec![true; object.len()];
-    pose = refine_pose(k, object, pixels, &inliers, pose, opts.iterations);
+    let pose = refine_pose(
+        k,
+        object,
+        pixels,
+        &all,
+        pose_from_homography(&h)?,
+        opts.iterations,
+    );
+    let first = trimmed(k, object, pixels, pose, all, opts);
+    if first.as_ref().is_ok_and(|r| r.inliers.iter().all(|i| *i)) {
+        return first;
+    }
+    // Outliers: the largest consensus set of sampled homographies decides.
+    let Some(consensus) = ransac_inliers(&plane, &normalised, k, opts) else {
+        return first;
+    };
+    let (cp, cn): (Vec<[f64; 2]>, Vec<[f64; 2]>) = plane
+        .iter()
+        .zip(&normalised)
+        .zip(&consensus)
+        .filter(|(_, i)| **i)
+        .map(|((p, n), _)| (*p, *n))
+        .unzip();
+    let seeded = homography(&cp, &cn)
+        .and_then(|h| pose_from_homography(&h))
+        .map(|pose| refine_pose(k, object, pixels, &consensus, pose, opts.iterations));
+    let second = match seeded {
+        Ok(pose) => trimmed(k, object, pixels, pose, vec![true; object.len()], opts),
+        Err(e) => Err(e),
+    };
+    // The better of the two: more inliers, then the smaller RMS.
+    match (first, second) {
+        (Ok(a), Ok(b)) => {
+            let count = |r: &PnpResult| r.inliers.iter().filter(|i| **i).count();
+            Ok(if (count(&b), -b.rms_px) > (count(&a), -a.rms_px) {
+                b
+            } else {
+                a
+            })
+        }
+        (Ok(a), Err(_)) => Ok(a),
+        (Err(_), b) => b,
+    }
+}
+
+/// Drops the corners of `inliers` that reproject farther than the threshold from
+/// `pose`, refines on the rest, and reports.
+fn trimmed(
+    k: &Intrinsics,
+    object: &[Point3<f64>],
+    pixels: &[[f64; 2]],
+    mut pose: Pose,
+    mut inliers: Vec<bool>,
+    opts: &PnpOptions,
+) -> Result<PnpResult, PnpError> {
     let errs = reprojection_errors(k, object, pixels, &pose);
     let mut dropped = false;
     for (i, e) in errs.iter().enumerate() {
@@ -202,6 +259,82 @@ pub fn solve_pnp(
         rms_px: (sum / n).sqrt(),
         inliers,
     })
+}
+
+/// RANSAC samples drawn at most.
+const RANSAC_SAMPLES: usize = 300;
+
+/// The largest set of correspondences one 4-point homography (plane → normalised image)
+/// transfers within the inlier threshold, or None if no sample was usable. Samples whose
+/// plane points are nearly collinear are skipped. Stops early once a consensus set is
+/// likely enough to be found (99.9 %).
+fn ransac_inliers(
+    plane: &[[f64; 2]],
+    normalised: &[[f64; 2]],
+    k: &Intrinsics,
+    opts: &PnpOptions,
+) -> Option<Vec<bool>> {
+    use rand::{Rng, SeedableRng};
+    let n = plane.len();
+    // The threshold in normalised image units, through the mean focal length.
+    let tol = opts.inlier_threshold_px / (0.5 * (k.fx + k.fy)).max(1e-9);
+    let extent = plane
+        .iter()
+        .flat_map(|p| plane.iter().map(move |q| (p[0] - q[0]).hypot(p[1] - q[1])))
+        .fold(0.0, f64::max);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x5eed_9a9e);
+    let mut best: Option<(usize, Vec<bool>)> = None;
+    let mut needed = RANSAC_SAMPLES;
+    let mut drawn = 0;
+    while drawn < needed {
+        drawn += 1;
+        let mut idx = [0usize; 4];
+        for j in 0..4 {
+            idx[j] = loop {
+                let c = rng.random_range(0..n);
+                if !idx[..j].contains(&c) {
+                    break c;
+                }
+            };
+        }
+        let src = idx.map(|i| plane[i]);
+        // Every triangle of the sample must have some area.
+        let area = |a: [f64; 2], b: [f64; 2], c: [f64; 2]| {
+            ((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])).abs() / 2.0
+        };
+        let min_area = 0.01 * extent * extent;
+        if [(0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3)]
+            .iter()
+            .any(|&(a, b, c)| area(src[a], src[b], src[c]) < min_area)
+        {
+            continue;
+        }
+        let Ok(h) = homography(&src, &idx.map(|i| normalised[i])) else {
+            continue;
+        };
+        let inliers: Vec<bool> = plane
+            .iter()
+            .zip(normalised)
+            .map(|(p, q)| {
+                let m = h * Vector3::new(p[0], p[1], 1.0);
+                m.z.abs() > 1e-12 && (m.x / m.z - q[0]).hypot(m.y / m.z - q[1]) <= tol
+            })
+            .collect();
+        let count = inliers.iter().filter(|i| **i).count();
+        if best.as_ref().is_none_or(|(c, _)| count > *c) {
+            // Samples for a 99.9 % chance of one all-inlier sample at this inlier ratio.
+            let w = count as f64 / n as f64;
+            let p_good = w.powi(4);
+            if p_good > 0.0 && p_good < 1.0 {
+                let k = ((1.0 - 0.999f64).ln() / (1.0 - p_good).ln()).ceil();
+                needed = needed.min((k as usize).max(drawn));
+            } else if p_good >= 1.0 {
+                needed = drawn;
+            }
+            best = Some((count, inliers));
+        }
+    }
+    best.filter(|(c, _)| *c >= 4).map(|(_, i)| i)
 }
 
 /// Reprojection error of every correspondence, pixels (infinite behind the camera).
@@ -400,6 +533,43 @@ mod tests {
             solve_pnp(&k, &obj[..3], &[[0.0; 2]; 3], &PnpOptions::default()),
             Err(PnpError::TooFewPoints { .. })
         ));
+    }
+
+    /// A third of the corners grossly wrong (a wrong-order or mismatched detection):
+    /// the all-corner fit is dragged far off, the consensus set still finds the pose
+    /// and exactly the bad corners.
+    #[test]
+    fn pnp_finds_the_pose_among_many_gross_outliers() {
+        use rand::{Rng, SeedableRng};
+        let (k, poses, obj) = views();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for pose in &poses {
+            let mut px: Vec<[f64; 2]> = obj
+                .iter()
+                .map(|p| {
+                    let u = k.project(&(pose * p).coords).unwrap();
+                    [u.x, u.y]
+                })
+                .collect();
+            let mut bad = vec![false; px.len()];
+            for i in (0..px.len()).step_by(3) {
+                let (dx, dy): (f64, f64) =
+                    (rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+                px[i][0] += 60.0 + 140.0 * dx.abs();
+                px[i][1] += 200.0 * dy;
+                bad[i] = true;
+            }
+            let r = solve_pnp(&k, &obj, &px, &PnpOptions::default()).unwrap();
+            let wrongly: Vec<usize> = (0..px.len()).filter(|&i| r.inliers[i] == bad[i]).collect();
+            assert!(wrongly.is_empty(), "misclassified corners {wrongly:?}");
+            assert!(r.rms_px < 1e-6, "{}", r.rms_px);
+            assert!(
+                (r.pose.to_homogeneous() - pose.to_homogeneous())
+                    .abs()
+                    .max()
+                    < 1e-8
+            );
+        }
     }
 
     #[test]

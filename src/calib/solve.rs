@@ -291,13 +291,7 @@ pub fn solve(
     if let Method::HandEyeClosedForm(variant) = method {
         state.t_ee_cam = super::init::closed_form_hand_eye(&problem, &state, variant)
             .map_err(InitError::from)?;
-        let layout = Layout::new(
-            &state.mdh,
-            problem.placements,
-            0,
-            Blocks::NONE,
-            &|_| None,
-        );
+        let layout = Layout::new(&state.mdh, problem.placements, 0, Blocks::NONE, &|_| None);
         let (_, res) = ba_evaluate(&problem, &train, &state, &layout, Loss::None, &mask, false);
         let r = rms(&res);
         return Ok(Solution {

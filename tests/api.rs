@@ -825,6 +825,14 @@ async fn the_document_is_complete_and_consistent() {
         schemas["SessionState"]["enum"],
         serde_json::json!(["created", "running", "paused", "done", "aborted", "failed"])
     );
+    // The cell's robot status is the serialised Result: {"Ok": RobotStatus} | {"Err": text}.
+    let status = &schemas["CellStatus"]["properties"]["robot_status"]["oneOf"];
+    assert_eq!(status[0]["required"], json!(["Ok"]), "{status}");
+    assert_eq!(status[1]["required"], json!(["Err"]), "{status}");
+    assert_eq!(
+        status[0]["properties"]["Ok"]["$ref"],
+        "#/components/schemas/RobotStatus"
+    );
     // The store's text enumerations are lowercase on the wire.
     for name in [
         "SessionState",

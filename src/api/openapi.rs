@@ -58,7 +58,8 @@ pub const PUBLIC: &str = "none";
                        `{\"error\", \"message\", \"detail\"}` (the `Error` schema)."
     ),
     modifiers(&Security),
-    components(schemas(ErrorBody)),
+    // RobotStatus is referenced only from the hand-written robot_status schema.
+    components(schemas(ErrorBody, crate::hardware::RobotStatus)),
     tags(
         (name = "meta", description = "Health, this document, the caller, metrics"),
         (name = "cell", description = "Robot, camera and the arm's stop"),

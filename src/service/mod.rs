@@ -182,6 +182,32 @@ pub struct SessionRequest {
     pub confirm_placements: bool,
 }
 
+/// `{"Ok": RobotStatus}` or `{"Err": "why"}`, as serde writes the `Result`.
+fn robot_status_schema() -> utoipa::openapi::schema::Schema {
+    use utoipa::openapi::schema::{AdditionalProperties, ObjectBuilder, OneOfBuilder, Type};
+    let closed = || Some(AdditionalProperties::FreeForm(false));
+    let one_of = OneOfBuilder::new()
+        .item(
+            ObjectBuilder::new()
+                .property("Ok", utoipa::openapi::Ref::from_schema_name("RobotStatus"))
+                .required("Ok")
+                .additional_properties(closed()),
+        )
+        .item(
+            ObjectBuilder::new()
+                .property(
+                    "Err",
+                    ObjectBuilder::new()
+                        .schema_type(Type::String)
+                        .description(Some("why the status could not be read")),
+                )
+                .required("Err")
+                .additional_properties(closed()),
+        )
+        .build();
+    utoipa::openapi::schema::Schema::OneOf(one_of)
+}
+
 /// Robot, camera and active calibration.
 #[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct CellStatus {
@@ -191,7 +217,7 @@ pub struct CellStatus {
     pub simulated: bool,
     /// Controller status as `{"Ok": RobotStatus}`, or `{"Err": why it could not be
     /// read}`.
-    #[schema(value_type = Object)]
+    #[schema(schema_with = robot_status_schema)]
     pub robot_status: Result<RobotStatus, String>,
     /// Current joints, if readable.
     pub joints: Option<Vec<f64>>,

@@ -321,10 +321,27 @@ async fn send(
             (format!("GET {path}"), srv.req(reqwest::Method::GET, &path))
         }
     };
-    let resp = req
-        .send()
-        .await
-        .map_err(|e| format!("{what}: no answer (a panic drops the connection): {e}"))?;
+    let request = req
+        .build()
+        .map_err(|e| format!("{what}: building the request: {e}"))?;
+    let again = request.try_clone();
+    let resp = match srv.http.execute(request).await {
+        Ok(r) => r,
+        // A keep-alive connection the server closed just then (hyper closes one after
+        // answering 413 without reading the body) fails like this too; seen once in CI
+        // under load. A panic drops the connection again for the same request, so it is
+        // sent once more on a fresh connection before it counts.
+        Err(first) => {
+            let again = again.ok_or_else(|| format!("{what}: no answer: {first:?}"))?;
+            let r = reqwest::Client::new().execute(again).await.map_err(|e| {
+                format!(
+                    "{what}: no answer twice (a panic drops the connection): {first:?}; then on a fresh connection: {e:?}"
+                )
+            })?;
+            eprintln!("{what}: no answer on a pooled connection ({first:?}); a fresh one answered");
+            r
+        }
+    };
     let status = resp.status().as_u16();
     let text = resp
         .text()

@@ -80,8 +80,9 @@ enum Step {
 
 /// Runs a session until it is done, aborted, failed, or the task is cancelled.
 pub(super) async fn run(svc: Service, id: SessionId, mut wake: watch::Receiver<u64>) {
+    let mut memory = Memory::default();
     loop {
-        match run_inner(&svc, id, &mut wake).await {
+        match run_inner(&svc, id, &mut wake, &mut memory).await {
             Ok(()) => return,
             Err(ServiceError::Store(e)) if e.is_storage_full() => {
                 if !pause_for(&svc, id, PauseCause::StorageFull(&e), &mut wake).await {
@@ -168,8 +169,9 @@ impl PauseCause<'_> {
 /// Pauses the session for `cause` rather than failing it (every capture stored so far
 /// stays valid), says why and what to do, and waits for a wake-up (a resume or an
 /// abort). If the disk is too full even to record the pause, the reserve file gives
-/// its space; if that is not enough, the runner retries every [`STORAGE_RETRY`]
-/// without a pause. `false` when the runner should end.
+/// its space; if that is not enough, a full disk is retried every [`STORAGE_RETRY`]
+/// without a pause, while a robot fault still waits for a person. `false` when the
+/// runner should end.
 async fn pause_for(
     svc: &Service,
     id: SessionId,
@@ -198,6 +200,11 @@ async fn pause_for(
         ),
         // Paused or aborted meanwhile: the loop handles the new state.
         Err(StoreError::InvalidTransition { .. }) => return true,
+        // The arm never moves again without a person: a robot fault waits for a resume
+        // (or abort) even when the pause itself could not be written.
+        Err(pe) if matches!(cause, PauseCause::Robot(_)) => format!(
+            "{what}; the pause could not be recorded ({pe}) and the arm stays stopped: {remedy}, then pause and resume the session (or abort it)"
+        ),
         Err(pe) => format!(
             "{what}; the pause could not be recorded ({pe}): {remedy} and the session continues by itself (retried every {} s)",
             STORAGE_RETRY.as_secs()
@@ -218,7 +225,7 @@ async fn pause_for(
         .map(|s| s.state)
         .unwrap_or(SessionState::Running);
     publish_with_message(svc, id, state, message);
-    let go_on = if paused.is_ok() {
+    let go_on = if paused.is_ok() || matches!(cause, PauseCause::Robot(_)) {
         wake.changed().await.is_ok()
     } else {
         tokio::select! {
@@ -226,7 +233,7 @@ async fn pause_for(
             () = tokio::time::sleep(STORAGE_RETRY) => true,
         }
     };
-    svc.restore_reserve();
+    svc.restore_reserve().await;
     go_on
 }
 
@@ -305,10 +312,21 @@ fn empty_progress(id: SessionId) -> SessionProgress {
     }
 }
 
+/// What a runner keeps across the restarts of [`run_inner`] after a pause for a fault
+/// (the store keeps the captures; these are not stored).
+#[derive(Default)]
+struct Memory {
+    /// Keys skipped, with the reason, in order.
+    skipped: Vec<super::SkippedPose>,
+    /// Planned poses per placement (or why there are none).
+    plans: HashMap<usize, Result<Vec<PlannedPose>, String>>,
+}
+
 async fn run_inner(
     svc: &Service,
     id: SessionId,
     wake: &mut watch::Receiver<u64>,
+    memory: &mut Memory,
 ) -> Result<(), ServiceError> {
     let store = svc.store();
     let session = store.get_session(id).await?;
@@ -324,11 +342,12 @@ async fn run_inner(
         .into_iter()
         .map(|c| c.key)
         .collect();
-    let mut skipped: HashSet<String> = HashSet::new();
-    let mut plans: HashMap<usize, Result<Vec<PlannedPose>, String>> = HashMap::new();
+    let mut skipped: HashSet<String> = memory.skipped.iter().map(|k| k.key.clone()).collect();
+    let plans = &mut memory.plans;
     let mut progress = SessionProgress {
         total: poses.len(),
         captured: stored.len(),
+        skipped: memory.skipped.clone(),
         ..empty_progress(id)
     };
     svc.publish(ServiceEvent::Session(progress.clone()));
@@ -458,7 +477,9 @@ async fn run_inner(
                     )
                     .await?;
                 skipped.insert(key.clone());
-                progress.skipped.push(super::SkippedPose { key, reason });
+                let pose = super::SkippedPose { key, reason };
+                memory.skipped.push(pose.clone());
+                progress.skipped.push(pose);
             }
             Step::Interrupted => {}
         }

@@ -415,7 +415,7 @@ impl Service {
                 "armcal: {interrupted} schedule run(s) were interrupted by a stop and are recorded as failed"
             );
         }
-        service.restore_reserve();
+        service.restore_reserve().await;
         service.resume_solves().await?;
         for s in service.inner.store.list_sessions().await? {
             if s.state == SessionState::Running {
@@ -949,17 +949,21 @@ impl Service {
 
     /// Creates the data disk's reserve file (`data.reserve_mb`) if it is missing and the
     /// disk has room for it above `data.min_free_mb`; see [`crate::store::RESERVE_FILE`].
-    pub(crate) fn restore_reserve(&self) {
+    /// Writing it (up to `reserve_mb` of zeros, then fsync) runs off the async workers.
+    pub(crate) async fn restore_reserve(&self) {
         let d = &self.inner.data;
         if d.reserve_mb == 0 {
             return;
         }
-        if let Err(e) = self
-            .inner
-            .store
-            .ensure_reserve(d.reserve_mb << 20, d.min_free_mb << 20)
-        {
-            eprintln!("armcal: could not create the data disk's reserve file: {e}");
+        let (store, bytes, keep) = (
+            self.store().clone(),
+            d.reserve_mb << 20,
+            d.min_free_mb << 20,
+        );
+        match runner::blocking(move || store.ensure_reserve(bytes, keep)).await {
+            Ok(Ok(_)) => {}
+            Ok(Err(e)) => eprintln!("armcal: could not create the data disk's reserve file: {e}"),
+            Err(e) => eprintln!("armcal: creating the data disk's reserve file: {e}"),
         }
     }
 

@@ -81,9 +81,16 @@ impl Service {
                 ),
             });
         }
-        if let Some(png) = self.inner.thumbnails.0.get(&(id, width)) {
-            return Ok(png);
-        }
+        // One render per key: a request arriving while the runner's warm-up (or another
+        // request) renders the same thumbnail waits for it instead of rendering again.
+        self.inner
+            .thumbnails
+            .0
+            .get_or_insert_async(&(id, width), self.render(id, width))
+            .await
+    }
+
+    async fn render(&self, id: CaptureId, width: u32) -> Result<Png, ServiceError> {
         let store = self.store();
         let c = store.get_capture(id).await?;
         let cols = store.get_session(c.session).await?.board.cols;
@@ -97,9 +104,7 @@ impl Service {
         })
         .await?
         .map_err(ServiceError::Internal)?;
-        let png = Png::from(png);
-        self.inner.thumbnails.0.insert((id, width), png.clone());
-        Ok(png)
+        Ok(Png::from(png))
     }
 
     /// Renders the default-width thumbnail of a new capture in the background. A failure

@@ -65,6 +65,7 @@ async fn session_survives_frame_faults_and_pauses_on_robot_faults() {
             "a capture",
         )
         .await;
+        let stops_before = faults.arm_state().stop_requests;
         faults.inject_mid_move(fault);
         let v = srv
             .wait_session(id, |v| v["state"] != "running", "the session to stop")
@@ -77,6 +78,11 @@ async fn session_survives_frame_faults_and_pauses_on_robot_faults() {
         );
         let arm = faults.arm_state();
         assert!(!arm.moving, "{fault:?}: the arm was left moving");
+        // The sim halts by itself on these faults; the daemon must still have told it to.
+        assert!(
+            arm.stop_requests > stops_before,
+            "{fault:?}: the daemon did not send a stop"
+        );
         let before = assert_captures_intact(srv.service.store(), &data, &sessions).await;
         let stored_before = before.last().map_or(0, Vec::len);
         assert!(stored_before > 0);

@@ -417,6 +417,8 @@ struct State {
     stall: Option<Stall>,
     armed: Vec<SimFault>,
     abort_gen: u64,
+    /// `Robot::stop` calls, connected or not (tests check the daemon asked).
+    stop_requests: u64,
     camera_connected: bool,
     camera_timeout: bool,
     corrupt_frames: u32,
@@ -613,6 +615,7 @@ impl SimCell {
             stall: None,
             armed: Vec::new(),
             abort_gen: 0,
+            stop_requests: 0,
             camera_connected: true,
             camera_timeout: false,
             corrupt_frames: 0,
@@ -848,6 +851,7 @@ impl Robot for SimRobot {
 
     fn stop(&self) -> Result<(), RobotError> {
         let mut st = self.shared.lock();
+        st.stop_requests += 1;
         if !st.connected {
             return Err(Shared::disconnected());
         }
@@ -1139,6 +1143,8 @@ pub struct SimArmState {
     pub connected: bool,
     /// Simulated time, s.
     pub time: f64,
+    /// How many times `Robot::stop` was called (also while disconnected).
+    pub stop_requests: u64,
 }
 
 /// Fault injection and ground-truth inspection of a [`SimCell`].
@@ -1201,6 +1207,7 @@ impl SimFaults {
             safety: st.safety.clone(),
             connected: st.connected,
             time: st.clock.now(),
+            stop_requests: st.stop_requests,
         }
     }
 }

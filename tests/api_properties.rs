@@ -324,24 +324,20 @@ async fn send(
     let request = req
         .build()
         .map_err(|e| format!("{what}: building the request: {e}"))?;
-    let again = request.try_clone();
-    let resp = match srv.http.execute(request).await {
-        Ok(r) => r,
-        // A keep-alive connection the server closed just then (hyper closes one after
-        // answering 413 without reading the body) fails like this too; seen once in CI
-        // under load. A panic drops the connection again for the same request, so it is
-        // sent once more on a fresh connection before it counts.
-        Err(first) => {
-            let again = again.ok_or_else(|| format!("{what}: no answer: {first:?}"))?;
-            let r = reqwest::Client::new().execute(again).await.map_err(|e| {
-                format!(
-                    "{what}: no answer twice (a panic drops the connection): {first:?}; then on a fresh connection: {e:?}"
-                )
-            })?;
-            eprintln!("{what}: no answer on a pooled connection ({first:?}); a fresh one answered");
-            r
-        }
-    };
+    // A fresh connection per request: a pooled keep-alive connection that the server
+    // closes just then (hyper closes one after answering 413 without reading the body)
+    // fails like a dropped one. Seen once in CI under load; without pooling a dropped
+    // connection can only be the server's doing.
+    static NO_POOL: std::sync::LazyLock<reqwest::Client> = std::sync::LazyLock::new(|| {
+        reqwest::Client::builder()
+            .pool_max_idle_per_host(0)
+            .build()
+            .expect("HTTP client")
+    });
+    let resp = NO_POOL
+        .execute(request)
+        .await
+        .map_err(|e| format!("{what}: no answer (a panic drops the connection): {e:?}"))?;
     let status = resp.status().as_u16();
     let text = resp
         .text()

@@ -202,10 +202,14 @@ impl Modify for CommonErrors {
                         .iter()
                         .any(|p| matches!(p, RefOr::T(p) if p.parameter_in == place))
                 };
+                let too_large = format!(
+                    "The body is larger than the limit ({} KiB)",
+                    super::MAX_BODY_BYTES / 1024
+                );
                 let mut add: Vec<(&str, &str)> = Vec::new();
                 if op.request_body.is_some() {
                     add.extend([
-                        ("413", "The body is larger than the limit (64 KiB)"),
+                        ("413", too_large.as_str()),
                         ("415", "The body is not sent as `Content-Type: application/json`"),
                         (
                             "422",

@@ -528,7 +528,9 @@ impl Service {
                 let delays = webhook::backoff_delays(cfg.webhook_retries, cfg.webhook_backoff_s);
                 let signing = cfg.webhook_secret.as_ref().map(|secret| webhook::Signing {
                     secret: secret.0.as_bytes().to_vec(),
-                    delivery_id: format!("schedule-run-{}", run.id),
+                    // Row ids restart with a new data directory; the start time
+                    // keeps ids of two installations apart.
+                    delivery_id: format!("schedule-run-{}-{}", run.id, run.started_at_ms),
                 });
                 webhook::deliver(&client, &url, &body, &delays, signing.as_ref()).await
             }

@@ -137,8 +137,8 @@ impl StoreError {
             StoreError::Database { source, .. } => match source {
                 sqlx::Error::Io(e) => io_is_storage_full(e),
                 sqlx::Error::Database(e) => {
-                    // SQLITE_FULL is 13; SQLite also reports it in the message.
-                    e.code().as_deref() == Some("13")
+                    // SQLITE_FULL (13); SQLite also says so in the message.
+                    sqlite_primary_code(e.as_ref()) == Some(13)
                         || e.message().contains("database or disk is full")
                 }
                 _ => false,
@@ -164,13 +164,16 @@ impl StoreError {
             StoreError::Database {
                 source: sqlx::Error::Database(e),
                 ..
-            } => e
-                .code()
-                .and_then(|c| c.parse::<i32>().ok())
-                .is_some_and(|c| matches!(c & 0xff, 5 | 6)),
+            } => matches!(sqlite_primary_code(e.as_ref()), Some(5 | 6)),
             _ => false,
         }
     }
+}
+
+/// SQLite's primary result code of a database error (extended codes carry it in the
+/// low byte).
+fn sqlite_primary_code(e: &dyn sqlx::error::DatabaseError) -> Option<i32> {
+    e.code()?.parse::<i32>().ok().map(|c| c & 0xff)
 }
 
 fn io_is_storage_full(e: &std::io::Error) -> bool {

@@ -128,20 +128,28 @@ impl Drop for Tmpfs {
     }
 }
 
-/// Fills the file system of `path` with one file of zeros until a write fails with
-/// "no space".
+/// Fills the file system of `path` with one file, as another program's logs would, in
+/// as few steps as possible: `fallocate` of all the free space at once, so the daemon
+/// does not see the disk pass through "nearly full" (its free-space check would then
+/// pause the session before any write fails, which is a different path).
 fn fill_disk(path: &std::path::Path) {
-    use std::io::Write;
-    let mut f = std::fs::File::create(path).expect("filler file");
-    let chunk = vec![0u8; 1 << 16];
-    loop {
-        match f.write_all(&chunk) {
+    let dir = path.parent().expect("a directory");
+    let f = std::fs::File::create(path).expect("filler file");
+    for _ in 0..100 {
+        let st = rustix::fs::statvfs(dir).expect("statvfs");
+        let free = st.f_bavail * st.f_frsize;
+        if free == 0 {
+            return;
+        }
+        let at = f.metadata().expect("filler size").len();
+        match rustix::fs::fallocate(&f, rustix::fs::FallocateFlags::empty(), at, free) {
             Ok(()) => {}
-            Err(e) if e.kind() == std::io::ErrorKind::StorageFull => break,
+            // The daemon wrote meanwhile: measure again.
+            Err(rustix::io::Errno::NOSPC) => {}
             Err(e) => panic!("filling the disk: {e}"),
         }
     }
-    let _ = f.sync_all();
+    panic!("the disk did not fill up");
 }
 
 /// The data directory's disk fills up during a session: the session is paused (not

@@ -507,27 +507,31 @@ mod tests {
         (k, poses, obj)
     }
 
+    /// The exact pixels of the board points seen from `pose`.
+    fn projected(k: &Intrinsics, pose: &Pose, obj: &[Point3<f64>]) -> Vec<[f64; 2]> {
+        obj.iter()
+            .map(|p| {
+                let u = k.project(&(pose * p).coords).unwrap();
+                [u.x, u.y]
+            })
+            .collect()
+    }
+
+    fn assert_same_pose(got: &Pose, want: &Pose) {
+        let d = (got.to_homogeneous() - want.to_homogeneous()).abs().max();
+        assert!(d < 1e-8, "pose off by {d}");
+    }
+
     #[test]
     fn pnp_recovers_pose_and_trims_outlier() {
         let (k, poses, obj) = views();
         for pose in &poses {
-            let mut px: Vec<[f64; 2]> = obj
-                .iter()
-                .map(|p| {
-                    let u = k.project(&(pose * p).coords).unwrap();
-                    [u.x, u.y]
-                })
-                .collect();
+            let mut px = projected(&k, pose, &obj);
             px[7][0] += 40.0; // a gross outlier
             let r = solve_pnp(&k, &obj, &px, &PnpOptions::default()).unwrap();
             assert!(!r.inliers[7]);
             assert!(r.rms_px < 1e-6, "{}", r.rms_px);
-            assert!(
-                (r.pose.to_homogeneous() - pose.to_homogeneous())
-                    .abs()
-                    .max()
-                    < 1e-8
-            );
+            assert_same_pose(&r.pose, pose);
         }
         assert!(matches!(
             solve_pnp(&k, &obj[..3], &[[0.0; 2]; 3], &PnpOptions::default()),
@@ -544,13 +548,7 @@ mod tests {
         let (k, poses, obj) = views();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         for pose in &poses {
-            let mut px: Vec<[f64; 2]> = obj
-                .iter()
-                .map(|p| {
-                    let u = k.project(&(pose * p).coords).unwrap();
-                    [u.x, u.y]
-                })
-                .collect();
+            let mut px = projected(&k, pose, &obj);
             let mut bad = vec![false; px.len()];
             for i in (0..px.len()).step_by(3) {
                 let (dx, dy): (f64, f64) =
@@ -563,12 +561,7 @@ mod tests {
             let wrongly: Vec<usize> = (0..px.len()).filter(|&i| r.inliers[i] == bad[i]).collect();
             assert!(wrongly.is_empty(), "misclassified corners {wrongly:?}");
             assert!(r.rms_px < 1e-6, "{}", r.rms_px);
-            assert!(
-                (r.pose.to_homogeneous() - pose.to_homogeneous())
-                    .abs()
-                    .max()
-                    < 1e-8
-            );
+            assert_same_pose(&r.pose, pose);
         }
     }
 

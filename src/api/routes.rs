@@ -174,8 +174,6 @@ async fn list_sessions(_: Viewer, State(st): State<AppState>) -> ApiResult<Json<
     security(("bearer" = ["operator"])),
     responses(
         (status = 201, description = "Created", body = SessionView),
-        (status = 413, description = "Body over the size limit", body = ErrorBody),
-        (status = 415, description = "Not JSON", body = ErrorBody),
         (status = 422, description = "Bad body or plan", body = ErrorBody),
     )
 )]

@@ -23,4 +23,6 @@ mod model;
 
 pub use fk::{ChainJacobian, Twist, fk, fk_all, fk_with_jacobians};
 pub use ik::{IkError, IkOptions, solve_ik};
-pub use model::{JointLimit, KinematicsError, Mdh, MdhRow, ParamKind, RobotModel, builtin_models};
+pub use model::{
+    JointLimit, KinematicsError, Mdh, MdhRow, NominalTable, ParamKind, RobotModel, builtin_models,
+};

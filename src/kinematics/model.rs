@@ -164,6 +164,19 @@ impl Mdh {
     }
 }
 
+/// A nominal MDH table that replaces a model file's published one: the solver's
+/// starting point and the reference that offsets are reported against (for example a
+/// UR controller's factory-calibrated kinematics). Stored with sessions, datasets and
+/// calibrations so a solve always starts from what the capture was planned with.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NominalTable {
+    /// Where the values come from, for people: e.g. `controller 10.0.0.5:30001
+    /// (KinematicsInfo)` or `calibration.conf /etc/armcal/calibration.conf`.
+    pub source: String,
+    /// Absolute rows, joints then the flange, in `truth.json`'s layout (metres, radians).
+    pub mdh: Vec<MdhRow>,
+}
+
 /// Position, velocity and acceleration limits of one joint.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct JointLimit {
@@ -192,22 +205,35 @@ pub struct RobotModel {
     pub home: Vec<f64>,
 }
 
-#[derive(Deserialize)]
+#[derive(Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct JointFile {
     a: f64,
     alpha: f64,
     d: f64,
     theta: f64,
-    #[serde(default)]
-    beta: Option<bool>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    beta: Option<BetaFile>,
     lower: f64,
     upper: f64,
     max_velocity: f64,
     max_acceleration: f64,
 }
 
-#[derive(Deserialize)]
+/// A joint row's `beta`: `true`/`false` says whether the tilt is a parameter (at 0 rad);
+/// a number is the tilt itself in radians (a parameter too), as in a controller's
+/// factory-calibrated table.
+#[derive(Serialize, Deserialize)]
+#[serde(
+    untagged,
+    expecting = "true or false (whether beta is a parameter), or the tilt in radians"
+)]
+enum BetaFile {
+    Flag(bool),
+    Value(f64),
+}
+
+#[derive(Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct FlangeFile {
     a: f64,
@@ -216,13 +242,13 @@ struct FlangeFile {
     theta: f64,
 }
 
-#[derive(Deserialize)]
+#[derive(Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct HomeFile {
     joints: Vec<f64>,
 }
 
-#[derive(Deserialize)]
+#[derive(Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct ModelFile {
     name: String,
@@ -230,6 +256,7 @@ struct ModelFile {
     description: String,
     joints: Vec<JointFile>,
     flange: FlangeFile,
+    #[serde(skip_serializing_if = "Option::is_none")]
     home: Option<HomeFile>,
 }
 
@@ -291,6 +318,19 @@ impl RobotModel {
         })
     }
 
+    /// [`RobotModel::load`], then [`RobotModel::with_nominal`] where a table is given:
+    /// the model a session or dataset that recorded its own nominal kinematics means.
+    pub fn load_with(
+        name_or_path: &str,
+        nominal: Option<&NominalTable>,
+    ) -> Result<Self, KinematicsError> {
+        let model = Self::load(name_or_path)?;
+        match nominal {
+            Some(table) => model.with_nominal(table),
+            None => Ok(model),
+        }
+    }
+
     /// Parses a model file's text; `origin` names it in errors.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, KinematicsError> {
         let bad = |reason: String| KinematicsError::BadModel {
@@ -330,15 +370,23 @@ impl RobotModel {
                     i + 1
                 )));
             }
+            let parallel = i > 0 && j.alpha.sin().abs() < PARALLEL_TOLERANCE;
+            let (free, beta) = match j.beta {
+                None => (parallel, 0.0),
+                Some(BetaFile::Flag(f)) => (f, 0.0),
+                Some(BetaFile::Value(v)) if v.is_finite() => (true, v),
+                Some(BetaFile::Value(_)) => {
+                    return Err(bad(format!("joint {} beta is not finite", i + 1)));
+                }
+            };
             rows.push(MdhRow {
                 a: j.a,
                 alpha: j.alpha,
                 d: j.d,
                 theta: j.theta,
-                beta: 0.0,
+                beta,
             });
-            let parallel = i > 0 && j.alpha.sin().abs() < PARALLEL_TOLERANCE;
-            has_beta.push(j.beta.unwrap_or(parallel));
+            has_beta.push(free);
             limits.push(JointLimit {
                 lower: j.lower,
                 upper: j.upper,
@@ -383,9 +431,108 @@ impl RobotModel {
         })
     }
 
+    /// The model as a model file (`config/robots/*.toml` layout) that
+    /// [`RobotModel::from_toml`] reads back equal, with `beta` written on every joint
+    /// row: the tilt in radians where it is a parameter and non-zero, else `true` or
+    /// `false`. `header` goes first as `#` comment lines.
+    pub fn to_toml(&self, header: &str) -> Result<String, KinematicsError> {
+        let rows = &self.nominal.rows;
+        let (Some(flange), true) = (rows.last(), rows.len() == self.limits.len() + 1) else {
+            return Err(KinematicsError::BadModel {
+                path: self.name.clone(),
+                reason: format!(
+                    "{} MDH rows for {} joints: expected one more row (the flange)",
+                    rows.len(),
+                    self.limits.len()
+                ),
+            });
+        };
+        let joints = rows
+            .iter()
+            .zip(&self.limits)
+            .zip(&self.nominal.has_beta)
+            .map(|((r, l), &free)| JointFile {
+                a: r.a,
+                alpha: r.alpha,
+                d: r.d,
+                theta: r.theta,
+                beta: Some(if free && r.beta != 0.0 {
+                    BetaFile::Value(r.beta)
+                } else {
+                    BetaFile::Flag(free)
+                }),
+                lower: l.lower,
+                upper: l.upper,
+                max_velocity: l.max_velocity,
+                max_acceleration: l.max_acceleration,
+            })
+            .collect();
+        let file = ModelFile {
+            name: self.name.clone(),
+            description: self.description.clone(),
+            joints,
+            flange: FlangeFile {
+                a: flange.a,
+                alpha: flange.alpha,
+                d: flange.d,
+                theta: flange.theta,
+            },
+            home: Some(HomeFile {
+                joints: self.home.clone(),
+            }),
+        };
+        let body = toml::to_string(&file).map_err(|e| KinematicsError::BadModel {
+            path: self.name.clone(),
+            reason: format!("writing the model file: {e}"),
+        })?;
+        let mut out = String::new();
+        for line in header.lines() {
+            out.push_str("# ");
+            out.push_str(line);
+            out.push('\n');
+        }
+        out.push_str(&body);
+        Ok(out)
+    }
+
     /// Number of joints.
     pub fn joints(&self) -> usize {
         self.limits.len()
+    }
+
+    /// This model with its nominal rows replaced by `table`'s (same structure: one row
+    /// per joint then the flange, finite values, `beta` non-zero only on rows where the
+    /// model has it). Limits, home and name stay the model's.
+    pub fn with_nominal(mut self, table: &NominalTable) -> Result<Self, KinematicsError> {
+        let bad = |reason: String| KinematicsError::BadModel {
+            path: format!("{} with nominal table from {}", self.name, table.source),
+            reason,
+        };
+        let want = self.nominal.rows.len();
+        if table.mdh.len() != want {
+            return Err(bad(format!(
+                "the table has {} rows, the model {want} ({} joints and the flange)",
+                table.mdh.len(),
+                self.joints()
+            )));
+        }
+        for (i, r) in table.mdh.iter().enumerate() {
+            let name = self.nominal.row_name(i);
+            if ![r.a, r.alpha, r.d, r.theta, r.beta]
+                .iter()
+                .all(|v| v.is_finite())
+            {
+                return Err(bad(format!("{name} has a value that is not finite")));
+            }
+            if r.beta != 0.0 && !self.nominal.has_beta[i] {
+                return Err(bad(format!(
+                    "{name}.beta is {} rad but the model has no beta on that row",
+                    r.beta
+                )));
+            }
+        }
+        self.nominal.rows = table.mdh.clone();
+        Ok(self)
     }
 
     /// Checks the length and finiteness of a joint vector.
@@ -498,5 +645,97 @@ mod tests {
             m.check_joints(&q),
             Err(KinematicsError::NonFinite { joint: 3, .. })
         ));
+    }
+
+    #[test]
+    fn beta_in_a_model_file_is_a_flag_or_a_value() {
+        let text = BUILTIN[1].1;
+        // Joint 3 (a = -0.425) is a parallel-axis row: give it a tilt value.
+        let with_value = text.replacen(
+            "a = -0.425\nalpha = 0.0\nd = 0.0\ntheta = 0.0\n",
+            "a = -0.425\nalpha = 0.0\nd = 0.0\ntheta = 0.0\nbeta = 1.5e-4\n",
+            1,
+        );
+        assert_ne!(with_value, text, "the replacement must hit joint 3");
+        let m = RobotModel::from_toml(&with_value, "ur5e-cal.toml").unwrap();
+        assert_eq!(m.nominal.rows[2].beta, 1.5e-4);
+        assert!(m.nominal.has_beta[2]);
+        let off = with_value.replace("beta = 1.5e-4", "beta = false");
+        let m = RobotModel::from_toml(&off, "ur5e-cal.toml").unwrap();
+        assert!(!m.nominal.has_beta[2]);
+        let bad = with_value.replace("beta = 1.5e-4", "beta = \"tilted\"");
+        let e = RobotModel::from_toml(&bad, "ur5e-cal.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("the tilt in radians"), "{e}");
+        let nan = with_value.replace("beta = 1.5e-4", "beta = nan");
+        let e = RobotModel::from_toml(&nan, "ur5e-cal.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("joint 3 beta is not finite"), "{e}");
+    }
+
+    #[test]
+    fn a_nominal_table_replaces_rows_and_is_checked() {
+        let ur = RobotModel::load("ur5e").unwrap();
+        let mut rows = ur.nominal.rows.clone();
+        rows[1].d += 1e-3;
+        rows[2].beta = -2e-4;
+        let table = NominalTable {
+            source: "test".into(),
+            mdh: rows.clone(),
+        };
+        let m = ur.clone().with_nominal(&table).unwrap();
+        assert_eq!(m.nominal.rows, rows);
+        assert_eq!(m.limits, ur.limits);
+        assert_eq!(m.nominal.has_beta, ur.nominal.has_beta);
+
+        let short = NominalTable {
+            source: "test".into(),
+            mdh: rows[..6].to_vec(),
+        };
+        let e = ur.clone().with_nominal(&short).unwrap_err().to_string();
+        assert!(e.contains("the table has 6 rows, the model 7"), "{e}");
+        let mut tilted = rows.clone();
+        tilted[0].beta = 1e-3;
+        let e = ur
+            .clone()
+            .with_nominal(&NominalTable {
+                source: "test".into(),
+                mdh: tilted,
+            })
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("joint1.beta"), "{e}");
+        let mut nan = rows;
+        nan[6].d = f64::NAN;
+        let e = ur
+            .with_nominal(&NominalTable {
+                source: "test".into(),
+                mdh: nan,
+            })
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("flange has a value that is not finite"), "{e}");
+    }
+
+    #[test]
+    fn model_files_round_trip_including_beta_values() {
+        for name in builtin_models() {
+            let m = RobotModel::load(name).unwrap();
+            let text = m.to_toml("a copy\nof a built-in model").unwrap();
+            assert!(
+                text.starts_with("# a copy\n# of a built-in model\n"),
+                "{text}"
+            );
+            assert_eq!(RobotModel::from_toml(&text, "copy.toml").unwrap(), m);
+        }
+        let mut ur = RobotModel::load("ur5e").unwrap();
+        ur.nominal.rows[2].beta = 1.25e-4;
+        ur.nominal.rows[1].d = 1e-3;
+        let back = RobotModel::from_toml(&ur.to_toml("").unwrap(), "ur.toml").unwrap();
+        assert_eq!(back, ur);
+        ur.nominal.rows.pop();
+        assert!(ur.to_toml("").is_err());
     }
 }

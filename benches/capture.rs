@@ -37,6 +37,7 @@ fn main() {
             board: world.board,
             camera: world.image,
             parameters: serde_json::json!({}),
+            nominal: None,
         }))
         .expect("session");
     rt.block_on(store.set_session_state(session, SessionState::Running))

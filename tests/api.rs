@@ -379,6 +379,7 @@ async fn a_running_session_resumes_after_a_restart_without_repeating_captures() 
                 board: WorldOptions::default().board,
                 camera: IMAGE,
                 parameters: serde_json::to_value(&plan).unwrap(),
+                nominal: None,
             })
             .await
             .unwrap();

@@ -155,6 +155,7 @@ fn calibration(robot: &str, seed: u64, scale: f64) -> (RobotModel, Calibration) 
         robot: robot.into(),
         method: "ba".into(),
         mdh: rows,
+        nominal: None,
         hand_eye: pose_to_rows(&t_ee_cam),
         intrinsics: Intrinsics {
             fx: 580.0 + rng.random_range(-2.0..2.0),

@@ -86,7 +86,7 @@ fn model_for(c: &Calibration) -> ApiResult<RobotModel> {
             builtin_models().join(", ")
         )));
     }
-    RobotModel::load(&c.robot).map_err(ApiError::internal)
+    RobotModel::load_with(&c.robot, c.nominal.as_ref()).map_err(ApiError::internal)
 }
 
 #[derive(Deserialize, utoipa::IntoParams)]

@@ -35,7 +35,8 @@ async fn active(st: &AppState) -> Result<(CalibrationId, RobotModel, CameraArm),
             ),
         ));
     };
-    let model = RobotModel::load(&rec.calibration.robot).map_err(ApiError::internal)?;
+    let model = RobotModel::load_with(&rec.calibration.robot, rec.calibration.nominal.as_ref())
+        .map_err(ApiError::internal)?;
     let cal = rec
         .calibration
         .camera_arm(&model.nominal)

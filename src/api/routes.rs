@@ -636,7 +636,8 @@ pub(super) struct ParameterRow {
 
 /// The kinematic parameter table: nominal, calibrated, delta, std, fixed and why.
 fn parameter_table(c: &CalibrationRecord) -> Vec<ParameterRow> {
-    let Ok(model) = RobotModel::load(&c.calibration.robot) else {
+    let Ok(model) = RobotModel::load_with(&c.calibration.robot, c.calibration.nominal.as_ref())
+    else {
         return Vec::new();
     };
     let nominal = &model.nominal;

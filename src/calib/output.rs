@@ -5,7 +5,7 @@ use super::solve::Solution;
 use super::state::ParamId;
 use crate::camera_model::Intrinsics;
 use crate::geometry::{pose_from_rows, pose_to_rows};
-use crate::kinematics::{Mdh, MdhRow};
+use crate::kinematics::{Mdh, MdhRow, NominalTable};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -41,6 +41,10 @@ pub struct Calibration {
     pub method: String,
     /// Calibrated absolute MDH rows (joints, then flange).
     pub mdh: Vec<MdhRow>,
+    /// The nominal table the solve started from when it was not the model file's
+    /// (`robot.nominal`, a dataset's `nominal`); offsets are reported against it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub nominal: Option<NominalTable>,
     /// `t_ee_cam`, row-major 4x4, metres.
     pub hand_eye: [[f64; 4]; 4],
     /// Intrinsics.
@@ -180,6 +184,7 @@ impl Calibration {
             robot: sol.problem.model.name.clone(),
             method: sol.method.name().into(),
             mdh: sol.state.mdh.rows.clone(),
+            nominal: None,
             hand_eye: pose_to_rows(&sol.state.t_ee_cam),
             intrinsics: sol.state.intrinsics,
             boards: sol.state.boards.iter().map(pose_to_rows).collect(),

@@ -3,7 +3,6 @@
 use super::hint;
 use armcal::calib::{Problem, Skipped};
 use armcal::dataset::Dataset;
-use armcal::kinematics::RobotModel;
 use std::path::{Path, PathBuf};
 
 /// A dataset loaded as a calibration problem.
@@ -11,6 +10,8 @@ pub struct Loaded {
     pub dir: PathBuf,
     pub problem: Problem,
     pub skipped: Vec<Skipped>,
+    /// The dataset's own nominal table, if it recorded one.
+    pub nominal: Option<armcal::kinematics::NominalTable>,
 }
 
 /// Reads a dataset, its robot model and the corners of every capture.
@@ -21,7 +22,7 @@ pub fn load_problem(path: &Path, with_depth: bool) -> anyhow::Result<Loaded> {
             "pass a dataset directory containing dataset.json (see DESIGN section 5)",
         )
     })?;
-    let model = RobotModel::load(&dataset.robot).map_err(|e| {
+    let model = dataset.model().map_err(|e| {
         hint(
             e,
             "the dataset's \"robot\" must name a built-in model or a model file",
@@ -89,5 +90,6 @@ pub fn load_problem(path: &Path, with_depth: bool) -> anyhow::Result<Loaded> {
         dir,
         problem,
         skipped,
+        nominal: dataset.nominal,
     })
 }

@@ -84,6 +84,7 @@ pub fn run(a: SolveArgs) -> anyhow::Result<()> {
     };
     let mut progress =
         |iter: usize, cost: f64| bar.set_message(format!("iteration {iter}: cost {cost:.6e}"));
+    let nominal = loaded.nominal;
     let mut sol = solve(loaded.problem, method, &opts, &mut progress).map_err(|e| {
         hint(
             e,
@@ -94,7 +95,8 @@ pub fn run(a: SolveArgs) -> anyhow::Result<()> {
     let mut skipped = loaded.skipped;
     skipped.append(&mut sol.skipped);
     sol.skipped = skipped;
-    let cal = Calibration::from_solution(&sol);
+    let mut cal = Calibration::from_solution(&sol);
+    cal.nominal = nominal;
     if let Some(out) = &a.out {
         let text = serde_json::to_string_pretty(&cal)?;
         write_atomic(out, text.as_bytes())

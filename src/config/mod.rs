@@ -32,7 +32,7 @@ use crate::hardware::sim::{SimCell, SimCellError, SimOptions};
 use crate::hardware::ur::{UrConfig, UrRobot};
 use crate::hardware::v4l2::{DeviceSelector, Exposure, ModeRequest, V4l2Options};
 use crate::hardware::{Camera, CameraError, MotionLimits, Robot, RobotError};
-use crate::kinematics::RobotModel;
+use crate::kinematics::{NominalTable, RobotModel};
 use crate::sim::WorldOptions;
 
 /// The whole configuration file.
@@ -1173,6 +1173,29 @@ pub fn nominal_model(cfg: &ArmcalConfig) -> Result<RobotModel, OpenError> {
         path: r.calibration_conf.clone().unwrap_or_default(),
         reason: e.to_string(),
     })
+}
+
+/// The nominal table `robot.nominal` selects, as sessions record it: `None` for the
+/// model file's own (`"model"`), else the table of [`nominal_model`] with where it came
+/// from. Reads the controller over the network for `"controller"`.
+pub fn nominal_table(cfg: &ArmcalConfig) -> Result<Option<NominalTable>, OpenError> {
+    let r = &cfg.robot;
+    let source = match (r.nominal, &r.calibration_conf) {
+        (NominalSource::Model, _) => return Ok(None),
+        (NominalSource::Controller, _) => format!(
+            "the controller at {}:{} (primary interface, KinematicsInfo)",
+            r.host.as_deref().unwrap_or_default(),
+            r.primary_port
+        ),
+        (NominalSource::CalibrationConf, path) => format!(
+            "calibration.conf {}",
+            path.as_deref().unwrap_or(Path::new("")).display()
+        ),
+    };
+    Ok(Some(NominalTable {
+        source,
+        mdh: nominal_model(cfg)?.nominal.rows,
+    }))
 }
 
 /// The configured robot alone (a simulated one gets a cell of its own).

@@ -9,7 +9,7 @@
 //! directory that is renamed into place only when complete.
 
 use crate::camera_model::Intrinsics;
-use crate::kinematics::MdhRow;
+use crate::kinematics::{KinematicsError, MdhRow, NominalTable, RobotModel};
 use serde::{Deserialize, Serialize};
 use std::collections::HashSet;
 use std::path::{Component, Path, PathBuf};
@@ -107,6 +107,11 @@ pub struct Dataset {
     pub board: BoardSpec,
     /// Image size.
     pub camera: ImageSize,
+    /// The nominal kinematics the captures were planned with when they are not the
+    /// model file's (e.g. a UR controller's factory calibration): solvers start from
+    /// them and report offsets against them. Absent: the model's own table.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub nominal: Option<NominalTable>,
     /// Captures in order.
     pub captures: Vec<Capture>,
 }
@@ -222,6 +227,11 @@ impl Dataset {
             reason,
         })?;
         Ok(ds)
+    }
+
+    /// The robot model the dataset names, with its recorded nominal table if any.
+    pub fn model(&self) -> Result<RobotModel, KinematicsError> {
+        RobotModel::load_with(&self.robot, self.nominal.as_ref())
     }
 
     /// Checks everything that can be checked without the robot model or the images.
@@ -450,6 +460,7 @@ mod tests {
                 width: 1920,
                 height: 1080,
             },
+            nominal: None,
             captures: vec![Capture {
                 id: "p0-000".into(),
                 placement: 0,

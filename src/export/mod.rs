@@ -316,6 +316,7 @@ pub(crate) mod testing {
             robot: robot.into(),
             method: "ba".into(),
             mdh: rows,
+            nominal: None,
             hand_eye: pose_to_rows(&t_ee_cam),
             intrinsics: Intrinsics {
                 fx: 1385.2 + rng.random_range(-5.0..5.0),

@@ -300,6 +300,7 @@ pub fn observability_curve(opts: &CurveOptions) -> Result<Curve, ExperimentError
                 robot: world.model.name.clone(),
                 board: world.board,
                 camera: world.image,
+                nominal: None,
                 captures,
             };
             let (problem, _) = Problem::from_dataset(&ds, world.model.clone(), corners);
@@ -348,6 +349,7 @@ pub fn observability_curve(opts: &CurveOptions) -> Result<Curve, ExperimentError
                 robot: world.model.name.clone(),
                 board: world.board,
                 camera: world.image,
+                nominal: None,
                 captures,
             };
             Problem::from_dataset(&ds, world.model.clone(), corners).0

@@ -180,6 +180,7 @@ impl InformationModel {
             robot: self.model.name.clone(),
             board: self.board,
             camera: self.image,
+            nominal: None,
             captures,
         };
         let (problem, _) = Problem::from_dataset(&ds, self.model.clone(), corners);

@@ -42,6 +42,7 @@ use crate::config::{ArmcalConfig, RobotKind};
 use crate::dataset::{BoardSpec, ImageSize};
 use crate::hardware::sim::{SimCell, SimOptions};
 use crate::hardware::{Camera, CameraInfo, MotionLimits, Robot, RobotStatus};
+use crate::kinematics::NominalTable;
 use crate::sim::WorldOptions;
 use crate::store::{
     CalibrationId, CalibrationRecord, NewSession, NewSolve, Session, SessionId, SessionState,
@@ -295,6 +296,9 @@ pub(crate) struct Inner {
     pub(crate) camera: Arc<dyn Camera>,
     pub(crate) sim: Option<SimCell>,
     pub(crate) robot_name: String,
+    /// The nominal kinematics of `robot.nominal` when not the model file's; recorded
+    /// in every session this process creates.
+    pub(crate) nominal: Option<NominalTable>,
     pub(crate) board: BoardSpec,
     /// `t_base_board` of boards mounted at fixed places (`[board] fixed_poses`).
     pub(crate) fixed_boards: Vec<crate::geometry::Pose>,
@@ -366,6 +370,16 @@ impl Service {
             .map_err(|e| ServiceError::Internal(format!("opening the cell: {e}")))??;
         let (robot, camera, sim) = cell;
         let robot_name = robot.model().to_string();
+        // Read once at start: every session created by this process records it, so a
+        // later solve starts from what the captures were planned with.
+        let cfg = opts.config.clone();
+        let nominal = tokio::task::spawn_blocking(move || crate::config::nominal_table(&cfg))
+            .await
+            .map_err(|e| ServiceError::Internal(format!("reading the nominal kinematics: {e}")))?
+            .map_err(|e| ServiceError::Cell(e.to_string()))?;
+        if let Some(n) = &nominal {
+            eprintln!("armcal: nominal kinematics from {}", n.source);
+        }
         let board = sim
             .as_ref()
             .map(|s| s.world().board)
@@ -383,6 +397,7 @@ impl Service {
                 camera,
                 sim,
                 robot_name,
+                nominal,
                 board,
                 fixed_boards,
                 motion_limits: opts.config.robot.motion_limits(),
@@ -521,6 +536,7 @@ impl Service {
                     height: info.height,
                 },
                 parameters,
+                nominal: self.inner.nominal.clone(),
             })
             .await?;
         Ok(self.inner.store.get_session(id).await?)
@@ -1009,14 +1025,6 @@ fn open_cell(
         let robot: Arc<dyn Robot> = Arc::new(cell.robot());
         let camera: Arc<dyn Camera> = Arc::new(cell.camera());
         return Ok((robot, camera, Some(cell)));
-    }
-    if cfg.robot.nominal != crate::config::NominalSource::Model {
-        // Sessions, solves and validations load the model by name; refuse rather than
-        // silently calibrate against the model file's values.
-        return Err(ServiceError::Cell(format!(
-            "robot.nominal = {:?} is not used by the daemon yet: set robot.nominal = \"model\" (`armcal robot kinematics` prints the controller's calibrated table)",
-            cfg.robot.nominal.name()
-        )));
     }
     let c = crate::config::open_cell(cfg).map_err(|e| ServiceError::Cell(e.to_string()))?;
     Ok((Arc::from(c.robot), Arc::from(c.camera), c.sim))

@@ -62,7 +62,7 @@ pub(super) async fn plan_placement(
     p: usize,
     count: usize,
 ) -> Result<Result<Vec<PlannedPose>, String>, ServiceError> {
-    let model = RobotModel::load(&session.robot).map_err(|e| ServiceError::Invalid {
+    let model = session.model().map_err(|e| ServiceError::Invalid {
         what: format!("session {}", session.id),
         reason: format!("robot model '{}': {e}", session.robot),
     })?;

@@ -605,7 +605,8 @@ pub(super) async fn grab_retrying(svc: &Service) -> Result<Result<Frame, String>
 
 /// The model's home pose (the planner's start).
 fn robot_home(session: &Session) -> Result<Vec<f64>, ServiceError> {
-    crate::kinematics::RobotModel::load(&session.robot)
+    session
+        .model()
         .map(|m| m.home)
         .map_err(|e| ServiceError::Invalid {
             what: format!("session {}", session.id),

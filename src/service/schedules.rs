@@ -30,7 +30,6 @@ use super::{Service, ServiceError, ServiceEvent, SessionRequest, lock, runner};
 use crate::calib::{Method, Problem, paper_metric};
 use crate::export::{DriftOptions, prediction_drift};
 use crate::jobs::{cron, verdict, webhook};
-use crate::kinematics::RobotModel;
 use crate::store::{
     CalibrationId, NewSchedule, RunOutcome, RunTrigger, Schedule, ScheduleId, ScheduleKind,
     ScheduleRun, ScheduleUpdate, SessionId, SessionState, SolveStatus, Verdict, WebhookStatus,
@@ -643,9 +642,9 @@ impl Service {
         let ds = super::solver::session_dataset(&session, &captures);
         let (active_cal, new_cal) = (active.calibration.clone(), new.calibration.clone());
         let model_name = session.robot.clone();
+        let model = session.model();
         let numbers = runner::blocking(move || -> Result<_, String> {
-            let model = RobotModel::load(&model_name)
-                .map_err(|e| format!("robot model '{model_name}': {e}"))?;
+            let model = model.map_err(|e| format!("robot model '{model_name}': {e}"))?;
             let drift = prediction_drift(&model, &active_cal, &new_cal, &DriftOptions::default())
                 .map_err(|e| format!("prediction drift: {e}"))?;
             let corners = ds.captures.iter().map(|c| c.corners.clone()).collect();

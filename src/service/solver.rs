@@ -5,7 +5,6 @@
 use super::{Service, ServiceError, ServiceEvent, SolveProgress};
 use crate::calib::{Calibration, Method, Problem, SolveOptions, solve};
 use crate::dataset::{Capture, DATASET_FORMAT, Dataset};
-use crate::kinematics::RobotModel;
 use crate::store::{CaptureRecord, Session, SolveId, SolveOutcome, SolveStatus, StoreError};
 use std::time::{Duration, Instant};
 
@@ -20,6 +19,7 @@ pub(super) fn session_dataset(session: &Session, captures: &[CaptureRecord]) -> 
         robot: session.robot.clone(),
         board: session.board,
         camera: session.camera,
+        nominal: session.nominal.clone(),
         captures: captures
             .iter()
             .map(|c| Capture {
@@ -84,7 +84,7 @@ async fn run_inner(svc: &Service, id: SolveId) -> Result<(), ServiceError> {
             what: format!("solve {id}"),
             reason,
         })?;
-    let model = RobotModel::load(&session.robot).map_err(|e| ServiceError::Invalid {
+    let model = session.model().map_err(|e| ServiceError::Invalid {
         what: format!("solve {id}"),
         reason: format!("robot model '{}': {e}", session.robot),
     })?;
@@ -119,13 +119,14 @@ async fn run_inner(svc: &Service, id: SolveId) -> Result<(), ServiceError> {
     while let Some((iteration, cost)) = rx.recv().await {
         svc.publish(progress(SolveStatus::Running, Some(iteration), Some(cost)));
     }
-    let calibration = job
+    let mut calibration = job
         .await
         .map_err(|e| ServiceError::Internal(format!("solve {id} panicked: {e}")))?
         .map_err(|e| ServiceError::Invalid {
             what: format!("solve {id}"),
             reason: e.to_string(),
         })?;
+    calibration.nominal = session.nominal.clone();
     let rms = calibration.residuals.rms_px;
     let result = serde_json::json!({
         "rms_px": rms,

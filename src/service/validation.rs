@@ -212,11 +212,14 @@ impl Service {
                     self.inner.robot_name
                 ),
             })?;
-        let model =
-            RobotModel::load(&record.calibration.robot).map_err(|e| ServiceError::Invalid {
-                what: what(),
-                reason: format!("the calibration's robot model: {e}"),
-            })?;
+        let model = RobotModel::load_with(
+            &record.calibration.robot,
+            record.calibration.nominal.as_ref(),
+        )
+        .map_err(|e| ServiceError::Invalid {
+            what: what(),
+            reason: format!("the calibration's robot model: {e}"),
+        })?;
         let cal =
             record
                 .calibration

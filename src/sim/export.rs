@@ -195,6 +195,7 @@ pub fn write_dataset(
         robot: world.model.name.clone(),
         board: world.board,
         camera: world.image,
+        nominal: None,
         captures,
     };
     let truth = Truth {

@@ -455,6 +455,7 @@ pub(crate) mod tests {
                 };
                 8
             ],
+            nominal: None,
             hand_eye: [
                 [1.0, 0.0, 0.0, 0.0],
                 [0.0, 1.0, 0.0, 0.0],

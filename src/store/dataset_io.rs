@@ -75,6 +75,7 @@ impl Store {
                 "imported_from": root.display().to_string(),
                 "format": DATASET_FORMAT,
             }),
+            nominal: ds.nominal.clone(),
         };
 
         let _files = self.files_lock.lock().await;
@@ -225,6 +226,7 @@ impl Store {
                 robot: s.robot.clone(),
                 board: s.board,
                 camera: s.camera,
+                nominal: s.nominal.clone(),
                 captures: out,
             };
             ds.validate().map_err(|reason| {

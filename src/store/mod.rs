@@ -306,6 +306,7 @@ pub(crate) mod test_util {
             },
             camera: CAMERA,
             parameters: serde_json::json!({"placements": 2}),
+            nominal: None,
         }
     }
 

@@ -20,12 +20,13 @@ struct SessionRow {
     parameters_json: String,
     created_at_ms: i64,
     updated_at_ms: i64,
+    nominal_json: Option<String>,
 }
 
 /// Column list of the row struct, in its order.
 macro_rules! session_columns {
     () => {
-        "id, name, robot, board_json, image_width, image_height, state, parameters_json, created_at_ms, updated_at_ms"
+        "id, name, robot, board_json, image_width, image_height, state, parameters_json, created_at_ms, updated_at_ms, nominal_json"
     };
 }
 
@@ -65,6 +66,11 @@ impl TryFrom<SessionRow> for Session {
             },
             state,
             parameters: parse_json(&r.parameters_json, "sessions", r.id)?,
+            nominal: r
+                .nominal_json
+                .as_deref()
+                .map(|t| parse_json(t, "sessions", r.id))
+                .transpose()?,
             created_at_ms: r.created_at_ms,
             updated_at_ms: r.updated_at_ms,
         })
@@ -179,6 +185,13 @@ fn validate_session(s: &NewSession) -> Result<(), StoreError> {
             "parameters must be a JSON object",
         ));
     }
+    // A nominal table must fit its model; a model that cannot be loaded here (a file
+    // of another machine) is reported when the session is solved.
+    if let (Some(table), Ok(model)) = (&s.nominal, crate::kinematics::RobotModel::load(&s.robot)) {
+        model
+            .with_nominal(table)
+            .map_err(|e| StoreError::invalid(what, format!("nominal kinematics: {e}")))?;
+    }
     Ok(())
 }
 
@@ -257,8 +270,8 @@ pub(crate) async fn insert_session(
     validate_session(s)?;
     let now = now_ms();
     let id = sqlx::query(
-        "INSERT INTO sessions (name, robot, board_json, image_width, image_height, state, parameters_json, created_at_ms, updated_at_ms)
-         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+        "INSERT INTO sessions (name, robot, board_json, image_width, image_height, state, parameters_json, created_at_ms, updated_at_ms, nominal_json)
+         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
     )
     .bind(&s.name)
     .bind(&s.robot)
@@ -269,6 +282,7 @@ pub(crate) async fn insert_session(
     .bind(to_json(&s.parameters)?)
     .bind(now)
     .bind(now)
+    .bind(s.nominal.as_ref().map(to_json).transpose()?)
     .execute(conn)
     .await
     .map_err(db("creating a session"))?

@@ -3,6 +3,7 @@
 //! next to the queries in each repository module and convert into these.
 
 use crate::dataset::{BoardSpec, ImageSize, Split};
+use crate::kinematics::{KinematicsError, NominalTable, RobotModel};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
@@ -222,6 +223,9 @@ pub struct NewSession {
     pub camera: ImageSize,
     /// Session parameters (planner settings and the like), any JSON object.
     pub parameters: serde_json::Value,
+    /// The nominal kinematics captures are planned and solved with, when not the
+    /// model file's (see [`NominalTable`]).
+    pub nominal: Option<NominalTable>,
 }
 
 /// A stored session.
@@ -241,10 +245,24 @@ pub struct Session {
     pub state: SessionState,
     /// Session parameters.
     pub parameters: serde_json::Value,
+    /// The nominal kinematics this session's captures are planned and solved with
+    /// (`source` and absolute MDH rows, joints then flange, metres and radians), when
+    /// not the model file's: e.g. a UR controller's factory calibration
+    /// (`robot.nominal`). Null: the model's published table.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<Object>)]
+    pub nominal: Option<NominalTable>,
     /// Created, ms since the epoch.
     pub created_at_ms: i64,
     /// Last changed, ms since the epoch.
     pub updated_at_ms: i64,
+}
+
+impl Session {
+    /// The session's robot model with its recorded nominal table, if any.
+    pub fn model(&self) -> Result<RobotModel, KinematicsError> {
+        RobotModel::load_with(&self.robot, self.nominal.as_ref())
+    }
 }
 
 /// A board placement of a session.

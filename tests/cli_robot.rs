@@ -199,9 +199,22 @@ fn robot_kinematics_prints_the_fake_controllers_deltas() {
     for row in mdh {
         assert!(row["d"].as_f64().unwrap().abs() < 1.0, "{row}");
     }
-    let out = armcal(&["robot", "kinematics", "--config", c]);
+    let model_file = dir.join("ur5e-factory.toml");
+    let mf = model_file.to_str().unwrap();
+    let out = armcal(&["robot", "kinematics", "--config", c, "--model-file", mf]);
     assert!(out.status.success(), "{}", text(&out.stderr));
     assert!(text(&out.stdout).contains("standard DH (UR)"));
+    assert!(text(&out.stdout).contains("wrote "));
+    // The written model file reads back as the converted rows (beta values included).
+    let written = armcal::kinematics::RobotModel::load(mf).unwrap();
+    let rows: Vec<armcal::kinematics::MdhRow> = serde_json::from_value(v["mdh"].clone()).unwrap();
+    assert_eq!(written.nominal.rows, rows);
+    assert!(
+        rows.iter().any(|r| r.beta != 0.0),
+        "the factory table has tilts"
+    );
+    let stock = armcal::kinematics::RobotModel::load("ur5e").unwrap();
+    assert_eq!(written.limits, stock.limits);
     drop(child.0.stdin.take());
     assert!(child.0.wait().unwrap().success());
     // The controller gone: one line and a hint.

@@ -21,7 +21,7 @@ pub enum RobotCommand {
     Move(MoveArgs),
     /// Print the calibrated DH table a UR controller reports (primary interface), its
     /// deltas from the model's nominal table, and armcal's rows converted from it.
-    Kinematics(StatusArgs),
+    Kinematics(KinematicsArgs),
 }
 
 /// Which configuration to use.
@@ -39,6 +39,19 @@ pub struct StatusArgs {
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct KinematicsArgs {
+    #[command(flatten)]
+    cfg: ConfigArg,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+    /// Also write armcal's rows as a robot model file (the model's limits and home),
+    /// usable as `robot.model = FILE` and as a dataset's "robot".
+    #[arg(long, value_name = "FILE")]
+    model_file: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -210,7 +223,7 @@ fn move_to(a: MoveArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn kinematics(a: StatusArgs) -> anyhow::Result<()> {
+fn kinematics(a: KinematicsArgs) -> anyhow::Result<()> {
     let cfg = load(&a.cfg)?;
     if cfg.robot.kind != RobotKind::Ur {
         return Err(hint(
@@ -236,6 +249,28 @@ fn kinematics(a: StatusArgs) -> anyhow::Result<()> {
     let delta = |f: fn(&DhRow) -> f64| -> Vec<f64> {
         dh.iter().zip(&nominal).map(|(e, n)| f(e) - f(n)).collect()
     };
+    if let Some(path) = &a.model_file {
+        let header = format!(
+            "{}: the factory-calibrated kinematics the controller at {}:{} reported\n\
+             (KinematicsInfo, calibration_status {}, checksums {:?}), converted exactly to\n\
+             armcal's modified DH rows with Hayati's beta by `armcal robot kinematics`.",
+            model.name,
+            cfg.robot.host.as_deref().unwrap_or(""),
+            cfg.robot.primary_port,
+            info.calibration_status,
+            info.checksum
+        );
+        let text = converted.to_toml(&header)?;
+        super::solve::write_atomic(path, text.as_bytes()).map_err(|e| {
+            hint(
+                e,
+                "check that the directory of --model-file exists and is writable",
+            )
+        })?;
+        if !a.json {
+            println!("wrote {}", path.display());
+        }
+    }
     if a.json {
         let col = |f: fn(&DhRow) -> f64| -> Vec<f64> { dh.iter().map(f).collect() };
         let v = serde_json::json!({

@@ -270,18 +270,20 @@ fn dropped_connection_mid_move_is_disconnected_and_arm_stopped() {
 fn unreachable_controller_fails_boundedly_then_reconnects() {
     let (fake, robot, err, surfaced) = fail_mid_move(Fault::Unreachable);
     assert!(matches!(err, RobotError::Disconnected { .. }), "{err:?}");
-    // While unreachable: bounded attempts (3, waits 50 + 100 ms), then a typed error.
+    // While unreachable: a read makes one attempt, a move bounded attempts (3, waits
+    // 50 + 100 ms), then a typed error.
     let t0 = Instant::now();
     let err = robot.joint_state().unwrap_err();
     let took = t0.elapsed();
     assert!(matches!(err, RobotError::Disconnected { .. }), "{err:?}");
-    assert!(err.to_string().contains("3 reconnect attempts"), "{err}");
+    assert!(err.to_string().contains("1 reconnect attempt "), "{err}");
     assert!(took < Duration::from_secs(3), "{took:?}");
     eprintln!("drop surfaced after {surfaced:?} of the move; unreachable reported after {took:?}");
-    assert!(matches!(
-        robot.move_joints(&Q0, &fast()),
-        Err(RobotError::Disconnected { .. })
-    ));
+    let t0 = Instant::now();
+    let err = robot.move_joints(&Q0, &fast()).unwrap_err();
+    assert!(matches!(err, RobotError::Disconnected { .. }), "{err:?}");
+    assert!(err.to_string().contains("3 reconnect attempts"), "{err}");
+    assert!(t0.elapsed() >= Duration::from_millis(150), "backed off");
     assert!(!fake.arm_state().moving, "nothing moves while unreachable");
     // The controller is back: the next calls work, and the stop that could not be sent
     // is sent first.
@@ -309,6 +311,54 @@ fn unreachable_controller_fails_boundedly_then_reconnects() {
     robot
         .move_joints(&Q0, &fast())
         .expect("a move after the reboot");
+}
+
+/// A status poll while a move is reconnecting to an unreachable controller answers at
+/// once (it used to wait for every attempt of the move), and `stop` does not wait either.
+#[test]
+fn reads_do_not_wait_for_another_calls_reconnect() {
+    let fake = fake_with(|_| {});
+    let mut cfg = driver_cfg(&fake);
+    cfg.reconnect_attempts = 4;
+    cfg.reconnect_backoff = Duration::from_millis(400);
+    let robot = std::sync::Arc::new(UrRobot::connect(cfg).expect("connect"));
+    fake.inject(Fault::Unreachable);
+    let t0 = Instant::now();
+    while robot.joint_state().is_ok() {
+        assert!(t0.elapsed() < Duration::from_secs(3), "the drop is noticed");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let mover = {
+        let robot = robot.clone();
+        std::thread::spawn(move || robot.move_joints(&Q0, &fast()))
+    };
+    // Let the move take the link and start backing off (400 + 800 + 1600 ms).
+    std::thread::sleep(Duration::from_millis(150));
+    let mut worst = Duration::ZERO;
+    for _ in 0..5 {
+        let t = Instant::now();
+        let err = robot.status().unwrap_err();
+        worst = worst.max(t.elapsed());
+        assert!(matches!(err, RobotError::Disconnected { .. }), "{err:?}");
+        assert!(
+            err.to_string().contains("another call is reconnecting"),
+            "{err}"
+        );
+        let t = Instant::now();
+        let _ = robot.stop();
+        worst = worst.max(t.elapsed());
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    eprintln!("status and stop during a reconnect answered within {worst:?}");
+    assert!(worst < Duration::from_millis(300), "{worst:?}");
+    let err = mover.join().expect("mover").unwrap_err();
+    assert!(err.to_string().contains("4 reconnect attempts"), "{err}");
+    assert!(
+        t0.elapsed() >= Duration::from_millis(1200),
+        "the move backed off"
+    );
+    fake.clear_faults();
+    robot.joint_state().expect("reconnected");
 }
 
 #[test]

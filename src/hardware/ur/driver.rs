@@ -8,11 +8,13 @@
 //! A daemon runs for months and controllers reboot. When the RTDE stream ends (the
 //! reader thread records why), the move in flight fails with that error after `stopj`
 //! was sent, and the stop is sent again as soon as a connection is back (a controller
-//! that is going away may accept the program's bytes and never run it). The next call (`joint_state`, `flange_pose`,
-//! `status`, `move_joints`) reconnects first: up to [`UrConfig::reconnect_attempts`]
-//! tries, waiting [`UrConfig::reconnect_backoff`] before the second and doubling up to
+//! that is going away may accept the program's bytes and never run it). The next
+//! `move_joints` reconnects first: up to [`UrConfig::reconnect_attempts`] tries, waiting
+//! [`UrConfig::reconnect_backoff`] before the second and doubling up to
 //! [`UrConfig::reconnect_backoff_max`], then [`RobotError::Disconnected`] naming the
-//! attempts and the last failure. A stalled stream (no data, connection open) is not a
+//! attempts and the last failure. Reads (`joint_state`, `flange_pose`, `status`) make
+//! one attempt without back-off, and none while another call is reconnecting, so a
+//! status poll (the dashboard's) answers at once; `stop` never waits for a reconnect. A stalled stream (no data, connection open) is not a
 //! disconnect: calls time out until data flows again.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -117,6 +119,8 @@ struct StreamState {
     /// Set when the stream ended for good.
     dead: Option<RobotError>,
     last_error_text: Option<String>,
+    /// Controller software version of the current (or last) connection.
+    version: ControllerVersion,
 }
 
 struct Inner {
@@ -124,6 +128,9 @@ struct Inner {
     cond: Condvar,
     shutdown: AtomicBool,
     abort_gen: AtomicU64,
+    /// A `stopj` could not be sent after a failure: send it once a connection is back.
+    /// An atomic, not part of [`Link`], so that `stop` never waits for a reconnect.
+    stop_pending: AtomicBool,
 }
 
 impl Inner {
@@ -132,13 +139,19 @@ impl Inner {
     }
 }
 
+/// How hard [`UrRobot::ensure_connected`] tries.
+#[derive(Debug, Clone, Copy)]
+enum Reconnect {
+    /// Every configured attempt with back-off, waiting for another call's attempt.
+    Full,
+    /// At most one attempt, and none while another call is reconnecting.
+    Quick,
+}
+
 /// The current RTDE connection: its reader thread and a handle to close its socket.
 struct Link {
-    version: ControllerVersion,
     reader: Option<JoinHandle<()>>,
     closer: Option<std::net::TcpStream>,
-    /// A `stopj` could not be sent after a failure: send it once a connection is back.
-    stop_pending: bool,
 }
 
 /// A connected UR arm.
@@ -257,11 +270,10 @@ fn open_stream(cfg: &UrConfig, inner: &Arc<Inner>) -> Result<Link, RobotError> {
         .map_err(|e| RobotError::Disconnected {
             what: format!("cannot start the RTDE reader thread: {e}"),
         })?;
+    inner.lock().version = version;
     Ok(Link {
-        version,
         reader: Some(reader),
         closer,
-        stop_pending: false,
     })
 }
 
@@ -278,6 +290,7 @@ impl UrRobot {
             cond: Condvar::new(),
             shutdown: AtomicBool::new(false),
             abort_gen: AtomicU64::new(0),
+            stop_pending: AtomicBool::new(false),
         });
         let link = open_stream(&cfg, &inner)?;
         let robot = UrRobot {
@@ -301,16 +314,39 @@ impl UrRobot {
 
     /// Controller software version reported by RTDE (of the current connection).
     pub fn controller_version(&self) -> ControllerVersion {
-        self.lock_link().version
+        self.inner.lock().version
     }
 
     /// If the RTDE stream ended, reconnect (see the module doc); Ok when a stream runs.
-    fn ensure_connected(&self) -> Result<(), RobotError> {
-        let mut link = self.lock_link();
+    /// [`Reconnect::Quick`] (reads) does not wait for another call's reconnect and
+    /// makes one attempt without back-off, so a status poll answers at once while the
+    /// controller is away; [`Reconnect::Full`] (moves) makes every attempt.
+    fn ensure_connected(&self, how: Reconnect) -> Result<(), RobotError> {
+        let mut link = match how {
+            Reconnect::Full => self.lock_link(),
+            Reconnect::Quick => match self.link.try_lock() {
+                Ok(g) => g,
+                Err(std::sync::TryLockError::Poisoned(p)) => p.into_inner(),
+                Err(std::sync::TryLockError::WouldBlock) => {
+                    return match self.inner.lock().dead.clone() {
+                        Some(cause) => Err(RobotError::Disconnected {
+                            what: format!(
+                                "RTDE stream ended ({cause}); another call is reconnecting, retry shortly"
+                            ),
+                        }),
+                        None => Ok(()),
+                    };
+                }
+            },
+        };
         let Some(cause) = self.inner.lock().dead.clone() else {
             return Ok(());
         };
-        if self.cfg.reconnect_attempts == 0 || self.inner.shutdown.load(Ordering::SeqCst) {
+        let attempts = match how {
+            Reconnect::Full => self.cfg.reconnect_attempts,
+            Reconnect::Quick => self.cfg.reconnect_attempts.min(1),
+        };
+        if attempts == 0 || self.inner.shutdown.load(Ordering::SeqCst) {
             return Err(cause);
         }
         if let Some(h) = link.reader.take() {
@@ -319,7 +355,7 @@ impl UrRobot {
         let started = Instant::now();
         let mut wait = self.cfg.reconnect_backoff;
         let mut last = cause.clone();
-        for attempt in 0..self.cfg.reconnect_attempts {
+        for attempt in 0..attempts {
             if attempt > 0 {
                 std::thread::sleep(wait);
                 wait = (wait * 2).min(self.cfg.reconnect_backoff_max);
@@ -332,17 +368,17 @@ impl UrRobot {
             };
             match open_stream(&self.cfg, &self.inner) {
                 Ok(new) => {
-                    let stop_pending = link.stop_pending;
                     *link = new;
                     match self.wait_sample(seq, self.first_sample_timeout()) {
                         Ok(_) => {
-                            if stop_pending && self.send_stopj().is_err() {
-                                link.stop_pending = true;
+                            if self.inner.stop_pending.swap(false, Ordering::SeqCst)
+                                && self.send_stopj().is_err()
+                            {
+                                self.inner.stop_pending.store(true, Ordering::SeqCst);
                             }
                             return Ok(());
                         }
                         Err(e) => {
-                            link.stop_pending = stop_pending;
                             self.close_link(&mut link);
                             last = e;
                         }
@@ -354,8 +390,8 @@ impl UrRobot {
         }
         Err(RobotError::Disconnected {
             what: format!(
-                "RTDE stream ended ({cause}); {} reconnect attempts over {:.1} s failed, the last with: {last}",
-                self.cfg.reconnect_attempts,
+                "RTDE stream ended ({cause}); {attempts} reconnect attempt{} over {:.1} s failed, the last with: {last}",
+                if attempts == 1 { "" } else { "s" },
                 started.elapsed().as_secs_f64()
             ),
         })
@@ -405,8 +441,8 @@ impl UrRobot {
 
     /// Latest sample, reconnecting first if the stream ended; fails if the stream is
     /// (still) dead or stale.
-    fn fresh(&self) -> Result<Sample, RobotError> {
-        self.ensure_connected()?;
+    fn fresh(&self, how: Reconnect) -> Result<Sample, RobotError> {
+        self.ensure_connected(how)?;
         let st = self.inner.lock();
         if let Some(e) = &st.dead {
             return Err(e.clone());
@@ -492,7 +528,7 @@ impl UrRobot {
     fn abort_with(&self, e: RobotError) -> RobotError {
         let sent = self.send_stopj().is_ok();
         if !sent || matches!(e, RobotError::Disconnected { .. }) {
-            self.lock_link().stop_pending = true;
+            self.inner.stop_pending.store(true, Ordering::SeqCst);
         }
         e
     }
@@ -533,7 +569,7 @@ impl Robot for UrRobot {
     }
 
     fn joint_state(&self) -> Result<JointState, RobotError> {
-        let s = self.fresh()?;
+        let s = self.fresh(Reconnect::Quick)?;
         Ok(JointState {
             positions: s.q.to_vec(),
             velocities: s.qd.to_vec(),
@@ -542,14 +578,14 @@ impl Robot for UrRobot {
     }
 
     fn flange_pose(&self) -> Result<[[f64; 4]; 4], RobotError> {
-        Ok(pose_from_rotvec(&self.fresh()?.tcp))
+        Ok(pose_from_rotvec(&self.fresh(Reconnect::Quick)?.tcp))
     }
 
     fn move_joints(&self, target: &[f64], limits: &MotionLimits) -> Result<MoveReport, RobotError> {
         check_target(target, &self.cfg.joint_limits, limits)?;
         let _one_at_a_time = self.motion.lock().unwrap_or_else(|p| p.into_inner());
         let abort_gen = self.inner.abort_gen.load(Ordering::SeqCst);
-        let s = self.fresh()?;
+        let s = self.fresh(Reconnect::Full)?;
         if s.safety_mode != safety_mode::NORMAL && s.safety_mode != safety_mode::REDUCED {
             return Err(Self::safety_error(s.safety_mode));
         }
@@ -678,7 +714,7 @@ impl Robot for UrRobot {
     }
 
     fn status(&self) -> Result<RobotStatus, RobotError> {
-        let s = self.fresh()?;
+        let s = self.fresh(Reconnect::Quick)?;
         let remote = if self.controller_version().major >= 5 && self.cfg.check_remote_control {
             self.is_in_remote_control().ok()
         } else {

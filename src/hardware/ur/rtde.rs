@@ -1058,7 +1058,7 @@ fn io_to_robot(e: std::io::Error, what: &str) -> RobotError {
 }
 
 /// Controller software version reported over RTDE.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct ControllerVersion {
     pub major: u32,
     pub minor: u32,

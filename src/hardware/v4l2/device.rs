@@ -13,7 +13,7 @@ use v4l::control::{Control, Value};
 use v4l::frameinterval::FrameIntervalEnum;
 use v4l::framesize::FrameSizeEnum;
 use v4l::io::mmap::Stream;
-use v4l::io::traits::CaptureStream;
+use v4l::io::traits::{CaptureStream, Stream as _};
 use v4l::video::Capture;
 use v4l::video::capture::Parameters;
 use v4l::{Device, Format, FourCC, Fraction};
@@ -62,6 +62,36 @@ struct State {
     stream: Option<Stream<'static>>,
     sequence: u64,
     gone: Option<String>,
+}
+
+/// Ends the stream so the next grab starts a new one. v4l's `Stream` stops itself when
+/// dropped and panics when that fails with anything but ENODEV (an unplugged device),
+/// so stop it here first: on such a failure the stream is leaked (its buffers and file
+/// handle stay allocated, once per failure) instead of taking the daemon's camera
+/// thread down, and the camera answers as gone until it is opened again.
+fn discard_stream(state: &mut State) {
+    let Some(mut stream) = state.stream.take() else {
+        return;
+    };
+    match stream.stop() {
+        Ok(()) => drop(stream),
+        Err(e) if e.raw_os_error() == Some(rustix::io::Errno::NODEV.raw_os_error()) => drop(stream),
+        Err(e) => {
+            std::mem::forget(stream);
+            if state.gone.is_none() {
+                state.gone = Some(format!(
+                    "stopping the stream failed ({e}); close and open the camera again"
+                ));
+            }
+        }
+    }
+}
+
+impl Drop for V4l2Camera {
+    fn drop(&mut self) {
+        let st = self.state.get_mut().unwrap_or_else(|p| p.into_inner());
+        discard_stream(st);
+    }
 }
 
 impl std::fmt::Debug for V4l2Camera {
@@ -440,7 +470,7 @@ impl Camera for V4l2Camera {
             if remaining.is_zero() {
                 // The stream restarts on the next grab (a timed-out dequeue leaves v4l's
                 // queue bookkeeping one buffer behind).
-                state.stream = None;
+                discard_stream(state);
                 return Err(CameraError::Timeout {
                     after: self.timeout,
                 });
@@ -503,13 +533,13 @@ impl Camera for V4l2Camera {
                     });
                 }
                 Err(e) if e.kind() == io::ErrorKind::TimedOut => {
-                    state.stream = None;
+                    discard_stream(state);
                     return Err(CameraError::Timeout {
                         after: self.timeout,
                     });
                 }
                 Err(e) => {
-                    state.stream = None;
+                    discard_stream(state);
                     if is_gone(&e) {
                         state.gone = Some(e.to_string());
                         return Err(gone(&self.path, e));

@@ -298,3 +298,71 @@ async fn a_locked_database_delays_the_session_and_loses_nothing() {
     assert!(caps[0].len() as u64 > captured_while_locked, "{v}");
     srv.stop().await;
 }
+
+/// Another program holds the database's write lock while a solve runs: the solve waits
+/// it out (every write of it retries while the database is locked) and stores its
+/// calibration once after the lock is released, instead of failing and throwing the
+/// solve's work away.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_locked_database_delays_a_solve_and_loses_nothing() {
+    use sqlx::Connection;
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let mut opts = options(&data);
+    opts.config.data.busy_timeout_ms = 300;
+    let srv = Server::start_with(opts, false).await;
+    let session = srv.run_session(2, 4, 0).await;
+    let (s, v) = srv.get("/calibrations").await;
+    assert_eq!(s, 200, "{v}");
+    let before = v.as_array().map_or(0, Vec::len);
+
+    let (s, solve) = srv
+        .post("/solves", json!({"session_id": session, "method": "ba"}))
+        .await;
+    assert_eq!(s, 202, "{solve}");
+    let id = solve["id"].as_i64().unwrap();
+    let url = format!("sqlite://{}", data.join("armcal.sqlite").display());
+    let mut other = sqlx::SqliteConnection::connect(&url).await.unwrap();
+    sqlx::query("BEGIN IMMEDIATE")
+        .execute(&mut other)
+        .await
+        .unwrap();
+    let locked_at = std::time::Instant::now();
+    // Held for several retry periods (1 s each with a 300 ms busy timeout).
+    tokio::time::sleep(std::time::Duration::from_millis(2500)).await;
+    let (s, v) = srv.get(&format!("/solves/{id}")).await;
+    assert_eq!(s, 200, "{v}");
+    assert_ne!(v["status"], "failed", "a lock must not fail the solve: {v}");
+    assert_ne!(
+        v["status"], "done",
+        "nothing can be stored while locked: {v}"
+    );
+    sqlx::query("ROLLBACK").execute(&mut other).await.unwrap();
+    other.close().await.unwrap();
+
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    let v = loop {
+        let (s, v) = srv.get(&format!("/solves/{id}")).await;
+        assert_eq!(s, 200, "{v}");
+        if v["status"] == "done" || v["status"] == "failed" {
+            break v;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "solve did not end: {v}"
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    };
+    assert_eq!(v["status"], "done", "{v}");
+    eprintln!(
+        "solve done {:.1} s after the lock was taken (held 2.5 s)",
+        locked_at.elapsed().as_secs_f64()
+    );
+    let (_, v) = srv.get("/calibrations").await;
+    assert_eq!(
+        v.as_array().map_or(0, Vec::len),
+        before + 1,
+        "stored once: {v}"
+    );
+    srv.stop().await;
+}

@@ -11,6 +11,53 @@ use std::time::{Duration, Instant};
 /// Least time between two progress events of one solve.
 const PROGRESS_PERIOD: Duration = Duration::from_millis(100);
 
+/// How long a solve keeps retrying a write while another program holds the database's
+/// write lock: a finished solve's result is minutes of work (hours in the paper), not
+/// to be thrown away because someone left a `sqlite3` shell open for a while.
+const LOCK_PATIENCE: Duration = Duration::from_secs(300);
+
+/// Runs one of a solve's store writes, waiting out a database locked by another
+/// program (retrying every `data.busy_timeout_ms`, 1-10 s, for up to
+/// [`LOCK_PATIENCE`]) and, once, a full disk by giving up the reserve file; any other
+/// error, or the same one again, is returned.
+async fn persist<T, F, Fut>(
+    svc: &Service,
+    id: SolveId,
+    what: &str,
+    mut write: F,
+) -> Result<T, StoreError>
+where
+    F: FnMut() -> Fut,
+    Fut: std::future::Future<Output = Result<T, StoreError>>,
+{
+    let deadline = Instant::now() + LOCK_PATIENCE;
+    let retry = Duration::from_millis(svc.inner.data.busy_timeout_ms)
+        .clamp(Duration::from_secs(1), Duration::from_secs(10));
+    let mut released = false;
+    loop {
+        match write().await {
+            Err(e) if e.is_busy() && Instant::now() + retry < deadline => {
+                eprintln!(
+                    "armcal: solve {id}: {what}: the database is locked by another program ({e}); retrying in {:.0} s: close the program holding armcal.sqlite",
+                    retry.as_secs_f64()
+                );
+                tokio::time::sleep(retry).await;
+            }
+            Err(e) if e.is_storage_full() && !released => {
+                released = true;
+                let store = svc.store().clone();
+                match super::runner::blocking(move || store.release_reserve()).await {
+                    Ok(Ok(true)) => eprintln!(
+                        "armcal: solve {id}: {what}: the data disk is full; used its reserve to store the result: free space on the data disk"
+                    ),
+                    _ => return Err(e),
+                }
+            }
+            r => return r,
+        }
+    }
+}
+
 /// The dataset of a session's stored captures (corners from their detections; images
 /// are not read).
 pub(super) fn session_dataset(session: &Session, captures: &[CaptureRecord]) -> Dataset {
@@ -44,12 +91,12 @@ pub(super) async fn run(svc: Service, id: SolveId) {
     if let Err(e) = run_inner(&svc, id).await {
         let message = e.to_string();
         // A solve cancelled meanwhile stays cancelled (the store refuses the change).
-        if svc
-            .store()
-            .finish_solve(id, SolveOutcome::Failed(message.clone()))
-            .await
-            .is_err()
-        {
+        let failed = persist(&svc, id, "recording the failure", || {
+            svc.store()
+                .finish_solve(id, SolveOutcome::Failed(message.clone()))
+        })
+        .await;
+        if failed.is_err() {
             return;
         }
         svc.publish(ServiceEvent::Solve(SolveProgress {
@@ -65,7 +112,7 @@ pub(super) async fn run(svc: Service, id: SolveId) {
 
 async fn run_inner(svc: &Service, id: SolveId) -> Result<(), ServiceError> {
     let store = svc.store();
-    let solve_row = store.start_solve(id).await?;
+    let solve_row = persist(svc, id, "starting", || store.start_solve(id)).await?;
     let progress = |status, iteration, cost| {
         ServiceEvent::Solve(SolveProgress {
             solve: id,
@@ -89,17 +136,13 @@ async fn run_inner(svc: &Service, id: SolveId) -> Result<(), ServiceError> {
         reason: format!("robot model '{}': {e}", session.robot),
     })?;
     let ds = session_dataset(&session, &captures);
-    store
-        .append_solve_log(
-            id,
-            &format!(
-                "solving {} captures of session {} with {}",
-                captures.len(),
-                session.id,
-                method.name()
-            ),
-        )
-        .await?;
+    let line = format!(
+        "solving {} captures of session {} with {}",
+        captures.len(),
+        session.id,
+        method.name()
+    );
+    persist(svc, id, "logging", || store.append_solve_log(id, &line)).await?;
     let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
     let job = tokio::task::spawn_blocking(move || {
         let corners = ds.captures.iter().map(|c| c.corners.clone()).collect();
@@ -133,10 +176,11 @@ async fn run_inner(svc: &Service, id: SolveId) -> Result<(), ServiceError> {
         "captures": captures.len(),
         "calibration": calibration,
     });
-    let cal_id = match store
-        .complete_solve(id, svc.robot_name(), result, calibration)
-        .await
-    {
+    let stored = persist(svc, id, "storing the result", || {
+        store.complete_solve(id, svc.robot_name(), result.clone(), calibration.clone())
+    })
+    .await;
+    let cal_id = match stored {
         Ok(c) => c,
         Err(StoreError::InvalidTransition { .. })
             if store.get_solve(id).await?.status == SolveStatus::Cancelled =>
@@ -147,9 +191,8 @@ async fn run_inner(svc: &Service, id: SolveId) -> Result<(), ServiceError> {
         }
         Err(e) => return Err(e.into()),
     };
-    store
-        .append_solve_log(id, &format!("RMS {rms:.3} px; stored calibration {cal_id}"))
-        .await?;
+    let line = format!("RMS {rms:.3} px; stored calibration {cal_id}");
+    persist(svc, id, "logging", || store.append_solve_log(id, &line)).await?;
     svc.publish(ServiceEvent::Solve(SolveProgress {
         solve: id,
         status: SolveStatus::Done,

@@ -748,3 +748,34 @@ fn factory_kinematics_from_the_controller_become_the_nominal_model() {
     );
     assert!(t0.elapsed() < Duration::from_secs(8));
 }
+
+#[test]
+fn fake_binds_on_a_chosen_loopback_address() {
+    // Any 127.0.0.0/8 address is local on Linux; .1 is where every other fake listens.
+    let ip = std::net::IpAddr::V4(std::net::Ipv4Addr::new(127, 0, 0, 77));
+    let fake = fake_with(|c| c.bind_address = ip);
+    let mut cfg = driver_cfg(&fake);
+    cfg.host = ip.to_string();
+    let robot = UrRobot::connect(cfg).expect("connect on the chosen address");
+    assert_eq!(robot.joint_state().unwrap().positions, Q0.to_vec());
+    // The same port on 127.0.0.1 is not this fake (refused, or someone else's socket).
+    let _probe = std::net::TcpStream::connect(("127.0.0.1", fake.rtde_port()));
+    std::thread::sleep(Duration::from_millis(100));
+    assert_eq!(
+        fake.rtde_clients(),
+        1,
+        "the fake also accepted on 127.0.0.1"
+    );
+
+    // A taken address:port is a typed bind error naming the address.
+    let e = match FakeUr::start({
+        let mut c = FakeUrConfig::new(Q0, toy_fk());
+        c.bind_address = ip;
+        c.rtde_port = fake.rtde_port();
+        c
+    }) {
+        Err(e) => e,
+        Ok(_) => panic!("second bind of the same address and port succeeded"),
+    };
+    assert!(e.to_string().contains("127.0.0.77"), "{e}");
+}

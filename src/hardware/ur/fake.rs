@@ -1,4 +1,5 @@
-//! A fake UR controller speaking the real bytes on 127.0.0.1: RTDE (v2) server,
+//! A fake UR controller speaking the real bytes on loopback (127.0.0.1 unless
+//! [`FakeUrConfig::bind_address`] says otherwise): RTDE (v2) server,
 //! secondary interface accepting URScript `movej`/`stopj`, the primary interface
 //! streaming Robot State messages with a KinematicsInfo package (10 Hz, as
 //! controllers send them; no other sub-packages), and the dashboard server,
@@ -12,7 +13,7 @@
 
 use std::collections::VecDeque;
 use std::io::{BufRead, BufReader, Read, Write};
-use std::net::{Shutdown, SocketAddr, TcpListener, TcpStream};
+use std::net::{IpAddr, Ipv4Addr, Shutdown, SocketAddr, TcpListener, TcpStream};
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
@@ -29,7 +30,11 @@ pub type Kinematics = Box<dyn Fn(&[f64]) -> [[f64; 4]; 4] + Send + Sync>;
 
 /// Configuration of a [`FakeUr`].
 pub struct FakeUrConfig {
-    /// Ports to bind on 127.0.0.1; 0 picks a free port (see [`FakeUrHandle`]).
+    /// Address every port is bound on (default 127.0.0.1). Another 127.0.0.0/8 address
+    /// lets a client that hard-codes a UR port (ur_rtde always dials 30004) reach this
+    /// fake while other fakes, or anything else on 127.0.0.1, use that port number.
+    pub bind_address: IpAddr,
+    /// Ports to bind on [`bind_address`](Self::bind_address); 0 picks a free port (see [`FakeUrHandle`]).
     pub rtde_port: u16,
     pub script_port: u16,
     pub dashboard_port: u16,
@@ -58,6 +63,7 @@ impl FakeUrConfig {
     /// Random ports, e-Series 5.11, arm at `initial_q`, TCP pose from `kinematics`.
     pub fn new(initial_q: [f64; 6], kinematics: Kinematics) -> Self {
         FakeUrConfig {
+            bind_address: IpAddr::V4(Ipv4Addr::LOCALHOST),
             rtde_port: 0,
             script_port: 0,
             dashboard_port: 0,
@@ -95,9 +101,10 @@ pub enum Fault {
 /// Errors starting a fake controller.
 #[derive(Debug, thiserror::Error)]
 pub enum FakeUrError {
-    #[error("fake UR: cannot bind 127.0.0.1:{port} for {what}: {source}; pick another port or 0")]
+    #[error("fake UR: cannot bind {addr}:{port} for {what}: {source}; pick another port or 0")]
     Bind {
         what: &'static str,
+        addr: IpAddr,
         port: u16,
         source: std::io::Error,
     },
@@ -110,14 +117,18 @@ pub struct FakeUr;
 
 impl FakeUr {
     pub fn start(config: FakeUrConfig) -> Result<FakeUrHandle, FakeUrError> {
-        let bind =
-            |port: u16, what: &'static str| {
-                let l = TcpListener::bind(("127.0.0.1", port))
-                    .map_err(|source| FakeUrError::Bind { what, port, source })?;
-                l.set_nonblocking(true)
-                    .map_err(|source| FakeUrError::Bind { what, port, source })?;
-                Ok::<_, FakeUrError>(l)
+        let bind_ip = config.bind_address;
+        let bind = |port: u16, what: &'static str| {
+            let err = |source| FakeUrError::Bind {
+                what,
+                addr: bind_ip,
+                port,
+                source,
             };
+            let l = TcpListener::bind((bind_ip, port)).map_err(err)?;
+            l.set_nonblocking(true).map_err(err)?;
+            Ok::<_, FakeUrError>(l)
+        };
         let rtde = bind(config.rtde_port, "RTDE")?;
         let script = bind(config.script_port, "secondary/URScript")?;
         let dash = bind(config.dashboard_port, "dashboard")?;

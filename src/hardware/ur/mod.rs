@@ -1,10 +1,13 @@
 //! Universal Robots native client: RTDE state stream, URScript over the secondary
 //! interface, the calibrated kinematics from the primary interface, dashboard server, a fake controller speaking the same bytes, and the
 //! [`UrRobot`](driver::UrRobot) implementation of [`Robot`](crate::hardware::robot::Robot).
+//! With feature `ur-rtde`, `ffi` binds the receive interface of the ur_rtde C++ library.
 
 pub mod dashboard;
 pub mod driver;
 pub mod fake;
+#[cfg(feature = "ur-rtde")]
+pub mod ffi;
 pub mod primary;
 pub mod rtde;
 pub mod script;

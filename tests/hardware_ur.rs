@@ -829,3 +829,50 @@ fn fake_binds_on_a_chosen_loopback_address() {
     };
     assert!(e.to_string().contains("127.0.0.77"), "{e}");
 }
+
+/// Programs run in the order their connections reached the secondary interface, as on
+/// a controller: a `movej` whose connection came second waits for the first one's
+/// `stopj` (the driver's pending stop after a reconnect, then the next move; run by
+/// two threads of the fake, the stop could land after the move started and abort it).
+#[test]
+fn fake_runs_script_connections_in_arrival_order() {
+    use std::io::Write;
+    let fake = fake_with(|_| {});
+    let addr = ("127.0.0.1", fake.script_port());
+    let mut first = std::net::TcpStream::connect(addr).unwrap();
+    std::thread::sleep(Duration::from_millis(100)); // accepted before the second
+    let mut second = std::net::TcpStream::connect(addr).unwrap();
+    let mut t = Q0;
+    t[0] += 0.5;
+    let movej = format!(
+        "def move():\n  movej([{}], a=1.0, v=1.0)\nend\n",
+        t.map(|v| v.to_string()).join(", ")
+    );
+    second.write_all(movej.as_bytes()).unwrap();
+    second.shutdown(std::net::Shutdown::Write).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(
+        fake.programs().is_empty() && !fake.arm_state().moving,
+        "the second connection's program waits for the first"
+    );
+    first
+        .write_all(b"def stop():\n  stopj(20.0)\nend\n")
+        .unwrap();
+    first.shutdown(std::net::Shutdown::Write).unwrap();
+    let t0 = Instant::now();
+    while fake.programs().len() < 2 {
+        assert!(
+            t0.elapsed() < Duration::from_secs(3),
+            "{:?}",
+            fake.programs()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let p = fake.programs();
+    assert!(p[0].contains("stopj") && p[1].contains("movej"), "{p:?}");
+    std::thread::sleep(Duration::from_millis(100));
+    assert!(
+        fake.arm_state().moving,
+        "the move is not cancelled by the earlier stop"
+    );
+}

@@ -146,6 +146,8 @@ impl FakeUr {
             data_packets: AtomicU64::new(0),
             conns: Mutex::new(Vec::new()),
             programs: Mutex::new(Vec::new()),
+            script_order: Mutex::new(ScriptOrder::default()),
+            script_turn: std::sync::Condvar::new(),
             messages: Mutex::new(Vec::new()),
             threads: Mutex::new(Vec::new()),
             config_version: config.controller_version,
@@ -320,6 +322,11 @@ struct Shared {
     data_packets: AtomicU64,
     conns: Mutex<Vec<(Service, TcpStream)>>,
     programs: Mutex<Vec<String>>,
+    /// Programs run in the order their connections were accepted, as a controller
+    /// runs what arrives on its secondary interface; with one thread per connection a
+    /// `stopj` sent before a `movej` could otherwise run after it.
+    script_order: Mutex<ScriptOrder>,
+    script_turn: std::sync::Condvar,
     messages: Mutex<Vec<String>>,
     threads: Mutex<Vec<JoinHandle<()>>>,
     config_version: (u32, u32, u32, u32),
@@ -329,7 +336,47 @@ struct Shared {
     start: Instant,
 }
 
+/// Tickets of script connections: each runs its first program when `turn` reaches its
+/// ticket (or after [`SCRIPT_TURN_WAIT`], so a client that never sends cannot hold the
+/// others up for long).
+#[derive(Default)]
+struct ScriptOrder {
+    next_ticket: u64,
+    turn: u64,
+}
+
+/// Longest a script connection waits for the ones accepted before it.
+const SCRIPT_TURN_WAIT: Duration = Duration::from_secs(1);
+
 impl Shared {
+    fn script_ticket(&self) -> u64 {
+        let mut o = self.script_order.lock().unwrap_or_else(|p| p.into_inner());
+        o.next_ticket += 1;
+        o.next_ticket - 1
+    }
+
+    fn wait_script_turn(&self, ticket: u64) {
+        let deadline = Instant::now() + SCRIPT_TURN_WAIT;
+        let mut o = self.script_order.lock().unwrap_or_else(|p| p.into_inner());
+        while o.turn < ticket {
+            let now = Instant::now();
+            if now >= deadline {
+                return;
+            }
+            o = self
+                .script_turn
+                .wait_timeout(o, deadline - now)
+                .map(|(g, _)| g)
+                .unwrap_or_else(|p| p.into_inner().0);
+        }
+    }
+
+    fn end_script_turn(&self, ticket: u64) {
+        let mut o = self.script_order.lock().unwrap_or_else(|p| p.into_inner());
+        o.turn = o.turn.max(ticket + 1);
+        self.script_turn.notify_all();
+    }
+
     fn lock_sim(&self) -> MutexGuard<'_, Sim> {
         self.sim.lock().unwrap_or_else(|p| p.into_inner())
     }
@@ -624,6 +671,7 @@ fn accept_loop(shared: Arc<Shared>, listener: TcpListener, kind: Service) {
                     c.push((kind, clone));
                 }
                 let s = shared.clone();
+                let ticket = (kind == Service::Script).then(|| shared.script_ticket());
                 let handle = std::thread::Builder::new()
                     .name("fake-ur-conn".into())
                     .spawn(move || match kind {
@@ -632,7 +680,11 @@ fn accept_loop(shared: Arc<Shared>, listener: TcpListener, kind: Service) {
                             rtde_conn(&s, stream, peer);
                             s.rtde_clients.fetch_sub(1, Ordering::SeqCst);
                         }
-                        Service::Script => script_conn(&s, stream),
+                        Service::Script => {
+                            let ticket = ticket.unwrap_or_default();
+                            script_conn(&s, stream, ticket);
+                            s.end_script_turn(ticket);
+                        }
                         Service::Dashboard => dashboard_conn(&s, stream),
                         Service::Primary => primary_conn(&s, stream),
                     });
@@ -933,7 +985,17 @@ fn rtde_conn(shared: &Arc<Shared>, mut stream: TcpStream, _peer: SocketAddr) {
     }
 }
 
-fn script_conn(shared: &Shared, stream: TcpStream) {
+fn script_conn(shared: &Shared, stream: TcpStream, ticket: u64) {
+    let mut my_turn = false;
+    let mut run = |program: String| {
+        if !my_turn {
+            shared.wait_script_turn(ticket);
+            my_turn = true;
+        }
+        execute_program(shared, program);
+        // Later connections need not wait for this one to close.
+        shared.end_script_turn(ticket);
+    };
     let _ = stream.set_read_timeout(Some(Duration::from_millis(50)));
     let mut reader = BufReader::new(stream);
     let mut program = String::new();
@@ -965,7 +1027,7 @@ fn script_conn(shared: &Shared, stream: TcpStream) {
                     let p = std::mem::take(&mut program);
                     depth = 0;
                     if !p.trim().is_empty() {
-                        execute_program(shared, p);
+                        run(p);
                     }
                 }
             }
@@ -982,7 +1044,7 @@ fn script_conn(shared: &Shared, stream: TcpStream) {
         }
     }
     if !program.trim().is_empty() {
-        execute_program(shared, program);
+        run(program);
     }
 }
 

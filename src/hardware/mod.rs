@@ -8,6 +8,8 @@
 //! * [`v4l2`] — V4L2 capture (UVC cameras, the D435 colour stream): mode negotiation,
 //!   freshness, exposure; the device layer needs feature `v4l2` (on by default).
 //! * [`ur`] — Universal Robots native client (RTDE, URScript, dashboard) and a fake controller.
+//! * `franka` — Franka Emika Panda through libfranka-rs (FCI, system version 4.x) and a fake
+//!   controller speaking the same bytes; needs feature `franka` (off by default).
 //! * [`sim`] — the simulated cell (the default hardware): robot and camera on the truth world.
 //! * [`conformance`] — one behaviour suite every `Robot`/`Camera` implementation must pass.
 //!
@@ -36,6 +38,8 @@
 pub mod camera;
 pub mod conformance;
 pub mod decode;
+#[cfg(feature = "franka")]
+pub mod franka;
 pub mod realsense;
 pub mod replay;
 pub mod robot;

@@ -5,6 +5,8 @@ mod common;
 mod detect;
 mod evaluate;
 mod experiments;
+#[cfg(feature = "franka")]
+mod fake_franka;
 mod fake_ur;
 mod robot;
 mod serve;
@@ -34,6 +36,9 @@ enum Command {
     Robot(robot::RobotCommand),
     /// Run a fake UR controller on 127.0.0.1 until Ctrl-C.
     FakeUr(fake_ur::FakeUrArgs),
+    /// Run a fake Franka Panda controller on a loopback address until Ctrl-C.
+    #[cfg(feature = "franka")]
+    FakeFranka(fake_franka::FakeFrankaArgs),
     /// Plan collision-checked, observability-aware poses around a board.
     Plan(armcal::planner::cli::PlanArgs),
     /// Reproduce the paper's tables on a simulated cell and write a report.
@@ -82,6 +87,8 @@ pub fn run() -> ExitCode {
         Command::Robot(c) => robot::run(c),
         Command::Serve(a) => serve::run(a),
         Command::FakeUr(a) => fake_ur::run(a),
+        #[cfg(feature = "franka")]
+        Command::FakeFranka(a) => fake_franka::run(a),
         Command::Solve(a) => solve::run(a),
         Command::Evaluate(a) => evaluate::run(a),
     };

@@ -22,6 +22,9 @@ pub enum RobotCommand {
     /// Print the calibrated DH table a UR controller reports (primary interface), its
     /// deltas from the model's nominal table, and armcal's rows converted from it.
     Kinematics(StatusArgs),
+    /// Clear a latched Franka reflex (automatic error recovery), once its cause is gone.
+    #[cfg(feature = "franka")]
+    Recover(StatusArgs),
 }
 
 /// Which configuration to use.
@@ -63,6 +66,8 @@ pub fn run(cmd: RobotCommand) -> anyhow::Result<()> {
         RobotCommand::Status(a) => status(a),
         RobotCommand::Move(a) => move_to(a),
         RobotCommand::Kinematics(a) => kinematics(a),
+        #[cfg(feature = "franka")]
+        RobotCommand::Recover(a) => recover(a),
     }
 }
 
@@ -104,7 +109,7 @@ fn robot_hint(e: &RobotError) -> &'static str {
             "pass one value per joint, in radians, comma-separated, and fractions in (0, 1]"
         }
         RobotError::ProtectiveStop { .. } => {
-            "remove the cause, unlock the protective stop on the teach pendant, then retry"
+            "remove the cause, then unlock the protective stop (UR: teach pendant; Franka: `armcal robot recover` after a reflex, or release the user stop), then retry"
         }
         RobotError::Disconnected { .. } => {
             "check the network and that the controller is on, then retry"
@@ -122,6 +127,7 @@ fn kind_name(cfg: &ArmcalConfig) -> &'static str {
     match cfg.robot.kind {
         RobotKind::Sim => "sim",
         RobotKind::Ur => "ur",
+        RobotKind::Franka => "franka",
     }
 }
 
@@ -206,6 +212,43 @@ fn move_to(a: MoveArgs) -> anyhow::Result<()> {
             rep.elapsed.as_secs_f64(),
             rep.max_joint_error
         );
+    }
+    Ok(())
+}
+
+#[cfg(feature = "franka")]
+fn recover(a: StatusArgs) -> anyhow::Result<()> {
+    let cfg = load(&a.cfg)?;
+    if cfg.robot.kind != RobotKind::Franka {
+        return Err(hint(
+            anyhow::anyhow!(
+                "`armcal robot recover` clears a Franka reflex; the configured robot is kind \"{}\"",
+                kind_name(&cfg)
+            ),
+            "pass a config with robot.kind = \"franka\" and robot.host",
+        ));
+    }
+    cfg.validate()
+        .map_err(|e| hint(e, "fix the key named above"))?;
+    let robot =
+        armcal::hardware::franka::FrankaRobot::connect(cfg.franka_config()).map_err(|e| {
+            hint(
+                e,
+                "check robot.host, that FCI is active in Desk (or `armcal fake-franka` runs)",
+            )
+        })?;
+    robot.recover().map_err(|e| {
+        let h = robot_hint(&e);
+        hint(e, h)
+    })?;
+    let st = robot.status().map_err(|e| {
+        let h = robot_hint(&e);
+        hint(e, h)
+    })?;
+    if a.json {
+        println!("{}", serde_json::json!({ "robot": "panda", "status": st }));
+    } else {
+        println!("recovered: mode {:?}, safety {:?}", st.mode, st.safety);
     }
     Ok(())
 }

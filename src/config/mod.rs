@@ -219,6 +219,20 @@ pub enum RobotKind {
     Sim,
     /// A Universal Robots controller (RTDE + URScript + dashboard).
     Ur,
+    /// A Franka Emika Panda through the FCI (libfranka-rs; needs feature `franka`).
+    Franka,
+}
+
+/// `robot.realtime` (Franka only): whether the 1 kHz control loop must get real-time
+/// scheduling.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RealtimeSetting {
+    /// SCHED_FIFO on a PREEMPT_RT kernel or no motion: what a real Panda needs.
+    #[default]
+    Enforce,
+    /// Normal scheduling: for the fake controller and tests only.
+    Ignore,
 }
 
 /// Where the nominal kinematics (the solver's starting point) come from.
@@ -251,11 +265,11 @@ impl NominalSource {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RobotSection {
-    /// `kind`: `"sim"` or `"ur"`.
+    /// `kind`: `"sim"`, `"ur"` or `"franka"`.
     pub kind: RobotKind,
     /// `model`: robot model name or model file; unset = `"panda"` (sim) / `"ur5e"` (ur).
     pub model: Option<String>,
-    /// `host`: controller address (required for `"ur"`).
+    /// `host`: controller address (required for `"ur"`; the FCI address for `"franka"`).
     pub host: Option<String>,
     /// `rtde_port`.
     pub rtde_port: u16,
@@ -275,6 +289,11 @@ pub struct RobotSection {
     pub acceleration_fraction: f64,
     /// `limit_margin`: targets stay this far inside the joint limits, rad.
     pub limit_margin: f64,
+    /// `realtime` (Franka): `"enforce"` (default) or `"ignore"` (fake controller, tests).
+    pub realtime: RealtimeSetting,
+    /// `auto_recover` (Franka): run an automatic error recovery before a move when a
+    /// reflex is latched (reported in the robot status and on stderr); default false.
+    pub auto_recover: bool,
 }
 
 impl Default for RobotSection {
@@ -293,6 +312,8 @@ impl Default for RobotSection {
             speed_fraction: m.speed_fraction,
             acceleration_fraction: m.acceleration_fraction,
             limit_margin: m.limit_margin,
+            realtime: RealtimeSetting::Enforce,
+            auto_recover: false,
         }
     }
 }
@@ -304,6 +325,7 @@ impl RobotSection {
             (Some(m), _) => m,
             (None, RobotKind::Sim) => "panda",
             (None, RobotKind::Ur) => "ur5e",
+            (None, RobotKind::Franka) => "panda",
         }
     }
 
@@ -797,6 +819,38 @@ impl ArmcalConfig {
                     );
                 }
             }
+            RobotKind::Franka => {
+                if !cfg!(feature = "franka") {
+                    return invalid(
+                        "robot.kind",
+                        &"franka",
+                        "this armcal was built without the Franka driver; rebuild with `cargo build --release --features franka`",
+                    );
+                }
+                let host = r.host.as_deref().unwrap_or("").trim();
+                if host.is_empty() {
+                    return invalid(
+                        "robot.host",
+                        &r.host,
+                        "is required with robot.kind = \"franka\": set it to the robot's FCI address (the controller's network, not Desk's)",
+                    );
+                }
+                if r.model_name() != "panda" {
+                    return invalid(
+                        "robot.model",
+                        &r.model_name(),
+                        "with robot.kind = \"franka\" the model must be \"panda\" (or unset)",
+                    );
+                }
+            }
+        }
+        if r.kind != RobotKind::Franka && (r.auto_recover || r.realtime != RealtimeSetting::Enforce)
+        {
+            return invalid(
+                "robot.realtime",
+                &r.realtime,
+                "robot.realtime and robot.auto_recover apply to robot.kind = \"franka\" only; remove them",
+            );
         }
         match (r.nominal, &r.calibration_conf) {
             (NominalSource::Controller, _) if r.kind != RobotKind::Ur => {
@@ -976,6 +1030,26 @@ impl ArmcalConfig {
         c.rtde_port = r.rtde_port;
         c.script_port = r.script_port;
         c.dashboard_port = r.dashboard_port;
+        c
+    }
+
+    /// The Franka driver's configuration of `[robot]` (Panda limits from the model).
+    #[cfg(feature = "franka")]
+    pub fn franka_config(&self) -> crate::hardware::franka::FrankaConfig {
+        use crate::hardware::franka::{FrankaConfig, Realtime};
+        let r = &self.robot;
+        let mut c = FrankaConfig::new(r.host.clone().unwrap_or_default());
+        c.realtime = match r.realtime {
+            RealtimeSetting::Enforce => Realtime::Enforce,
+            RealtimeSetting::Ignore => Realtime::Ignore,
+        };
+        c.auto_recover = r.auto_recover;
+        if let Ok(m) = RobotModel::load(r.model_name()) {
+            c.joint_limits.lower = m.limits.iter().map(|l| l.lower).collect();
+            c.joint_limits.upper = m.limits.iter().map(|l| l.upper).collect();
+            c.joint_limits.max_velocity = m.limits.iter().map(|l| l.max_velocity).collect();
+            c.joint_limits.max_acceleration = m.limits.iter().map(|l| l.max_acceleration).collect();
+        }
         c
     }
 }
@@ -1191,6 +1265,24 @@ pub fn open_robot(cfg: &ArmcalConfig) -> Result<Box<dyn Robot>, OpenError> {
                     source,
                 })
         }
+        #[cfg(feature = "franka")]
+        RobotKind::Franka => {
+            let fc = cfg.franka_config();
+            let host = fc.host.clone();
+            crate::hardware::franka::FrankaRobot::connect(fc)
+                .map(|r| Box::new(r) as Box<dyn Robot>)
+                .map_err(|source| OpenError::Robot {
+                    kind: "franka",
+                    host,
+                    source,
+                })
+        }
+        #[cfg(not(feature = "franka"))]
+        RobotKind::Franka => Err(OpenError::Unsupported {
+            key: "robot.kind",
+            value: "franka".into(),
+            reason: "this armcal was built without the `franka` feature; rebuild with `cargo build --release --features franka`".into(),
+        }),
     }
 }
 
@@ -1240,7 +1332,7 @@ pub fn open_cell(cfg: &ArmcalConfig) -> Result<Cell, OpenError> {
     cfg.validate()?;
     let sim = match cfg.robot.kind {
         RobotKind::Sim => Some(open_sim(cfg)?),
-        RobotKind::Ur => None,
+        RobotKind::Ur | RobotKind::Franka => None,
     };
     // Open the camera first: a configuration error there should not wait for a robot
     // connection attempt.
@@ -1255,6 +1347,48 @@ pub fn open_cell(cfg: &ArmcalConfig) -> Result<Cell, OpenError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    #[cfg(not(feature = "franka"))]
+    fn franka_kind_needs_the_feature() {
+        let e = parse("[robot]\nkind = \"franka\"\nhost = \"172.16.0.2\"\n")
+            .and_then(|c| c.validate().map(|_| c))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--features franka"), "{e}");
+    }
+
+    #[test]
+    #[cfg(feature = "franka")]
+    fn franka_kind_needs_a_host_and_the_panda() {
+        let ok = parse(
+            "[robot]\nkind = \"franka\"\nhost = \"172.16.0.2\"\nrealtime = \"ignore\"\nauto_recover = true\n",
+        )
+        .unwrap();
+        ok.validate().unwrap();
+        assert_eq!(ok.robot.model_name(), "panda");
+        let fc = ok.franka_config();
+        assert_eq!(fc.realtime, crate::hardware::franka::Realtime::Ignore);
+        assert!(fc.auto_recover);
+        assert_eq!(fc.joint_limits.upper[3], -0.0698);
+        for (text, key) in [
+            ("[robot]\nkind = \"franka\"\n", "robot.host"),
+            (
+                "[robot]\nkind = \"franka\"\nhost = \"h\"\nmodel = \"ur5e\"\n",
+                "robot.model",
+            ),
+            (
+                "[robot]\nkind = \"sim\"\nrealtime = \"ignore\"\n",
+                "robot.realtime",
+            ),
+        ] {
+            let e = parse(text)
+                .and_then(|c| c.validate().map(|_| c))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key), "{text}: {e}");
+        }
+    }
 
     fn parse(text: &str) -> Result<ArmcalConfig, ConfigError> {
         ArmcalConfig::from_toml_str(text, "test.toml")

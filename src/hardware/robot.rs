@@ -161,7 +161,7 @@ pub enum RobotError {
     )]
     Disconnected { what: String },
     #[error(
-        "robot is in a protective stop ({detail}); remove the cause, unlock the protective stop on the teach pendant, then retry"
+        "robot is in a protective stop ({detail}); remove the cause, unlock the protective stop (on a UR's teach pendant; as the detail says for other arms), then retry"
     )]
     ProtectiveStop { detail: String },
     #[error("timed out after {after:?} waiting for {what}; the arm was told to stop")]

@@ -93,3 +93,29 @@ pub fn load_problem(path: &Path, with_depth: bool) -> anyhow::Result<Loaded> {
         nominal: dataset.nominal,
     })
 }
+
+/// Blocks a fake controller's command until it should stop: standard input closes
+/// (`stdin`, for a parent process to end it), `seconds` pass, or forever (Ctrl-C).
+/// Flushes stdout first so a parent reading the ports line sees it.
+pub fn run_until_told(stdin: bool, seconds: Option<f64>) {
+    use std::io::Write;
+    use std::time::{Duration, Instant};
+    let _ = std::io::stdout().flush();
+    if stdin {
+        let reader = std::thread::spawn(|| {
+            let mut sink = Vec::new();
+            let _ = std::io::Read::read_to_end(&mut std::io::stdin(), &mut sink);
+        });
+        let deadline = seconds.map(Duration::from_secs_f64);
+        let t0 = Instant::now();
+        while !reader.is_finished() && deadline.is_none_or(|d| t0.elapsed() < d) {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    } else if let Some(s) = seconds {
+        std::thread::sleep(Duration::from_secs_f64(s));
+    } else {
+        loop {
+            std::thread::sleep(Duration::from_secs(3600));
+        }
+    }
+}

@@ -9,7 +9,6 @@ use armcal::geometry::pose_to_rows;
 use armcal::hardware::franka::{FakeFranka, FakeFrankaConfig};
 use armcal::kinematics::{RobotModel, fk};
 use clap::Args;
-use std::time::Duration;
 
 #[derive(Args, Debug)]
 pub struct FakeFrankaArgs {
@@ -74,25 +73,7 @@ pub fn run(a: FakeFrankaArgs) -> anyhow::Result<()> {
             a.address
         );
     }
-    use std::io::Write;
-    let _ = std::io::stdout().flush();
-    if a.stdin {
-        let stdin = std::thread::spawn(|| {
-            let mut sink = Vec::new();
-            let _ = std::io::Read::read_to_end(&mut std::io::stdin(), &mut sink);
-        });
-        let deadline = a.seconds.map(Duration::from_secs_f64);
-        let t0 = std::time::Instant::now();
-        while !stdin.is_finished() && deadline.is_none_or(|d| t0.elapsed() < d) {
-            std::thread::sleep(Duration::from_millis(50));
-        }
-    } else if let Some(s) = a.seconds {
-        std::thread::sleep(Duration::from_secs_f64(s));
-    } else {
-        loop {
-            std::thread::sleep(Duration::from_secs(3600));
-        }
-    }
+    super::common::run_until_told(a.stdin, a.seconds);
     drop(fake);
     Ok(())
 }

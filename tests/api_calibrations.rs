@@ -175,6 +175,7 @@ fn calibration(robot: &str, seed: u64, scale: f64) -> (RobotModel, Calibration) 
             rms_px: 0.2,
             outliers: 0,
         },
+        noise: None,
         armcal_version: "test".into(),
         report: Value::Null,
     };

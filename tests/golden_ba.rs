@@ -1,4 +1,4 @@
-//! Golden regression of the default solver: `ba` on a fixed corner-level simulated
+//! Golden regression of the solver: `ba` with exact robot poses on a fixed corner-level simulated
 //! session (seed 1, the default Panda cell, 7 training + 3 test poses per placement,
 //! 0.2 px noise) must reproduce the stored solution in `tests/data/golden/ba_seed1.json`:
 //! every calibrated MDH value, the hand-eye transform, the intrinsics, the training RMS,
@@ -9,7 +9,7 @@
 //! golden_ba` and say in the commit why the numbers moved. The file is produced by this
 //! test from armcal's own simulator (no external data, same licence as the project).
 
-use armcal::calib::{Method, SolveOptions, solve};
+use armcal::calib::{Method, RobotNoise, SolveOptions, solve};
 use armcal::experiments::corner_problem;
 use armcal::geometry::pose_to_rows;
 use armcal::sim::WorldOptions;
@@ -24,7 +24,11 @@ fn solution() -> Value {
     let sol = solve(
         problem,
         Method::Ba,
-        &SolveOptions::default(),
+        // Exact robot poses: the classic objective, whose optimum is stored.
+        &SolveOptions {
+            robot_noise: RobotNoise::Exact,
+            ..SolveOptions::default()
+        },
         &mut |_, _| {},
     )
     .expect("ba");

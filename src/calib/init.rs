@@ -121,6 +121,7 @@ pub fn initialize(
         intrinsics,
         boards: vec![Pose::identity(); problem.placements],
         image_poses: poses,
+        pose_errors: Vec::new(),
     };
     let n = problem.board.corner_count();
     let symmetric = (problem.board.cols % 2) == (problem.board.rows % 2);

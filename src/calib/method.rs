@@ -6,6 +6,7 @@ use super::covariance::{Correlation, Covariance};
 use super::identify::Unidentifiable;
 use super::init::InitError;
 use super::lm::{LmOptions, LmReport};
+use super::pose_error::{NoiseLevels, RobotNoise};
 use super::problem::{Loss, Problem, Skipped};
 use super::state::{Layout, State};
 use crate::camera_model::Intrinsics;
@@ -104,6 +105,12 @@ pub struct SolveOptions {
     /// Kinematics to start from instead of the model's nominal table (e.g. from a
     /// laser-tracker calibration); methods that hold kinematics fixed use it as is.
     pub kinematics: Option<crate::kinematics::Mdh>,
+    /// How `ba` and `hand-eye` treat the robot's reported poses: as exact, with a pose
+    /// error of known size per capture, or with one whose size (and the pixel noise)
+    /// is estimated from the data (the default).
+    pub robot_noise: RobotNoise,
+    /// Corner noise to weigh the pose-error prior with before it is estimated, px.
+    pub pixel_sigma_px: f64,
 }
 
 impl Default for SolveOptions {
@@ -119,6 +126,8 @@ impl Default for SolveOptions {
             nominal_intrinsics: None,
             nominal_hand_eye: None,
             kinematics: None,
+            robot_noise: RobotNoise::estimate(),
+            pixel_sigma_px: 0.3,
         }
     }
 }
@@ -191,4 +200,9 @@ pub struct Solution {
     pub timings: Timings,
     /// Strongest correlations.
     pub correlations: Vec<Correlation>,
+    /// Noise levels the solve weighed the data with (estimated, or as given), where the
+    /// method models them.
+    pub noise: Option<NoiseLevels>,
+    /// Whether the robot's noise levels were estimated from the data.
+    pub noise_estimated: bool,
 }

@@ -15,6 +15,7 @@ mod method;
 mod output;
 mod paper;
 mod pnp;
+mod pose_error;
 mod problem;
 mod solve;
 mod state;
@@ -30,17 +31,26 @@ pub use identify::{Unidentifiable, find_unidentifiable, find_unidentifiable_name
 pub use init::{InitError, initialize, mean_pose};
 pub use lm::{Linearization, LmOptions, LmReport, minimize};
 pub use method::{Method, Outlier, Solution, SolveError, SolveOptions, Timings};
-pub use output::{CALIBRATION_FORMAT, Calibration, CalibrationError, FixedParam, ResidualSummary};
+pub use output::{
+    CALIBRATION_FORMAT, Calibration, CalibrationError, FixedParam, NoiseReport, ResidualSummary,
+};
 pub use paper::calibrate_camera;
 pub use paper::paper_dh_set;
 pub use pnp::{
     PnpError, PnpOptions, PnpResult, homography, reprojection_errors, solve_pnp, zhang_intrinsics,
 };
+pub use pose_error::{
+    NoiseLevels, RobotNoise, RobotSigma, VarianceComponents, error_pose, perturbed_pose,
+    prior_weight, variance_components,
+};
 pub use problem::{
-    DepthImage, Loss, Observation, Problem, Residuals, Skipped, Split, TrackerMeasurement,
-    ba_corner_jacobian, ba_evaluate,
+    DepthImage, Evaluation, Loss, ObsSchur, Observation, Problem, Residuals, Skipped, Split,
+    TrackerMeasurement, ba_corner_jacobian, ba_corner_pose_error_jacobian, ba_evaluate,
+    ba_evaluate_with,
 };
 pub use solve::solve;
 pub use state::{Blocks, Layout, POSE_NAMES, ParamId, ParamInfo, State};
 pub use tracker::{TrackerError, TrackerSolution, calibrate_from_tracker, parse_tracker_csv};
-pub use uncertainty::predicted_point_in_camera_rms_mm;
+pub use uncertainty::{
+    PredictedError, predicted_point_in_camera, predicted_point_in_camera_rms_mm,
+};

@@ -30,6 +30,20 @@ pub struct ResidualSummary {
     pub outliers: usize,
 }
 
+/// What the data were off by beyond what the calibrated model explains.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct NoiseReport {
+    /// Corner noise, px (per image axis).
+    pub pixel_px: f64,
+    /// The robot's pose error per capture, translation, mm (per axis); `None` when the
+    /// solve took the poses as exact.
+    pub robot_mm: Option<f64>,
+    /// The robot's pose error per capture, rotation, degrees (per axis).
+    pub robot_deg: Option<f64>,
+    /// Whether the robot's levels were estimated from the data (else given).
+    pub estimated: bool,
+}
+
 /// `calibration.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Calibration {
@@ -57,6 +71,9 @@ pub struct Calibration {
     pub std: BTreeMap<String, f64>,
     /// Residual summary.
     pub residuals: ResidualSummary,
+    /// Noise levels of the solve (methods that model them; older files have none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise: Option<NoiseReport>,
     /// armcal version that wrote it.
     #[serde(default)]
     pub armcal_version: String,
@@ -71,6 +88,31 @@ pub enum CalibrationError {
     /// Wrong format or shape.
     #[error("not a usable calibration: {0}")]
     Invalid(String),
+}
+
+/// The estimated robot pose error of every training capture that has one:
+/// `{id, mm, deg, translation_mm: [x, y, z], rotation_deg: [x, y, z]}` (flange frame).
+fn pose_errors(sol: &Solution) -> serde_json::Value {
+    let round = |x: f64| (x * 1e4).round() / 1e4;
+    let rows: Vec<serde_json::Value> = sol
+        .problem
+        .observations
+        .iter()
+        .zip(&sol.state.pose_errors)
+        .filter(|(o, _)| o.split == super::problem::Split::Train)
+        .map(|(o, xi)| {
+            let t = xi.fixed_rows::<3>(0) * 1e3;
+            let r = xi.fixed_rows::<3>(3).map(f64::to_degrees);
+            serde_json::json!({
+                "id": o.id,
+                "mm": round(t.norm()),
+                "deg": round(r.norm()),
+                "translation_mm": [round(t[0]), round(t[1]), round(t[2])],
+                "rotation_deg": [round(r[0]), round(r[1]), round(r[2])],
+            })
+        })
+        .collect();
+    serde_json::Value::Array(rows)
 }
 
 /// Reprojection residuals per capture (train and test) under the solution, and the
@@ -162,6 +204,13 @@ impl Calibration {
                 })
             })
             .collect();
+        let workspace: Vec<Vec<f64>> = sol
+            .problem
+            .observations
+            .iter()
+            .filter_map(|o| o.joints.clone())
+            .collect();
+        let predicted = super::uncertainty::predicted_point_in_camera(sol, &workspace);
         let report = serde_json::json!({
             "timings_ms": sol.timings,
             "skipped": sol.skipped,
@@ -172,12 +221,13 @@ impl Calibration {
             "iterations": sol.lm.map(|l| l.iterations),
             "reversed_corner_order": sol.problem.observations.iter().filter(|o| o.reversed).map(|o| o.id.clone()).collect::<Vec<_>>(),
             // Covariance-predicted RMS error (mm) of a point 0.5 m in front of the camera
-            // carried between any two of the captured arm poses (the workspace sample).
-            "predicted_point_in_camera_rms_mm": super::uncertainty::predicted_point_in_camera_rms_mm(
-                sol,
-                &sol.problem.observations.iter().filter_map(|o| o.joints.clone()).collect::<Vec<_>>(),
-            ),
+            // carried between any two of the captured arm poses (the workspace sample):
+            // the total, and its parts from the calibration's uncertainty and from the
+            // arm's own pose error at the two poses.
+            "predicted_point_in_camera_rms_mm": predicted.map(|p| p.calibration_mm.hypot(p.robot_mm)),
+            "predicted_point_in_camera_parts_mm": predicted,
             "per_image": per_image(sol),
+            "pose_errors": pose_errors(sol),
         });
         Calibration {
             format: CALIBRATION_FORMAT.into(),
@@ -194,6 +244,12 @@ impl Calibration {
                 rms_px: sol.rms_px.1,
                 outliers: sol.outliers.len(),
             },
+            noise: sol.noise.map(|n| NoiseReport {
+                pixel_px: n.pixel_px,
+                robot_mm: n.robot.map(|r| r.mm()),
+                robot_deg: n.robot.map(|r| r.deg()),
+                estimated: sol.noise_estimated,
+            }),
             armcal_version: env!("CARGO_PKG_VERSION").into(),
             report,
         }

@@ -717,6 +717,8 @@ pub fn solve_paper(
             solve_ms: t1.elapsed().as_secs_f64() * 1e3,
         },
         correlations,
+        noise: None,
+        noise_estimated: false,
     })
 }
 
@@ -751,6 +753,7 @@ mod tests {
                         * world.boards[problem.observations[o].placement]
                 })
                 .collect(),
+            pose_errors: Vec::new(),
         };
         // Move away from the optimum.
         state.t_ee_cam = perturb(

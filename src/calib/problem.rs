@@ -14,7 +14,9 @@ use crate::geometry::Pose;
 use crate::geometry::skew;
 use crate::kinematics::{RobotModel, fk, fk_with_jacobians};
 use crate::target::{BoardSpec, ImageSize};
-use nalgebra::{DMatrix, DVector, Matrix3, Point3, SMatrix, SVector, Vector2, Vector3, Vector6};
+use nalgebra::{
+    DMatrix, DVector, Matrix3, Matrix6, Point3, SMatrix, SVector, Vector2, Vector3, Vector6,
+};
 use rayon::prelude::*;
 use std::sync::Arc;
 
@@ -164,6 +166,8 @@ pub type Residuals = Vec<Vec<Option<Vector2<f64>>>>;
 
 /// Bundle-adjustment evaluation over the given observations; `mask[o][k]` excludes
 /// corners. With `jacobian` it returns normal equations, otherwise only the cost.
+/// Robot poses are taken as exact (no pose-error prior): [`ba_evaluate_with`] with
+/// `None`.
 pub fn ba_evaluate(
     problem: &Problem,
     obs: &[usize],
@@ -173,18 +177,111 @@ pub fn ba_evaluate(
     mask: &[Vec<bool>],
     jacobian: bool,
 ) -> (Linearization, Residuals) {
+    let e = ba_evaluate_with(problem, obs, state, layout, loss, mask, jacobian, None);
+    (e.lin, e.residuals)
+}
+
+/// One evaluation of the bundle-adjustment objective.
+#[derive(Debug, Clone)]
+pub struct Evaluation {
+    /// Normal equations of the global parameters (the pose errors eliminated) and the
+    /// whole cost, pixel part plus pose-error prior.
+    pub lin: Linearization,
+    /// Pixel residuals per observation and corner.
+    pub residuals: Residuals,
+    /// The pose-error prior's part of the cost, `½ Σ ξᵀ P ξ`.
+    pub prior_cost: f64,
+    /// Per observation with a pose error (and a Jacobian): what back-substitution and
+    /// the noise estimate need.
+    pub schur: Vec<ObsSchur>,
+}
+
+/// The eliminated pose-error block of one observation at a linearisation: the local
+/// system is `[A_ll A_lξ; A_ξl H] [δ_l; δξ] = −[b_l; g]`, so `δξ = −H⁻¹ (g + A_ξl δ_l)`.
+#[derive(Debug, Clone)]
+pub struct ObsSchur {
+    /// Observation index.
+    pub observation: usize,
+    /// `H⁻¹ = (A_ξξ + P)⁻¹`.
+    pub h_inv: Matrix6<f64>,
+    /// `A_ξl` in the reduced space (6 x 27).
+    a_xr: SMatrix<f64, 6, RED>,
+    /// `g = A_ξ r + P ξ` (gradient of the cost in ξ).
+    pub g: Vector6<f64>,
+    /// Free kinematic columns with their twists, and direct columns with their reduced
+    /// index, to map a global step into the reduced space.
+    kin: Vec<(usize, Vector6<f64>)>,
+    direct: Vec<(usize, usize)>,
+}
+
+impl ObsSchur {
+    /// Reduced-space image of a global step.
+    fn reduced(&self, delta: &DVector<f64>) -> SVector<f64, RED> {
+        let mut d = SVector::<f64, RED>::zeros();
+        for (c, t) in &self.kin {
+            let x = delta[*c];
+            for i in 0..6 {
+                d[i] += t[i] * x;
+            }
+        }
+        for (c, r) in &self.direct {
+            d[*r] += delta[*c];
+        }
+        d
+    }
+    /// The pose-error step that goes with a global step `delta` (Gauss-Newton in ξ
+    /// given the global step).
+    pub fn step(&self, delta: &DVector<f64>) -> Vector6<f64> {
+        -(self.h_inv * (self.g + self.a_xr * self.reduced(delta)))
+    }
+    /// `A_ξl` over the layout's free columns (6 x n_free), for covariances.
+    pub fn coupling(&self, n_free: usize) -> DMatrix<f64> {
+        let mut out = DMatrix::zeros(6, n_free);
+        for (c, t) in &self.kin {
+            let col = self.a_xr.fixed_view::<6, 6>(0, 0) * t;
+            for i in 0..6 {
+                out[(i, *c)] += col[i];
+            }
+        }
+        for (c, r) in &self.direct {
+            for i in 0..6 {
+                out[(i, *c)] += self.a_xr[(i, *r)];
+            }
+        }
+        out
+    }
+}
+
+/// [`ba_evaluate`] with an optional pose-error prior `P = σ_px² Σ_robot⁻¹`
+/// ([`super::pose_error::prior_weight`]): observations whose state carries a pose
+/// error then add `½ ξᵀ P ξ` to the cost, and with `jacobian` their error is
+/// eliminated from the normal equations by a 6x6 Schur complement per observation.
+#[allow(clippy::too_many_arguments)]
+pub fn ba_evaluate_with(
+    problem: &Problem,
+    obs: &[usize],
+    state: &State,
+    layout: &Layout,
+    loss: Loss,
+    mask: &[Vec<bool>],
+    jacobian: bool,
+    prior: Option<&Matrix6<f64>>,
+) -> Evaluation {
     let n = layout.n_free;
     let parts: Vec<ObsPart> = obs
         .par_iter()
-        .map(|&o| ba_observation(problem, o, state, layout, loss, &mask[o], jacobian))
+        .map(|&o| ba_observation(problem, o, state, layout, loss, &mask[o], jacobian, prior))
         .collect();
     let mut jtj = DMatrix::zeros(if jacobian { n } else { 0 }, if jacobian { n } else { 0 });
     let mut jtr = DVector::zeros(if jacobian { n } else { 0 });
     let mut cost = 0.0;
+    let mut prior_cost = 0.0;
     let mut residuals = vec![Vec::new(); problem.observations.len()];
-    for (&o, (c, lin, res)) in obs.iter().zip(parts) {
-        cost += c;
-        if let Some((cols, a, b)) = lin {
+    let mut schur = Vec::new();
+    for (&o, part) in obs.iter().zip(parts) {
+        cost += part.cost;
+        prior_cost += part.prior_cost;
+        if let Some((cols, a, b)) = part.normal {
             for (i, &ci) in cols.iter().enumerate() {
                 jtr[ci] += b[i];
                 for (j, &cj) in cols.iter().enumerate() {
@@ -192,16 +289,34 @@ pub fn ba_evaluate(
                 }
             }
         }
-        residuals[o] = res;
+        if let Some(s) = part.schur {
+            schur.push(s);
+        }
+        residuals[o] = part.residuals;
     }
-    (Linearization { jtj, jtr, cost }, residuals)
+    Evaluation {
+        lin: Linearization {
+            jtj,
+            jtr,
+            cost: cost + prior_cost,
+        },
+        residuals,
+        prior_cost,
+        schur,
+    }
 }
 
-type ObsPart = (
-    f64,
-    Option<(Vec<usize>, DMatrix<f64>, DVector<f64>)>,
-    Vec<Option<Vector2<f64>>>,
-);
+/// What one observation adds to an evaluation.
+struct ObsPart {
+    /// Pixel part of the (robust) cost.
+    cost: f64,
+    /// Pose-error prior part of the cost.
+    prior_cost: f64,
+    /// Local columns and their normal equations (pose error eliminated).
+    normal: Option<(Vec<usize>, DMatrix<f64>, DVector<f64>)>,
+    residuals: Vec<Option<Vector2<f64>>>,
+    schur: Option<ObsSchur>,
+}
 
 /// Size of the reduced per-corner parameter space. A corner's pixel depends on the free
 /// columns only through 27 numbers: the spatial twist of `t_base_ee` (ω, v), the
@@ -231,6 +346,9 @@ struct ObsFrame {
     t_ec: Vector3<f64>,
     t_ee_base: Pose,
     board: Pose,
+    /// With a pose error: `ξ` and the map from `δξ` to the spatial twist of the
+    /// (perturbed) flange pose.
+    pose_error: Option<(Vector6<f64>, Matrix6<f64>)>,
 }
 
 impl ObsFrame {
@@ -264,6 +382,16 @@ fn obs_frame(
         (Some(q), _) => (fk(&state.mdh, q).ok()?, Vec::new()),
         (None, Some(f)) => (*f, Vec::new()),
         (None, None) => return None,
+    };
+    // The flange pose with the observation's pose error, where the state has one. The
+    // kinematic twists are left perturbations of fk(q), so they apply unchanged to
+    // fk(q)·E(ξ).
+    let (t_base_ee, pose_error) = match state.pose_errors.get(o) {
+        Some(xi) => {
+            let (t, m) = super::pose_error::perturbed_pose(&t_base_ee, xi);
+            (t, Some((*xi, m)))
+        }
+        None => (t_base_ee, None),
     };
     let mut kin = Vec::new();
     let mut direct = Vec::new();
@@ -306,6 +434,7 @@ fn obs_frame(
         t_ec: state.t_ee_cam.translation.vector,
         t_ee_base: t_base_ee.inverse(),
         board: state.boards[p],
+        pose_error,
     })
 }
 
@@ -384,6 +513,7 @@ fn local_normal_equations(
     (out, rhs)
 }
 
+#[allow(clippy::too_many_arguments)]
 fn ba_observation(
     problem: &Problem,
     o: usize,
@@ -392,11 +522,21 @@ fn ba_observation(
     loss: Loss,
     mask: &[bool],
     jacobian: bool,
+    prior: Option<&Matrix6<f64>>,
 ) -> ObsPart {
     let ob = &problem.observations[o];
     let Some(f) = obs_frame(problem, o, state, layout, jacobian) else {
-        return (0.0, None, vec![None; ob.corners.len()]);
+        return ObsPart {
+            cost: 0.0,
+            prior_cost: 0.0,
+            normal: None,
+            residuals: vec![None; ob.corners.len()],
+            schur: None,
+        };
     };
+    // The pose-error prior applies where the observation has an error and a weight.
+    let error = prior.zip(f.pose_error.as_ref());
+    let prior_cost = error.map_or(0.0, |(w, (xi, _))| 0.5 * xi.dot(&(w * xi)));
     // Upper triangle of Σ w JᵀJ and Σ w Jᵀr in the reduced space.
     let mut a = SMatrix::<f64, RED, RED>::zeros();
     let mut b = SVector::<f64, RED>::zeros();
@@ -438,12 +578,48 @@ fn ba_observation(
         }
     }
     if !jacobian {
-        return (cost, None, residuals);
+        return ObsPart {
+            cost,
+            prior_cost,
+            normal: None,
+            residuals,
+            schur: None,
+        };
     }
     a.fill_lower_triangle_with_upper_triangle();
+    let mut schur = None;
+    if let Some((w, (xi, m))) = error {
+        // J_ξ = J_red M_ξ with M_ξ = [m; 0]: eliminate ξ in the reduced space, so the
+        // mapping to the layout's columns below stays as it is.
+        let a_rx: SMatrix<f64, RED, 6> = a.fixed_view::<RED, 6>(0, 0) * m;
+        let h = m.transpose() * a_rx.fixed_view::<6, 6>(0, 0) + w;
+        let g = m.transpose() * b.fixed_rows::<6>(0) + w * xi;
+        // H is positive definite: P is, and A is positive semidefinite.
+        let h_inv = h
+            .cholesky()
+            .map(|c| c.inverse())
+            .unwrap_or_else(Matrix6::zeros);
+        let k = a_rx * h_inv;
+        a -= k * a_rx.transpose();
+        b -= k * g;
+        schur = Some(ObsSchur {
+            observation: o,
+            h_inv,
+            a_xr: a_rx.transpose(),
+            g,
+            kin: f.kin.clone(),
+            direct: f.direct.clone(),
+        });
+    }
     let (a_local, b_local) = local_normal_equations(&f, &a, &b);
     let cols = (0..f.width()).map(|i| f.column(i)).collect();
-    (cost, Some((cols, a_local, b_local)), residuals)
+    ObsPart {
+        cost,
+        prior_cost,
+        normal: Some((cols, a_local, b_local)),
+        residuals,
+        schur,
+    }
 }
 
 /// Residual and dense Jacobian rows (2 x free parameters, unweighted) of one corner.
@@ -474,6 +650,28 @@ pub fn ba_corner_jacobian(
         }
     }
     Some((r, dense))
+}
+
+/// Residual of one corner and its Jacobian with respect to the observation's pose
+/// error `ξ = (ρ, φ)` (2 x 6, unweighted), or `None` without a pose error in the state.
+pub fn ba_corner_pose_error_jacobian(
+    problem: &Problem,
+    o: usize,
+    k: usize,
+    state: &State,
+    layout: &Layout,
+) -> Option<(Vector2<f64>, SMatrix<f64, 2, 6>)> {
+    let f = obs_frame(problem, o, state, layout, true)?;
+    let (_, m) = f.pose_error?;
+    let mut jred = ReducedRow::zeros();
+    let r = corner_terms(
+        &f,
+        &state.intrinsics,
+        &problem.object_points[k],
+        &problem.observations[o].corners[k],
+        Some(&mut jred),
+    )?;
+    Some((r, jred.fixed_view::<2, 6>(0, 0) * m))
 }
 
 #[cfg(test)]
@@ -536,6 +734,7 @@ mod tests {
             },
             boards: vec![Pose::identity(); 2],
             image_poses: vec![],
+            pose_errors: vec![],
         };
         let problem = Problem {
             model,
@@ -640,6 +839,151 @@ mod tests {
                 (&lin.jtr - &jtr).amax() < 1e-9 * jtr.amax().max(1.0),
                 "{robot}: Jᵀr differs by {}",
                 (&lin.jtr - &jtr).amax()
+            );
+        }
+    }
+
+    /// `random_problem` with a pose error on every observation.
+    fn with_pose_errors(state: &mut State, n: usize) {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        state.pose_errors = (0..n)
+            .map(|_| {
+                Vector6::from_fn(|i, _| {
+                    if i < 3 {
+                        rng.random_range(-2e-3..2e-3)
+                    } else {
+                        rng.random_range(-5e-3..5e-3)
+                    }
+                })
+            })
+            .collect();
+    }
+
+    #[test]
+    fn pose_error_jacobian_matches_central_differences() {
+        for robot in ["panda", "ur5e"] {
+            let (problem, mut state) = random_problem(robot);
+            with_pose_errors(&mut state, problem.observations.len());
+            let layout = Layout::new(&state.mdh, 2, 0, Blocks::BA, &|_| None);
+            let h = 1e-7;
+            for o in 0..problem.observations.len() {
+                for k in [0, 5, 11] {
+                    let (_, j) =
+                        ba_corner_pose_error_jacobian(&problem, o, k, &state, &layout).unwrap();
+                    for c in 0..6 {
+                        let mut s = state.clone();
+                        s.pose_errors[o][c] += h;
+                        let plus = ba_corner_jacobian(&problem, o, k, &s, &layout).unwrap().0;
+                        s.pose_errors[o][c] -= 2.0 * h;
+                        let minus = ba_corner_jacobian(&problem, o, k, &s, &layout).unwrap().0;
+                        let fd = (plus - minus) / (2.0 * h);
+                        let an = nalgebra::Vector2::new(j[(0, c)], j[(1, c)]);
+                        assert!(
+                            (fd - an).norm() < 1e-5 * (1.0 + fd.norm()),
+                            "{robot} obs {o} corner {k} xi{c}: fd {fd:?} analytic {an:?}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn eliminated_pose_errors_are_the_schur_complement_of_the_full_system() {
+        // The full system over [global columns, 6 per observation] built from the dense
+        // corner Jacobians and the prior, reduced by explicit dense algebra, must equal
+        // what ba_evaluate_with accumulates; and back-substitution must give the full
+        // system's pose-error step.
+        let (problem, mut state) = random_problem("panda");
+        let n_obs = problem.observations.len();
+        with_pose_errors(&mut state, n_obs);
+        let mut layout = Layout::new(&state.mdh, 2, 0, Blocks::BA, &|_| None);
+        for name in ["joint2.d", "hand_eye.ty", "intrinsics.k3"] {
+            let idx = layout.params.iter().position(|p| p.name == name).unwrap();
+            layout.fix(idx, "test".into());
+        }
+        layout.reindex();
+        let loss = Loss::Huber(30.0);
+        let w = crate::calib::prior_weight(&crate::calib::RobotSigma::from_mm_deg(0.5, 0.05), 0.3);
+        let obs: Vec<usize> = (0..n_obs).collect();
+        let mask = vec![vec![true; 12]; n_obs];
+        let e = ba_evaluate_with(&problem, &obs, &state, &layout, loss, &mask, true, Some(&w));
+        let ng = layout.n_free;
+        let nt = ng + 6 * n_obs;
+        let mut full = DMatrix::zeros(nt, nt);
+        let mut grad = DVector::zeros(nt);
+        let mut cost = 0.0;
+        for &o in &obs {
+            let xi = state.pose_errors[o];
+            let px = ng + 6 * o;
+            for k in 0..12 {
+                let (r, jg) = ba_corner_jacobian(&problem, o, k, &state, &layout).unwrap();
+                let (_, jx) =
+                    ba_corner_pose_error_jacobian(&problem, o, k, &state, &layout).unwrap();
+                let (rho, wt) = loss.eval(r.norm_squared());
+                cost += 0.5 * rho;
+                let mut j = DMatrix::zeros(2, nt);
+                j.view_mut((0, 0), (2, ng)).copy_from(&jg);
+                j.view_mut((0, px), (2, 6)).copy_from(&jx);
+                full += wt * j.transpose() * &j;
+                grad += wt * j.transpose() * DVector::from_column_slice(r.as_slice());
+            }
+            for i in 0..6 {
+                for j in 0..6 {
+                    full[(px + i, px + j)] += w[(i, j)];
+                }
+            }
+            let gx = w * xi;
+            for i in 0..6 {
+                grad[px + i] += gx[i];
+            }
+            cost += 0.5 * xi.dot(&(w * xi));
+        }
+        assert!(
+            (e.lin.cost - cost).abs() < 1e-9 * cost,
+            "cost {} vs {cost}",
+            e.lin.cost
+        );
+        // Explicit Schur complement.
+        let mut red = full.view((0, 0), (ng, ng)).clone_owned();
+        let mut rred = grad.rows(0, ng).clone_owned();
+        for o in 0..n_obs {
+            let px = ng + 6 * o;
+            let hinv = full
+                .view((px, px), (6, 6))
+                .clone_owned()
+                .cholesky()
+                .unwrap()
+                .inverse();
+            let ngx = full.view((0, px), (ng, 6)).clone_owned();
+            red -= &ngx * &hinv * ngx.transpose();
+            rred -= &ngx * &hinv * grad.rows(px, 6);
+        }
+        let scale = red.amax();
+        assert!(
+            (&e.lin.jtj - &red).amax() < 1e-9 * scale,
+            "reduced JtJ differs by {}",
+            (&e.lin.jtj - &red).amax()
+        );
+        assert!((&e.lin.jtr - &rred).amax() < 1e-9 * rred.amax().max(1.0));
+        // Back-substitution against the full solve (with a little damping so the
+        // rank-deficient global block is invertible, the same in both).
+        let mut damped = e.lin.jtj.clone();
+        for i in 0..ng {
+            let d = 1e-3 * full[(i, i)];
+            full[(i, i)] += d;
+            damped[(i, i)] += d;
+        }
+        let step_full = full.clone().lu().solve(&(-&grad)).unwrap();
+        let step_g = damped.lu().solve(&(-&e.lin.jtr)).unwrap();
+        assert!((step_g.clone() - step_full.rows(0, ng)).amax() < 1e-6 * step_g.amax().max(1e-12));
+        for s in &e.schur {
+            let dx = s.step(&step_g);
+            let want = step_full.rows(ng + 6 * s.observation, 6);
+            assert!(
+                (dx - want).amax() < 1e-6 * want.amax().max(1e-12),
+                "obs {}: {dx:?} vs {want:?}",
+                s.observation
             );
         }
     }

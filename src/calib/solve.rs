@@ -7,8 +7,11 @@ use super::identify::{Unidentifiable, find_unidentifiable};
 use super::init::{InitError, initialize};
 use super::lm::minimize;
 use super::method::{Method, Outlier, Solution, SolveError, SolveOptions, Timings};
-use super::problem::{Loss, Problem, ba_evaluate};
+use super::pose_error::{NoiseLevels, RobotNoise, RobotSigma, prior_weight, variance_components};
+use super::problem::{Loss, Problem, ba_evaluate, ba_evaluate_with};
 use super::state::{Blocks, Layout, State};
+use nalgebra::Vector6;
+use std::cell::RefCell;
 use std::time::Instant;
 
 fn matches_name(pattern: &str, name: &str) -> bool {
@@ -118,6 +121,8 @@ pub fn solve(
                 solve_ms: t1.elapsed().as_secs_f64() * 1e3,
             },
             correlations: vec![],
+            noise: None,
+            noise_estimated: false,
         });
     }
     let blocks = Blocks {
@@ -161,19 +166,72 @@ pub fn solve(
     let (lin0, res0) = ba_evaluate(&problem, &train, &state, &layout, Loss::None, &mask, true);
     let rms0 = rms(&res0);
     fix_unidentifiable(&mut layout, &lin0.jtj, &mut unidentifiable);
+    // Pose errors per capture (errors in variables), for the methods whose objective
+    // is this likelihood; the paper's methods keep their own.
+    let pose_errors = opts.robot_noise.models_pose_error();
+    let mut noise = NoiseLevels {
+        pixel_px: opts.pixel_sigma_px,
+        robot: match opts.robot_noise {
+            RobotNoise::Exact => None,
+            RobotNoise::Fixed(s) => Some(s),
+            // A starting guess; the variance-component iteration below moves it.
+            RobotNoise::Estimate { .. } => Some(RobotSigma::from_mm_deg(0.3, 0.03)),
+        },
+    };
+    if pose_errors {
+        state.pose_errors = vec![Vector6::zeros(); problem.observations.len()];
+    }
+    let prior = |n: &NoiseLevels| n.robot.map(|r| prior_weight(&r, n.pixel_px));
+    // Rounds of optimisation, outlier rejection, identifiability and (when estimated)
+    // noise levels: three with exact poses, more while the noise estimate moves.
+    let max_rounds = if matches!(opts.robot_noise, RobotNoise::Estimate { .. }) {
+        MAX_NOISE_ROUNDS
+    } else {
+        3
+    };
     let mut report;
     let mut outliers = Vec::new();
-    // Up to three rounds of optimisation and outlier rejection; the loop's value is the
-    // unweighted evaluation at the final state.
     let mut round = 0;
-    let (lin, res) = loop {
-        let lin = |s: &State| ba_evaluate(&problem, &train, s, &layout, opts.loss, &mask, true).0;
-        let cost = |s: &State| {
-            ba_evaluate(&problem, &train, s, &layout, opts.loss, &mask, false)
-                .0
-                .cost
+    let (lin, res, eval_s) = loop {
+        let w = prior(&noise);
+        // The eliminated pose-error blocks of the last linearisation: `apply` turns a
+        // global step into each capture's pose-error step with them.
+        let schur = RefCell::new(Vec::new());
+        let lin = |s: &State| {
+            let e = ba_evaluate_with(
+                &problem,
+                &train,
+                s,
+                &layout,
+                opts.loss,
+                &mask,
+                true,
+                w.as_ref(),
+            );
+            *schur.borrow_mut() = e.schur;
+            e.lin
         };
-        let apply = |s: &State, d: &nalgebra::DVector<f64>| layout.apply(s, d);
+        let cost = |s: &State| {
+            ba_evaluate_with(
+                &problem,
+                &train,
+                s,
+                &layout,
+                opts.loss,
+                &mask,
+                false,
+                w.as_ref(),
+            )
+            .lin
+            .cost
+        };
+        let apply = |s: &State, d: &nalgebra::DVector<f64>| {
+            let mut next = layout.apply(s, d);
+            for b in schur.borrow().iter() {
+                next.pose_errors[b.observation] += b.step(d);
+            }
+            next
+        };
         let (s, rep) = minimize(state.clone(), &lin, &cost, &apply, &opts.lm, progress);
         if !rep.final_cost.is_finite() || !s.intrinsics.to_array().iter().all(|v| v.is_finite()) {
             return Err(SolveError::Diverged(format!("cost {}", rep.final_cost)));
@@ -181,13 +239,40 @@ pub fn solve(
         state = s;
         report = rep;
         // Unweighted normal equations and residuals at the solution: the outlier test,
-        // the identifiability re-check and, if neither changes anything, the covariance.
-        let (lin_s, res) = ba_evaluate(&problem, &train, &state, &layout, Loss::None, &mask, true);
-        if round == 2 {
-            break (lin_s, res);
+        // the identifiability re-check, the noise estimate and, if none of them
+        // changes anything, the covariance.
+        let eval_s = ba_evaluate_with(
+            &problem,
+            &train,
+            &state,
+            &layout,
+            Loss::None,
+            &mask,
+            true,
+            w.as_ref(),
+        );
+        if round + 1 == max_rounds {
+            break (eval_s.lin.clone(), eval_s.residuals.clone(), eval_s);
         }
         round += 1;
+        let mut noise_moved = false;
+        if let (RobotNoise::Estimate { floor }, Some(w)) = (opts.robot_noise, w.as_ref()) {
+            let (sq, coords) = pixel_sums(&eval_s.residuals);
+            if let Some(vc) = variance_components(
+                &eval_s.lin.jtj,
+                &eval_s.schur,
+                w,
+                &state.pose_errors,
+                sq,
+                coords,
+            ) {
+                let next = with_floor(vc.levels, floor);
+                noise_moved = relative_change(&noise, &next) > NOISE_TOLERANCE;
+                noise = next;
+            }
+        }
         // Outliers: residuals beyond k robust sigmas.
+        let res = &eval_s.residuals;
         let mut norms: Vec<f64> = res.iter().flatten().flatten().map(|r| r.norm()).collect();
         norms.sort_by(f64::total_cmp);
         let median = norms.get(norms.len() / 2).copied().unwrap_or(0.0);
@@ -215,25 +300,32 @@ pub fn solve(
                 ba_evaluate(&problem, &train, &state, &layout, Loss::None, &mask, true);
             fix_unidentifiable(&mut layout, &lin_m.jtj, &mut unidentifiable)
         } else {
-            fix_unidentifiable(&mut layout, &lin_s.jtj, &mut unidentifiable)
+            fix_unidentifiable(&mut layout, &eval_s.lin.jtj, &mut unidentifiable)
         };
-        if !changed && !newly_unidentifiable {
-            break (lin_s, res);
+        if !changed && !newly_unidentifiable && !noise_moved {
+            break (eval_s.lin.clone(), eval_s.residuals.clone(), eval_s);
         }
     };
+    // With pose errors the residual sum of the variance factor includes the prior's
+    // part: E[Σ|r|² + Σ ξᵀPξ] = σ_px² (2 corners − free globals).
     let m = res.iter().flatten().flatten().count() * 2;
     let sq: f64 = res
         .iter()
         .flatten()
         .flatten()
         .map(|r| r.norm_squared())
-        .sum();
+        .sum::<f64>()
+        + 2.0 * eval_s.prior_cost;
     let covariance = Covariance::new(&lin.jtj, sq, m);
     let correlations = covariance
         .as_ref()
         .map(|c| c.strongest(&layout, 5))
         .unwrap_or_default();
     let rms1 = rms(&res);
+    // The pixel noise the solution implies (the variance factor), as reported.
+    if let Some(c) = &covariance {
+        noise.pixel_px = c.sigma2.sqrt();
+    }
     Ok(Solution {
         method,
         state,
@@ -251,5 +343,44 @@ pub fn solve(
             solve_ms: t1.elapsed().as_secs_f64() * 1e3,
         },
         correlations,
+        noise: Some(noise),
+        noise_estimated: matches!(opts.robot_noise, RobotNoise::Estimate { .. }),
     })
+}
+
+/// Most rounds of a solve that estimates the noise levels (each a warm-started
+/// optimisation; the iteration usually settles in 4-8).
+const MAX_NOISE_ROUNDS: usize = 30;
+/// Relative change of every noise level below which the estimate has settled.
+const NOISE_TOLERANCE: f64 = 1e-3;
+
+/// Sum of squared pixel residuals and the number of coordinates.
+fn pixel_sums(res: &super::problem::Residuals) -> (f64, usize) {
+    res.iter()
+        .flatten()
+        .flatten()
+        .fold((0.0, 0), |a, r| (a.0 + r.norm_squared(), a.1 + 2))
+}
+
+fn with_floor(mut n: NoiseLevels, floor: RobotSigma) -> NoiseLevels {
+    n.pixel_px = n.pixel_px.max(MIN_PIXEL_SIGMA_PX);
+    if let Some(r) = &mut n.robot {
+        r.translation_m = r.translation_m.max(floor.translation_m);
+        r.rotation_rad = r.rotation_rad.max(floor.rotation_rad);
+    }
+    n
+}
+
+/// Smallest pixel noise an estimate may take (a perfect simulation's corners).
+const MIN_PIXEL_SIGMA_PX: f64 = 1e-4;
+
+fn relative_change(a: &NoiseLevels, b: &NoiseLevels) -> f64 {
+    let rel = |x: f64, y: f64| ((x - y) / x.max(1e-300)).abs();
+    let mut m = rel(a.pixel_px, b.pixel_px);
+    if let (Some(x), Some(y)) = (a.robot, b.robot) {
+        m = m
+            .max(rel(x.translation_m, y.translation_m))
+            .max(rel(x.rotation_rad, y.rotation_rad));
+    }
+    m
 }

@@ -15,7 +15,7 @@
 use crate::camera_model::{INTRINSIC_NAMES, Intrinsics};
 use crate::geometry::{Pose, perturb};
 use crate::kinematics::{Mdh, ParamKind};
-use nalgebra::{DVector, Vector3};
+use nalgebra::{DVector, Vector3, Vector6};
 
 /// Everything a method can estimate.
 #[derive(Debug, Clone)]
@@ -30,6 +30,9 @@ pub struct State {
     pub boards: Vec<Pose>,
     /// `t_cam_board` per observation (paper methods, evaluation).
     pub image_poses: Vec<Pose>,
+    /// Robot pose error `ξ = (ρ, φ)` per observation (flange frame; metres, radians;
+    /// see [`super::pose_error`]); empty when the method takes the poses as exact.
+    pub pose_errors: Vec<Vector6<f64>>,
 }
 
 /// Which physical quantity a scalar parameter is.

@@ -2,7 +2,9 @@
 
 use super::common::load_problem;
 use super::hint;
-use armcal::calib::{Calibration, Loss, Method, ParamId, Solution, SolveOptions, solve};
+use armcal::calib::{
+    Calibration, Loss, Method, ParamId, RobotNoise, Solution, SolveOptions, solve,
+};
 use armcal::geometry::HandEyeMethod;
 use armcal::kinematics::ParamKind;
 use clap::Args;
@@ -34,6 +36,11 @@ pub struct SolveArgs {
     /// Scale of the robust loss, pixels.
     #[arg(long, default_value_t = 1.0)]
     loss_scale: f64,
+    /// The robot's pose error per capture (ba, hand-eye): `estimate` (its size and the
+    /// pixel noise are estimated from the data), `exact` (poses taken as exact), or
+    /// `MM,DEG` (known standard deviations of the flange's translation and rotation).
+    #[arg(long, default_value = "estimate")]
+    robot_sigma: String,
     /// Print the calibration as JSON on stdout.
     #[arg(long)]
     json: bool,
@@ -70,11 +77,18 @@ pub fn run(a: SolveArgs) -> anyhow::Result<()> {
             ));
         }
     };
+    let robot_noise = RobotNoise::parse(&a.robot_sigma).map_err(|e| {
+        hint(
+            anyhow::anyhow!(e),
+            "--robot-sigma takes estimate, exact or MM,DEG such as 0.3,0.03",
+        )
+    })?;
     let loaded = load_problem(&a.dataset, method == Method::Rgbd)?;
     let opts = SolveOptions {
         loss,
         fix: a.fix.clone(),
         free: a.free.clone(),
+        robot_noise,
         ..Default::default()
     };
     let bar = if a.json {
@@ -208,7 +222,31 @@ fn print_table(sol: &Solution) {
             "predicted uncertainty: {mm:.3} mm RMS for a point 0.5 m in front of the camera, between the captured poses"
         );
     }
+    if let Some(n) = &sol.noise {
+        println!("{}", noise_sentence(n, sol.noise_estimated));
+    }
     for c in &sol.correlations {
         println!("  correlation {} ~ {}: {:+.3}", c.a, c.b, c.rho);
+    }
+}
+
+/// The noise levels in a technician's words.
+fn noise_sentence(n: &armcal::calib::NoiseLevels, estimated: bool) -> String {
+    let pixels = format!(
+        "the detected corners are off by about {:.2} px from where the calibrated model puts them",
+        n.pixel_px
+    );
+    match n.robot {
+        None => format!("noise: {pixels}; the arm's poses were taken as exact"),
+        Some(r) => format!(
+            "noise: {pixels}; the arm's poses are off by about {:.2} mm and {:.3}° beyond what its kinematic model explains ({})",
+            r.mm(),
+            r.deg(),
+            if estimated {
+                "estimated from the data"
+            } else {
+                "as given by --robot-sigma"
+            }
+        ),
     }
 }

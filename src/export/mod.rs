@@ -336,6 +336,7 @@ pub(crate) mod testing {
                 rms_px: 0.2,
                 outliers: 0,
             },
+            noise: None,
             armcal_version: "test".into(),
             report: serde_json::Value::Null,
         };

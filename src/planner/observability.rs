@@ -130,6 +130,7 @@ impl InformationModel {
             intrinsics: *intrinsics,
             boards: vec![*t_base_board],
             image_poses: vec![],
+            pose_errors: vec![],
         };
         Self {
             model: model.clone(),

@@ -480,6 +480,7 @@ pub(crate) mod tests {
                 rms_px: rms,
                 outliers: 0,
             },
+            noise: None,
             armcal_version: "0.1.0".into(),
             report: serde_json::json!({}),
         }

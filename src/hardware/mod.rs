@@ -12,6 +12,8 @@
 //!   controller speaking the same bytes; needs feature `franka` (off by default).
 //! * [`sim`] — the simulated cell (the default hardware): robot and camera on the truth world.
 //! * [`conformance`] — one behaviour suite every `Robot`/`Camera` implementation must pass.
+//! * [`open`] — opening a robot, a camera or a whole cell from [`open::RobotSpec`] and
+//!   [`open::CameraSpec`] (what the configuration's sections turn into).
 //!
 //! All calls block (std::net and threads, no async runtime); call them from
 //! `spawn_blocking` in async code.
@@ -40,6 +42,7 @@ pub mod conformance;
 pub mod decode;
 #[cfg(feature = "franka")]
 pub mod franka;
+pub mod open;
 pub mod realsense;
 pub mod replay;
 pub mod robot;

@@ -1,6 +1,8 @@
 //! Universal Robots native client: RTDE state stream, URScript over the secondary
 //! interface, the calibrated kinematics from the primary interface, dashboard server, a fake controller speaking the same bytes, and the
 //! [`UrRobot`](driver::UrRobot) implementation of [`Robot`](crate::hardware::robot::Robot).
+//! [`nominal`] turns the controller's calibrated table (or a `calibration.conf`) into the
+//! nominal model a solve starts from.
 //! With feature `ur-rtde`, `ffi` binds the receive interface of the ur_rtde C++ library.
 
 pub mod dashboard;
@@ -8,6 +10,7 @@ pub mod driver;
 pub mod fake;
 #[cfg(feature = "ur-rtde")]
 pub mod ffi;
+pub mod nominal;
 pub mod primary;
 pub mod rtde;
 pub mod script;

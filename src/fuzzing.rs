@@ -145,7 +145,11 @@ pub fn config(data: &[u8]) {
     let Ok(cfg) = ArmcalConfig::from_toml_str(text, "fuzz.toml") else {
         return;
     };
-    let _ = (cfg.ur_config(), cfg.sim_options(), cfg.world_options());
+    let _ = (
+        cfg.robot.ur_config(),
+        cfg.sim_options(),
+        cfg.world_options(),
+    );
     let _ = cfg.robot.motion_limits();
     let again = cfg
         .clone()

@@ -730,8 +730,9 @@ fn cb3_controller_uses_125_hz_and_skips_the_remote_check() {
 /// from the controller and from the same deltas in a calibration.conf.
 #[test]
 fn factory_kinematics_from_the_controller_become_the_nominal_model() {
-    use armcal::config::{ArmcalConfig, OpenError, nominal_model};
+    use armcal::config::ArmcalConfig;
     use armcal::export::ur::{dh_fk, kinematics_info_of, nominal_dh, parse_ur_calibration_conf};
+    use armcal::hardware::ur::nominal::{NominalError, nominal_model};
     use armcal::hardware::ur::primary::PrimaryError;
     use armcal::kinematics::{RobotModel, fk};
     let conf = "[mounting]\n\
@@ -750,7 +751,7 @@ fn factory_kinematics_from_the_controller_become_the_nominal_model() {
         fake.primary_port()
     );
     let cfg = ArmcalConfig::from_toml_str(&toml, "t.toml").unwrap();
-    let from_controller = nominal_model(&cfg).unwrap();
+    let from_controller = nominal_model(&cfg.nominal_spec().unwrap()).unwrap();
     let mut worst: f64 = 0.0;
     for i in 0..100 {
         let q: Vec<f64> = (0..6)
@@ -773,7 +774,7 @@ fn factory_kinematics_from_the_controller_become_the_nominal_model() {
     );
     let cfg = ArmcalConfig::from_toml_str(&toml, "t.toml").unwrap();
     assert_eq!(
-        nominal_model(&cfg).unwrap().nominal,
+        nominal_model(&cfg.nominal_spec().unwrap()).unwrap().nominal,
         from_controller.nominal
     );
 
@@ -785,11 +786,11 @@ fn factory_kinematics_from_the_controller_become_the_nominal_model() {
     );
     let cfg = ArmcalConfig::from_toml_str(&toml, "t.toml").unwrap();
     let t0 = Instant::now();
-    let e = nominal_model(&cfg).unwrap_err();
+    let e = nominal_model(&cfg.nominal_spec().unwrap()).unwrap_err();
     assert!(
         matches!(
             e,
-            OpenError::Kinematics {
+            NominalError::Kinematics {
                 source: PrimaryError::Timeout { messages: 1.., .. },
                 ..
             }

@@ -5,8 +5,9 @@
 
 mod common;
 
-use armcal::config::{ArmcalConfig, NominalSource, RobotKind, nominal_model};
+use armcal::config::{ArmcalConfig, NominalSource, RobotKind};
 use armcal::dataset::Dataset;
+use armcal::hardware::ur::nominal::nominal_model;
 use armcal::kinematics::{NominalTable, ParamKind, RobotModel};
 use armcal::store::SessionId;
 use common::{Server, options};
@@ -52,7 +53,9 @@ fn parameter(c: &Value, model: &RobotModel, name: &str) -> f64 {
 async fn a_calibration_conf_is_the_nominal_of_sessions_solves_and_exports() {
     let dir = tempfile::tempdir().expect("temp dir");
     let cfg = ur5e_with_conf(dir.path());
-    let expected = nominal_model(&cfg).expect("the conf's table").nominal;
+    let expected = nominal_model(&cfg.nominal_spec().expect("a valid config"))
+        .expect("the conf's table")
+        .nominal;
     let file = RobotModel::load("ur5e").expect("ur5e");
     assert_ne!(
         expected.rows, file.nominal.rows,
@@ -207,7 +210,9 @@ async fn the_controller_table_is_read_at_start_and_recorded() {
     cfg.robot.nominal = NominalSource::Controller;
     cfg.camera.kind = armcal::config::CameraKind::Replay;
     cfg.camera.path = Some(replay);
-    let expected = nominal_model(&cfg).expect("controller table").nominal;
+    let expected = nominal_model(&cfg.nominal_spec().expect("a valid config"))
+        .expect("controller table")
+        .nominal;
 
     let svc = Service::start_with(ServiceOptions::new(cfg.clone(), dir.path().join("data")))
         .await

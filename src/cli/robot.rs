@@ -3,11 +3,11 @@
 //! print a UR controller's calibrated kinematics.
 
 use super::hint;
-use armcal::config::{
-    ArmcalConfig, ConfigError, OpenError, RobotKind, open_robot, read_controller_kinematics,
-};
+use armcal::config::{ArmcalConfig, ConfigError, RobotKind};
 use armcal::export::ur::{DhRow, dh_rows_of, model_with_dh, nominal_dh};
+use armcal::hardware::open::{OpenError, open_robot};
 use armcal::hardware::robot::rotvec_from_pose;
+use armcal::hardware::ur::nominal::read_controller_kinematics;
 use armcal::hardware::{Robot, RobotError};
 use armcal::kinematics::RobotModel;
 use clap::{Args, Subcommand};
@@ -99,13 +99,16 @@ fn load(c: &ConfigArg) -> anyhow::Result<ArmcalConfig> {
 }
 
 fn open(cfg: &ArmcalConfig) -> anyhow::Result<Box<dyn Robot>> {
-    open_robot(cfg).map_err(|e| {
+    let spec = cfg.robot_spec().map_err(|e| {
+        hint(
+            e,
+            "fix the key named above; config/armcal.example.toml documents every key",
+        )
+    })?;
+    open_robot(spec).map_err(|e| {
         let h = match &e {
             OpenError::Robot { .. } => {
                 "check robot.host and the ports, that the controller is on (or `armcal fake-ur` runs), and remote control mode"
-            }
-            OpenError::Config(_) => {
-                "fix the key named above; config/armcal.example.toml documents every key"
             }
             _ => "check the [robot] and [sim] sections of the configuration",
         };
@@ -244,7 +247,7 @@ fn recover(a: StatusArgs) -> anyhow::Result<()> {
     cfg.validate()
         .map_err(|e| hint(e, "fix the key named above"))?;
     let robot =
-        armcal::hardware::franka::FrankaRobot::connect(cfg.franka_config()).map_err(|e| {
+        armcal::hardware::franka::FrankaRobot::connect(cfg.robot.franka_config()).map_err(|e| {
             hint(
                 e,
                 "check robot.host, that FCI is active in Desk (or `armcal fake-franka` runs)",
@@ -279,7 +282,8 @@ fn kinematics(a: KinematicsArgs) -> anyhow::Result<()> {
     }
     let model = RobotModel::load(cfg.robot.model_name())
         .map_err(|e| hint(e, "set robot.model to a UR arm (ur5e, ur10e)"))?;
-    let info = read_controller_kinematics(&cfg).map_err(|e| {
+    let host = cfg.robot.host.as_deref().unwrap_or_default();
+    let info = read_controller_kinematics(host, cfg.robot.primary_port).map_err(|e| {
         hint(
             e,
             "check robot.host and robot.primary_port, and that the controller is on (or `armcal fake-ur` runs)",

@@ -373,10 +373,13 @@ impl Service {
         // Read once at start: every session created by this process records it, so a
         // later solve starts from what the captures were planned with.
         let cfg = opts.config.clone();
-        let nominal = tokio::task::spawn_blocking(move || crate::config::nominal_table(&cfg))
-            .await
-            .map_err(|e| ServiceError::Internal(format!("reading the nominal kinematics: {e}")))?
-            .map_err(|e| ServiceError::Cell(e.to_string()))?;
+        let nominal = tokio::task::spawn_blocking(move || {
+            let spec = cfg.nominal_spec().map_err(|e| e.to_string())?;
+            crate::hardware::ur::nominal::nominal_table(&spec).map_err(|e| e.to_string())
+        })
+        .await
+        .map_err(|e| ServiceError::Internal(format!("reading the nominal kinematics: {e}")))?
+        .map_err(ServiceError::Cell)?;
         if let Some(n) = &nominal {
             eprintln!("armcal: nominal kinematics from {}", n.source);
         }
@@ -1026,6 +1029,10 @@ fn open_cell(
         let camera: Arc<dyn Camera> = Arc::new(cell.camera());
         return Ok((robot, camera, Some(cell)));
     }
-    let c = crate::config::open_cell(cfg).map_err(|e| ServiceError::Cell(e.to_string()))?;
+    let spec = cfg
+        .cell_spec()
+        .map_err(|e| ServiceError::Cell(e.to_string()))?;
+    let c =
+        crate::hardware::open::open_cell(spec).map_err(|e| ServiceError::Cell(e.to_string()))?;
     Ok((Arc::from(c.robot), Arc::from(c.camera), c.sim))
 }

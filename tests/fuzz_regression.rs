@@ -198,7 +198,7 @@ fn write_seeds() {
         &raw(60, 48, 4, 3, 0, synthetic_board(5, 4, 10, 5).as_raw()),
     );
 
-    // Datasets: the DESIGN shape, with joints, and with flange poses, corners and depth.
+    // Datasets: the documented shape (docs/formats.md), with joints, and with flange poses, corners and depth.
     let mut corners = Vec::new();
     for r in 0..3 {
         for c in 0..4 {

@@ -1,5 +1,5 @@
 //! Evaluation: the paper's metric on held-out captures and, in simulation, the true
-//! errors that only a ground truth can give (DESIGN section 1).
+//! errors that only a ground truth can give.
 //!
 //! Paper metric: for every ordered pair (i, j) of test captures at the same placement,
 //! board poses come from PnP under the evaluated intrinsics; image j's corners are

@@ -1,5 +1,6 @@
-//! `calibration.json` (DESIGN section 5): the result of a solve in the vocabulary of
-//! `truth.json`, so any tool can compare it with a truth or another calibration.
+//! `calibration.json`: the result of a solve in the vocabulary of `truth.json`, so any
+//! tool can compare it with a truth or another calibration. `docs/formats.md` describes
+//! every key for users; keep it in step.
 
 use super::method::Solution;
 use super::state::ParamId;

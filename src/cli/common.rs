@@ -19,7 +19,7 @@ pub fn load_problem(path: &Path, with_depth: bool) -> anyhow::Result<Loaded> {
     let (dataset, dir) = Dataset::load(path).map_err(|e| {
         hint(
             e,
-            "pass a dataset directory containing dataset.json (see DESIGN section 5)",
+            "pass a dataset directory containing dataset.json (its format: docs/formats.md)",
         )
     })?;
     let model = dataset.model().map_err(|e| {
@@ -76,7 +76,7 @@ pub fn load_problem(path: &Path, with_depth: bool) -> anyhow::Result<Loaded> {
             armcal::calib::parse_tracker_csv(&text, problem.model.joints()).map_err(|e| {
                 hint(
                     anyhow::anyhow!(e),
-                    "tracker.csv rows are q1..qn,x_mm,y_mm,z_mm",
+                    "tracker.csv rows are q1..qn,x_mm,y_mm,z_mm (docs/formats.md)",
                 )
             })?;
     }

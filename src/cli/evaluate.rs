@@ -31,7 +31,7 @@ pub fn run(a: EvaluateArgs) -> anyhow::Result<()> {
     let cal: Calibration = serde_json::from_str(&text).map_err(|e| {
         hint(
             anyhow::anyhow!("{}: {e}", a.calibration.display()),
-            "the file must be armcal-calibration/1 JSON",
+            "the file must be armcal-calibration/1 JSON (docs/formats.md)",
         )
     })?;
     let loaded = load_problem(&a.dataset, false)?;

@@ -1,10 +1,11 @@
-//! The `armcal-dataset/1` exchange format (DESIGN section 5) and the simulator's
-//! `truth.json`: reading, validating and writing dataset directories.
+//! The `armcal-dataset/1` exchange format and the simulator's `truth.json`: reading,
+//! validating and writing dataset directories. `docs/formats.md` describes every key
+//! for users; keep it in step.
 //!
 //! A dataset directory holds `dataset.json` plus the images it names (relative paths
-//! inside the directory). Extensions beyond DESIGN's example, all optional:
-//! per capture `"corners"` (pre-detected or simulated corners in OpenCV order, pixels)
-//! which solvers use instead of detecting; `"flange_pose"` instead of `"joints"`.
+//! inside the directory). Optional per capture: `"corners"` (pre-detected or simulated
+//! corners in OpenCV order, pixels) which solvers use instead of detecting;
+//! `"flange_pose"` instead of `"joints"`.
 //! Writers produce a directory atomically: everything goes to a hidden sibling
 //! directory that is renamed into place only when complete.
 

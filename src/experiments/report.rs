@@ -51,7 +51,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
-/// One row of the paper's results (DESIGN.md section 2).
+/// One row of the paper's results (its Tables 1-4).
 #[derive(Debug, Clone, Copy, Serialize)]
 pub struct PaperRow {
     /// The paper's table number.

@@ -3,7 +3,7 @@
 //!
 //! | format   | file                 | content                                             |
 //! |----------|----------------------|-----------------------------------------------------|
-//! | `json`   | `calibration.json`   | serde of [`Calibration`] (DESIGN section 5)          |
+//! | `json`   | `calibration.json`   | serde of [`Calibration`] (see `docs/formats.md`)     |
 //! | `ros`    | `camera_info` YAML   | [`camera::ros_camera_info`]: K, plumb_bob D, R, P    |
 //! | `opencv` | FileStorage YAML     | [`camera::opencv_yaml`]: K, D, `T_ee_cam`, size      |
 //! | `urdf`   | URDF                 | [`urdf::urdf`]: calibrated joint origins, camera     |

@@ -151,6 +151,10 @@ pub fn config(data: &[u8]) {
         cfg.world_options(),
     );
     let _ = cfg.robot.motion_limits();
+    // A configuration that loaded describes hardware the daemon can try to open.
+    assert!(cfg.robot_spec().is_ok(), "robot spec of a valid config");
+    assert!(cfg.camera_spec().is_ok(), "camera spec of a valid config");
+    assert!(cfg.nominal_spec().is_ok(), "nominal spec of a valid config");
     let again = cfg
         .clone()
         .with_env_overrides([("ARMCAL__SIM__SEED".to_string(), "7".to_string())]);

@@ -440,11 +440,13 @@ mod tests {
             ArmcalConfig::default(),
             "the example shows the defaults"
         );
-        // Every key of the serialised defaults appears in the example (commented or not).
+        // Every key of the serialised defaults, with every optional key set, appears in
+        // the example (commented or not): the example is the keys' documentation.
         let defaults = toml::to_string(&ArmcalConfig {
             robot: RobotSection {
                 model: Some("panda".into()),
                 host: Some("h".into()),
+                calibration_conf: Some("c.conf".into()),
                 ..Default::default()
             },
             camera: CameraSection {
@@ -459,6 +461,11 @@ mod tests {
             },
             schedules: SchedulesSection {
                 webhook_url: Some("http://h".into()),
+                webhook_secret: Some(Secret("s".repeat(16))),
+                ..Default::default()
+            },
+            validation: ValidationSection {
+                tool_centre_m: Some([0.0; 3]),
                 ..Default::default()
             },
             ..Default::default()

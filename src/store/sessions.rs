@@ -22,12 +22,13 @@ struct SessionRow {
     created_at_ms: i64,
     updated_at_ms: i64,
     nominal_json: Option<String>,
+    state_message: Option<String>,
 }
 
 /// Column list of the row struct, in its order.
 macro_rules! session_columns {
     () => {
-        "id, name, robot, board_json, image_width, image_height, state, parameters_json, created_at_ms, updated_at_ms, nominal_json"
+        "id, name, robot, board_json, image_width, image_height, state, parameters_json, created_at_ms, updated_at_ms, nominal_json, state_message"
     };
 }
 
@@ -66,6 +67,7 @@ impl TryFrom<SessionRow> for Session {
                 height: dim(r.image_height)?,
             },
             state,
+            state_message: r.state_message,
             parameters: parse_json(&r.parameters_json, "sessions", r.id)?,
             nominal: r
                 .nominal_json
@@ -406,11 +408,33 @@ impl Store {
     }
 
     /// Moves a session to `to` if the state machine allows it from its current state
-    /// ([`SessionState::next`]); returns the updated session.
+    /// ([`SessionState::next`]); returns the updated session. Clears the state's
+    /// message ([`Session::state_message`]).
     pub async fn set_session_state(
         &self,
         id: SessionId,
         to: SessionState,
+    ) -> Result<Session, StoreError> {
+        self.change_session_state(id, to, None).await
+    }
+
+    /// [`Store::set_session_state`] that records why, and what to do, in the same
+    /// write as the state (a pause for a robot fault, a failure), so no reader sees
+    /// the new state without it.
+    pub async fn set_session_state_with_message(
+        &self,
+        id: SessionId,
+        to: SessionState,
+        message: &str,
+    ) -> Result<Session, StoreError> {
+        self.change_session_state(id, to, Some(message)).await
+    }
+
+    async fn change_session_state(
+        &self,
+        id: SessionId,
+        to: SessionState,
+        message: Option<&str>,
     ) -> Result<Session, StoreError> {
         let current = self.get_session(id).await?;
         if !current.state.next().contains(&to) {
@@ -423,9 +447,10 @@ impl Store {
             });
         }
         let changed = sqlx::query(
-            "UPDATE sessions SET state = ?, updated_at_ms = ? WHERE id = ? AND state = ?",
+            "UPDATE sessions SET state = ?, state_message = ?, updated_at_ms = ? WHERE id = ? AND state = ?",
         )
         .bind(to.as_str())
+        .bind(message)
         .bind(now_ms())
         .bind(id.0)
         .bind(current.state.as_str())
@@ -773,6 +798,42 @@ mod tests {
                 ..
             })
         ));
+    }
+
+    #[tokio::test]
+    async fn a_state_change_records_its_message_and_the_next_clears_it() {
+        let (_dir, store) = store().await;
+        let id = store.create_session(new_session()).await.unwrap();
+        // Rows written without one (by insert, or before schema version 4) have none.
+        assert_eq!(store.get_session(id).await.unwrap().state_message, None);
+        store
+            .set_session_state(id, SessionState::Running)
+            .await
+            .unwrap();
+        let why = "robot fault: protective stop; resume the session";
+        let s = store
+            .set_session_state_with_message(id, SessionState::Paused, why)
+            .await
+            .unwrap();
+        assert_eq!(
+            (s.state, s.state_message.as_deref()),
+            (SessionState::Paused, Some(why))
+        );
+        let listed = store.list_sessions().await.unwrap();
+        assert_eq!(listed[0].state_message.as_deref(), Some(why));
+        let s = store
+            .set_session_state(id, SessionState::Running)
+            .await
+            .unwrap();
+        assert_eq!(s.state_message, None);
+        // A refused change writes nothing, message included.
+        assert!(
+            store
+                .set_session_state_with_message(id, SessionState::Created, "no")
+                .await
+                .is_err()
+        );
+        assert_eq!(store.get_session(id).await.unwrap().state_message, None);
     }
 
     #[tokio::test]

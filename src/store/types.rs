@@ -244,6 +244,12 @@ pub struct Session {
     pub camera: ImageSize,
     /// Life-cycle state.
     pub state: SessionState,
+    /// Why the session is in `state` and what to do, recorded with the state change
+    /// (a pause the runner made for a robot fault or a full disk, a failure); None when
+    /// no reason was recorded (a change asked for through the API, rows written before
+    /// schema version 4).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub state_message: Option<String>,
     /// Session parameters.
     pub parameters: serde_json::Value,
     /// The nominal kinematics this session's captures are planned and solved with

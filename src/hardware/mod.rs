@@ -12,6 +12,8 @@
 //!   controller speaking the same bytes; needs feature `franka` (off by default).
 //! * [`sim`] — the simulated cell (the default hardware): robot and camera on the truth world.
 //! * [`conformance`] — one behaviour suite every `Robot`/`Camera` implementation must pass.
+//! * [`mock`] — a scripted robot and camera for tests (expected calls with their replies,
+//!   `done()` checks that all happened).
 //!
 //! All calls block (std::net and threads, no async runtime); call them from
 //! `spawn_blocking` in async code.
@@ -40,6 +42,7 @@ pub mod conformance;
 pub mod decode;
 #[cfg(feature = "franka")]
 pub mod franka;
+pub mod mock;
 pub mod realsense;
 pub mod replay;
 pub mod robot;

@@ -45,8 +45,6 @@ const LAYERS: &[&[&str]] = &[
 const KNOWN: &[&str] = &[
     "cycle: api::calibrations, api::kinematics, api::routes, api::schedules, api::validations",
     "cycle: experiments::figures, experiments::report",
-    "cycle: service::placement, service::runner",
-    "jobs -> service",
 ];
 
 /// A module path (`["calib", "solve"]`); the crate root is empty.

@@ -1,12 +1,46 @@
-//! The daemon's service layer: owns the store, the cell (robot, camera and, when
-//! simulated, the world) and the background work (capture sessions, solves), and
-//! publishes progress on a broadcast channel. The API calls nothing else.
+//! The daemon's service layer: runs capture sessions, solves, scheduled re-calibrations
+//! and validation moves on a cell and a store it is given, and publishes progress on a
+//! broadcast channel. The API calls nothing else.
+//!
+//! [`Service::new`] takes an open [`Store`], the cell's hardware ([`CellParts`]: robot,
+//! camera, optional simulated world) and [`ServiceSettings`]; it opens nothing itself,
+//! so a test can hand it a scripted robot ([`crate::hardware::mock`]).
+//! [`Service::start_with`] is the convenience that opens both from a configuration.
+//!
+//! # Parts and who owns what
+//! [`Service`] is a facade: each public method delegates to one owner, and each owner
+//! keeps its state private to its file, reached by the others only through its methods.
+//!
+//! | owner | state | file |
+//! |---|---|---|
+//! | cell | robot, camera, world; the motion lock and the session holding it | `cell.rs` |
+//! | sessions | runners of this process, their progress, confirmed placements | `sessions/` |
+//! | solves | live progress of solves | `solves.rs` |
+//! | schedules | runs in progress, the scheduler loop and its wake-up | `schedules/` |
+//! | validations | none (holds the arm for the move) | `validations.rs` |
+//! | thumbnails | rendered thumbnails | `thumbnails.rs` |
+//! | events, tasks | the broadcast channel; the background tasks | `events.rs`, `tasks.rs` |
+//!
+//! Owners depend on each other one way only: schedules use sessions and solves;
+//! sessions, solves and validations use the cell, events and tasks; nothing uses
+//! schedules but the facade.
+//!
+//! # Locking
+//! - The motion lock is a tokio mutex held for as long as a motion owner lives (see
+//!   below); it is only ever tried, never waited for, so a busy arm is a conflict.
+//! - Every other lock is a std mutex around one map or set of one owner, held for a
+//!   lookup or an update and never across an `.await` or a call into another owner.
+//!   So no two of them are ever held at once and they cannot deadlock.
+//! - Hardware calls block and run on the blocking pool, without any lock held (the
+//!   motion lock excepted, which is what it is for).
 //!
 //! # Who moves the arm
-//! One motion owner at a time: a session runner holds [`Inner::motion`] (an owned
+//! One motion owner at a time: a session runner holds the cell's motion lock (an owned
 //! tokio mutex guard) for as long as it lives, paused or not, so a second session
-//! cannot start until the first is done, aborted or failed. [`Service::stop_robot`] does
-//! not take the lock: it stops the arm first, then pauses the owning session.
+//! cannot start until the first is done, aborted or failed; a validation move holds it
+//! for the move, and a scheduled run that finds it held is skipped.
+//! [`Service::stop_robot`] does not take the lock: it stops the arm first, then pauses
+//! the owning session.
 //!
 //! # The store is the source of truth
 //! Session state changes requested through the API are written to the store first
@@ -16,172 +50,44 @@
 //! sessions accept captures) and simply taken again on resume, under the same key.
 //!
 //! # Crash recovery
-//! [`Service::start`] runs [`Store::recover`] and then restarts a runner for every
+//! [`Service::new`] runs [`Store::recover`] and then restarts a runner for every
 //! session left `running`. Capture keys are `p{placement}-{index}`; each placement's
 //! located board pose is stored with the session and its poses are planned from it
 //! deterministically, so a resumed runner skips the keys already stored and captures
 //! the missing ones at the poses it would have used.
 
+mod cell;
 pub mod error;
-mod placement;
-mod runner;
+mod events;
+mod open;
 mod schedules;
-mod solver;
+mod sessions;
+mod settings;
+mod solves;
+mod storage;
+mod tasks;
 mod thumbnails;
-mod validation;
+mod validations;
 
+pub use cell::{CellParts, encode_and_detect};
 pub use error::ServiceError;
-pub use runner::{SessionPlan, SkippedPose, encode_and_detect};
-pub use schedules::{
-    RunPlan, RunSummary, ScheduleChange, ScheduleRequest, ScheduleRunView, ScheduleView,
-};
+pub use events::{ScheduleRunView, ServiceEvent, SessionProgress, SkippedPose, SolveProgress};
+pub use open::ServiceOptions;
+pub use schedules::{RunPlan, RunSummary, ScheduleChange, ScheduleRequest, ScheduleView};
+pub use sessions::{SessionPlan, SessionRequest, SessionView};
+pub use settings::ServiceSettings;
 pub use thumbnails::{DEFAULT_THUMBNAIL_WIDTH, Png, THUMBNAIL_WIDTHS, render_thumbnail};
-pub use validation::ValidationRequest;
+pub use validations::ValidationRequest;
 
-use crate::config::{ArmcalConfig, RobotKind};
-use crate::hardware::sim::{SimCell, SimOptions};
-use crate::hardware::{Camera, CameraInfo, MotionLimits, Robot, RobotStatus};
-use crate::kinematics::NominalTable;
-use crate::sim::WorldOptions;
+use crate::hardware::sim::SimCell;
+use crate::hardware::{CameraInfo, RobotStatus};
 use crate::store::{
-    CalibrationId, CalibrationRecord, NewSession, NewSolve, Session, SessionId, SessionState,
-    Solve, SolveId, Store,
+    CalibrationId, CalibrationRecord, RunTrigger, ScheduleId, ScheduleRun, Session, SessionId,
+    Solve, SolveId, Store, Validation,
 };
-use crate::target::{BoardSpec, ImageSize};
 use serde::Serialize;
-use std::collections::HashMap;
-use std::path::PathBuf;
-use std::sync::{Arc, Mutex};
-use std::time::Duration;
-use tokio::sync::{broadcast, watch};
-
-/// How many events a slow SSE client may lag behind before it misses some.
-const EVENT_BUFFER: usize = 256;
-
-/// Everything [`Service::start_with`] needs.
-#[derive(Debug, Clone)]
-pub struct ServiceOptions {
-    /// The configuration (robot, camera, sim sections are used).
-    pub config: ArmcalConfig,
-    /// Data directory of the store.
-    pub data_dir: PathBuf,
-    /// World of the simulated cell instead of `config.world_options()` (tests use
-    /// small images to stay fast).
-    pub world: Option<WorldOptions>,
-    /// Simulated-cell options instead of `config.sim_options()`.
-    pub sim: Option<SimOptions>,
-    /// Extra wall-clock wait after a move before grabbing (vibration of a real arm).
-    pub settle: Duration,
-}
-
-impl ServiceOptions {
-    /// Defaults for a configuration and data directory.
-    pub fn new(config: ArmcalConfig, data_dir: impl Into<PathBuf>) -> Self {
-        ServiceOptions {
-            config,
-            data_dir: data_dir.into(),
-            world: None,
-            sim: None,
-            settle: Duration::from_millis(20),
-        }
-    }
-}
-
-/// Progress of a capture session, as published and as returned by the API.
-#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
-pub struct SessionProgress {
-    /// Session.
-    pub session: SessionId,
-    /// State as last seen by the runner.
-    pub state: SessionState,
-    /// Captures stored.
-    pub captured: usize,
-    /// Poses planned in total (placements × (train + test poses)).
-    pub total: usize,
-    /// Poses skipped in this run, with the reason.
-    pub skipped: Vec<SkippedPose>,
-    /// Key being worked on.
-    pub current: Option<String>,
-    /// Latest stored capture.
-    pub last_capture: Option<crate::store::CaptureId>,
-    /// Last error or note.
-    pub message: Option<String>,
-    /// Placement the runner waits for the technician to place and confirm.
-    pub awaiting_placement: Option<usize>,
-}
-
-/// Progress of a solve.
-#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
-pub struct SolveProgress {
-    /// Solve.
-    pub solve: SolveId,
-    /// Status.
-    pub status: crate::store::SolveStatus,
-    /// Optimiser iteration, when running.
-    pub iteration: Option<usize>,
-    /// Cost at that iteration.
-    pub cost: Option<f64>,
-    /// Calibration stored from it, when done.
-    pub calibration: Option<CalibrationId>,
-    /// Error, when failed.
-    pub error: Option<String>,
-}
-
-/// What the event stream carries.
-#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
-#[serde(tag = "type", rename_all = "snake_case")]
-pub enum ServiceEvent {
-    /// A session changed or made progress.
-    Session(SessionProgress),
-    /// A solve changed or made progress.
-    Solve(SolveProgress),
-    /// A validation move finished (passed, failed or error).
-    Validation(crate::store::Validation),
-    /// The arm was stopped through the API.
-    RobotStopped {
-        /// Session that was paused because of it.
-        paused_session: Option<SessionId>,
-    },
-    /// A scheduled re-calibration run finished (again when its webhook delivery ends).
-    ScheduleRun(Box<ScheduleRunView>),
-}
-
-impl ServiceEvent {
-    /// The SSE event name.
-    pub fn kind(&self) -> &'static str {
-        match self {
-            ServiceEvent::Session(_) => "session",
-            ServiceEvent::Solve(_) => "solve",
-            ServiceEvent::Validation(_) => "validation",
-            ServiceEvent::RobotStopped { .. } => "robot",
-            ServiceEvent::ScheduleRun(_) => "schedule",
-        }
-    }
-}
-
-/// A new session as the API asks for it.
-#[derive(Debug, Clone, PartialEq, serde::Deserialize, utoipa::ToSchema)]
-#[serde(deny_unknown_fields)]
-pub struct SessionRequest {
-    /// Label (default `session`).
-    #[serde(default)]
-    pub name: Option<String>,
-    /// Board placements to use (the first N of the cell).
-    pub placements: usize,
-    /// Training poses per placement.
-    pub poses_per_placement: usize,
-    /// Test poses per placement (split `test`).
-    #[serde(default)]
-    pub test_poses: usize,
-    /// Seed of the pose sampler (default 0).
-    #[serde(default)]
-    pub seed: u64,
-    /// Ask the technician to place the board at each position and confirm
-    /// (`POST /sessions/{id}/placements/{n}/confirm`) before it is located (default
-    /// false: boards mounted at fixed places, like the simulated cell's).
-    #[serde(default)]
-    pub confirm_placements: bool,
-}
+use std::sync::Arc;
+use tokio::sync::broadcast;
 
 /// `{"Ok": RobotStatus}` or `{"Err": "why"}`, as serde writes the `Result`.
 fn robot_status_schema() -> utoipa::openapi::schema::Schema {
@@ -274,85 +180,42 @@ impl From<&CalibrationRecord> for CalibrationSummary {
     }
 }
 
-/// A session with its live progress.
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
-pub struct SessionView {
-    /// The stored session.
-    #[serde(flatten)]
-    pub session: Session,
-    /// Progress of its runner in this process, if one ran.
-    pub progress: Option<SessionProgress>,
-}
-
 /// Handle to the service; cheap to clone.
 #[derive(Clone)]
 pub struct Service {
-    inner: Arc<Inner>,
+    parts: Arc<Parts>,
 }
 
-pub(crate) struct Inner {
-    pub(crate) store: Store,
-    pub(crate) robot: Arc<dyn Robot>,
-    pub(crate) camera: Arc<dyn Camera>,
-    pub(crate) sim: Option<SimCell>,
-    pub(crate) robot_name: String,
-    /// The nominal kinematics of `robot.nominal` when not the model file's; recorded
-    /// in every session this process creates.
-    pub(crate) nominal: Option<NominalTable>,
-    pub(crate) board: BoardSpec,
-    /// `t_base_board` of boards mounted at fixed places (`[board] fixed_poses`).
-    pub(crate) fixed_boards: Vec<crate::geometry::Pose>,
-    pub(crate) motion_limits: MotionLimits,
-    pub(crate) settle: Duration,
-    pub(crate) validation: crate::config::ValidationSection,
-    /// Held by the session runner that owns the arm.
-    pub(crate) motion: Arc<tokio::sync::Mutex<()>>,
-    pub(crate) owner: Mutex<Option<SessionId>>,
-    /// Wakes runners when their session's state changed (value: a change counter).
-    pub(crate) runners: Mutex<HashMap<SessionId, watch::Sender<u64>>>,
-    pub(crate) progress: Mutex<HashMap<SessionId, SessionProgress>>,
-    pub(crate) solves: Mutex<HashMap<SolveId, SolveProgress>>,
-    /// Placements confirmed by the technician: (session, placement index).
-    pub(crate) confirmed: Mutex<std::collections::HashSet<(SessionId, usize)>>,
-    pub(crate) events: broadcast::Sender<ServiceEvent>,
-    pub(crate) tasks: Mutex<Vec<tokio::task::JoinHandle<()>>>,
-    /// `[schedules]` of the configuration.
-    pub(crate) schedules: crate::config::SchedulesSection,
-    /// Schedules with a run in progress in this process.
-    pub(crate) schedule_runs: Mutex<std::collections::HashSet<crate::store::ScheduleId>>,
-    /// Wakes the scheduler loop (a schedule changed, a run ended).
-    pub(crate) scheduler_wake: Arc<tokio::sync::Notify>,
-    /// Rendered capture thumbnails.
-    pub(crate) thumbnails: thumbnails::ThumbnailCache,
-    /// `[data]`: free-space floor and reserve size.
-    pub(crate) data: crate::config::DataSection,
-}
-
-/// Ownership of the arm (a guard of [`Inner::motion`]).
-struct Arm(#[allow(dead_code)] tokio::sync::OwnedMutexGuard<()>);
-
-/// Locks a std mutex, ignoring poisoning (the data are plain maps).
-pub(crate) fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|p| p.into_inner())
+/// The owners (see the module doc).
+struct Parts {
+    store: Store,
+    cell: Arc<cell::Cell>,
+    events: events::Events,
+    tasks: tasks::Tasks,
+    sessions: Arc<sessions::Sessions>,
+    solves: Arc<solves::Solves>,
+    schedules: Arc<schedules::Schedules>,
+    validations: validations::Validations,
+    thumbnails: Arc<thumbnails::Thumbnails>,
 }
 
 impl Service {
-    /// Opens the store in `data_dir` and the configured cell, recovers, and resumes
-    /// sessions left running.
-    pub async fn start(
-        config: ArmcalConfig,
-        data_dir: impl Into<PathBuf>,
+    /// Starts the service on an open store and cell: recovers the store, marks
+    /// schedule runs cut off by a stop as failed, resumes solves and sessions left
+    /// running, and starts the scheduler loop. Needs a tokio runtime.
+    pub async fn new(
+        store: Store,
+        cell: CellParts,
+        settings: ServiceSettings,
     ) -> Result<Service, ServiceError> {
-        Self::start_with(ServiceOptions::new(config, data_dir)).await
-    }
-
-    /// [`Service::start`] with every option.
-    pub async fn start_with(opts: ServiceOptions) -> Result<Service, ServiceError> {
-        let store = Store::open_with(
-            &opts.data_dir,
-            Duration::from_millis(opts.config.data.busy_timeout_ms),
-        )
-        .await?;
+        if let Some(sim) = &cell.sim
+            && sim.world().board != settings.board
+        {
+            return Err(ServiceError::Invalid {
+                what: "the service settings".into(),
+                reason: "their board is not the simulated world's; take it from the world (ServiceSettings::from_config does)".into(),
+            });
+        }
         let report = store.recover().await?;
         if !report.is_clean() {
             eprintln!(
@@ -362,310 +225,147 @@ impl Service {
                 report.missing.len()
             );
         }
-        let cfg = opts.config.clone();
-        let world = opts.world.clone();
-        let sim_opts = opts.sim.clone();
-        let cell = tokio::task::spawn_blocking(move || open_cell(&cfg, world, sim_opts))
-            .await
-            .map_err(|e| ServiceError::Internal(format!("opening the cell: {e}")))??;
-        let (robot, camera, sim) = cell;
-        let robot_name = robot.model().to_string();
-        // Read once at start: every session created by this process records it, so a
-        // later solve starts from what the captures were planned with.
-        let cfg = opts.config.clone();
-        let nominal = tokio::task::spawn_blocking(move || crate::config::nominal_table(&cfg))
-            .await
-            .map_err(|e| ServiceError::Internal(format!("reading the nominal kinematics: {e}")))?
-            .map_err(|e| ServiceError::Cell(e.to_string()))?;
-        if let Some(n) = &nominal {
-            eprintln!("armcal: nominal kinematics from {}", n.source);
-        }
-        let board = sim
-            .as_ref()
-            .map(|s| s.world().board)
-            .unwrap_or_else(|| opts.config.board.spec());
-        let fixed_boards = opts
-            .config
-            .board
-            .fixed()
-            .map_err(|e| ServiceError::Cell(e.to_string()))?;
-        let (events, _) = broadcast::channel(EVENT_BUFFER);
-        let service = Service {
-            inner: Arc::new(Inner {
-                store,
-                robot,
-                camera,
-                sim,
-                robot_name,
-                nominal,
+        let ServiceSettings {
+            board,
+            fixed_boards,
+            motion_limits,
+            settle,
+            validation,
+            schedules,
+            data,
+            nominal,
+        } = settings;
+        let cell = Arc::new(cell::Cell::new(cell, motion_limits, settle));
+        let events = events::Events::new();
+        let tasks = tasks::Tasks::default();
+        let thumbnails = Arc::new(thumbnails::Thumbnails::new(store.clone()));
+        let sessions = Arc::new(sessions::Sessions::new(
+            store.clone(),
+            cell.clone(),
+            events.clone(),
+            tasks.clone(),
+            thumbnails.clone(),
+            sessions::CaptureSettings {
                 board,
                 fixed_boards,
-                motion_limits: opts.config.robot.motion_limits(),
-                settle: opts.settle,
-                validation: opts.config.validation.clone(),
-                motion: Arc::new(tokio::sync::Mutex::new(())),
-                owner: Mutex::new(None),
-                runners: Mutex::new(HashMap::new()),
-                progress: Mutex::new(HashMap::new()),
-                solves: Mutex::new(HashMap::new()),
-                confirmed: Mutex::new(std::collections::HashSet::new()),
+                nominal,
+                data: data.clone(),
+            },
+        ));
+        let solves = Arc::new(solves::Solves::new(
+            store.clone(),
+            events.clone(),
+            tasks.clone(),
+            cell.robot_name().to_string(),
+            data,
+        ));
+        let schedules = Arc::new(schedules::Schedules::new(
+            store.clone(),
+            cell.clone(),
+            sessions.clone(),
+            solves.clone(),
+            events.clone(),
+            tasks.clone(),
+            schedules,
+        ));
+        let validations = validations::Validations::new(
+            store.clone(),
+            cell.clone(),
+            events.clone(),
+            board,
+            validation,
+        );
+        let service = Service {
+            parts: Arc::new(Parts {
+                store,
+                cell,
                 events,
-                tasks: Mutex::new(Vec::new()),
-                schedules: opts.config.schedules.clone(),
-                schedule_runs: Mutex::new(std::collections::HashSet::new()),
-                scheduler_wake: Arc::new(tokio::sync::Notify::new()),
-                thumbnails: thumbnails::ThumbnailCache::new(),
-                data: opts.config.data.clone(),
+                tasks,
+                sessions,
+                solves,
+                schedules,
+                validations,
+                thumbnails,
             }),
         };
-        let interrupted = service
-            .inner
-            .store
-            .interrupt_schedule_runs(
-                "the daemon stopped during this run; its session resumes on its own but is not solved by the schedule",
-            )
-            .await?;
-        if interrupted > 0 {
-            eprintln!(
-                "armcal: {interrupted} schedule run(s) were interrupted by a stop and are recorded as failed"
-            );
-        }
-        service.restore_reserve().await;
-        service.resume_solves().await?;
-        for s in service.inner.store.list_sessions().await? {
-            if s.state == SessionState::Running {
-                eprintln!("armcal: resuming session {} after a restart", s.id);
-                let arm = service.take_arm(s.id)?;
-                service.spawn_runner(s.id, arm);
-            }
-        }
-        let scheduler = tokio::spawn(crate::jobs::run(service.clone()));
-        service.track(scheduler);
+        let p = &service.parts;
+        p.schedules.interrupt_after_restart().await?;
+        p.sessions.restore_reserve().await;
+        p.solves.resume_after_restart().await?;
+        p.sessions.resume_after_restart().await?;
+        p.schedules.start_loop();
         Ok(service)
     }
 
     /// The store.
     pub fn store(&self) -> &Store {
-        &self.inner.store
+        &self.parts.store
     }
 
     /// The simulated cell, if the cell is simulated.
     pub fn sim(&self) -> Option<&SimCell> {
-        self.inner.sim.as_ref()
+        self.parts.cell.sim()
     }
 
     /// Robot identity (model name) that calibrations are stored under.
     pub fn robot_name(&self) -> &str {
-        &self.inner.robot_name
+        self.parts.cell.robot_name()
     }
 
     /// Subscribes to progress events.
     pub fn subscribe(&self) -> broadcast::Receiver<ServiceEvent> {
-        self.inner.events.subscribe()
-    }
-
-    pub(crate) fn publish(&self, e: ServiceEvent) {
-        match &e {
-            ServiceEvent::Session(p) => {
-                lock(&self.inner.progress).insert(p.session, p.clone());
-            }
-            ServiceEvent::Solve(p) => {
-                lock(&self.inner.solves).insert(p.solve, p.clone());
-            }
-            ServiceEvent::RobotStopped { .. }
-            | ServiceEvent::Validation(_)
-            | ServiceEvent::ScheduleRun(_) => {}
-        }
-        // No subscriber is fine.
-        let _ = self.inner.events.send(e);
+        self.parts.events.subscribe()
     }
 
     /// Robot, camera and active calibration.
     pub async fn cell(&self) -> Result<CellStatus, ServiceError> {
-        let robot = self.inner.robot.clone();
-        let (status, joints) = tokio::task::spawn_blocking(move || {
-            (
-                robot.status().map_err(|e| e.to_string()),
-                robot.joint_state().ok().map(|j| j.positions),
-            )
-        })
-        .await
-        .map_err(|e| ServiceError::Internal(format!("reading the robot: {e}")))?;
+        let cell = &self.parts.cell;
+        let (status, joints) = cell.status().await?;
         let active = self
-            .inner
+            .parts
             .store
-            .active_calibration(&self.inner.robot_name)
+            .active_calibration(cell.robot_name())
             .await?;
         Ok(CellStatus {
-            robot: self.inner.robot_name.clone(),
-            simulated: self.inner.sim.is_some(),
+            robot: cell.robot_name().to_string(),
+            simulated: cell.sim().is_some(),
             robot_status: status,
             joints,
-            camera: self.inner.camera.info(),
-            placements: self.inner.sim.as_ref().map(|s| s.world().boards.len()),
-            motion_owner: *lock(&self.inner.owner),
+            camera: cell.camera_info(),
+            placements: cell.sim().map(|s| s.world().boards.len()),
+            motion_owner: cell.owner(),
             active_calibration: active.as_ref().map(CalibrationSummary::from),
         })
     }
 
     /// Creates a session (state `created`) after checking the request against the cell.
     pub async fn create_session(&self, r: SessionRequest) -> Result<Session, ServiceError> {
-        self.check_session_request(&r)?;
-        let info = self.inner.camera.info();
-        let plan = SessionPlan {
-            placements: r.placements,
-            poses_per_placement: r.poses_per_placement,
-            test_poses: r.test_poses,
-            seed: r.seed,
-            confirm_placements: r.confirm_placements,
-        };
-        let parameters = serde_json::to_value(&plan)
-            .map_err(|e| ServiceError::Internal(format!("encoding a session plan: {e}")))?;
-        let id = self
-            .inner
-            .store
-            .create_session(NewSession {
-                name: r
-                    .name
-                    .filter(|n| !n.trim().is_empty())
-                    .unwrap_or_else(|| "session".into()),
-                robot: self.inner.robot_name.clone(),
-                board: self.inner.board,
-                camera: ImageSize {
-                    width: info.width,
-                    height: info.height,
-                },
-                parameters,
-                nominal: self.inner.nominal.clone(),
-            })
-            .await?;
-        Ok(self.inner.store.get_session(id).await?)
-    }
-
-    /// Checks a session request against the cell (also used for schedules' plans).
-    pub(crate) fn check_session_request(&self, r: &SessionRequest) -> Result<(), ServiceError> {
-        let invalid = |reason: String| ServiceError::Invalid {
-            what: "new session".into(),
-            reason,
-        };
-        if r.placements == 0 || r.poses_per_placement == 0 {
-            return Err(invalid(
-                "placements and poses_per_placement must be at least 1".into(),
-            ));
-        }
-        if r.poses_per_placement < 2 {
-            return Err(invalid(
-                "poses_per_placement must be at least 2: a placement needs two training captures to be solvable".into(),
-            ));
-        }
-        // Saturating: both counts come from the request, and a wrapped sum of two huge
-        // ones would pass the check (or panic in a debug build).
-        if r.poses_per_placement.saturating_add(r.test_poses) > runner::MAX_POSES_PER_PLACEMENT {
-            return Err(invalid(format!(
-                "at most {} poses per placement (train + test)",
-                runner::MAX_POSES_PER_PLACEMENT
-            )));
-        }
-        let fixed = self.inner.fixed_boards.len();
-        if let Some(sim) = &self.inner.sim {
-            let n = sim.world().boards.len();
-            if r.placements > n {
-                return Err(invalid(format!(
-                    "the simulated cell has {n} board placements; ask for at most {n} (or raise sim.placements in the config)"
-                )));
-            }
-        } else if fixed == 0 && !r.confirm_placements {
-            return Err(invalid(
-                "on a real cell armcal cannot find the boards by itself: create the session with confirm_placements = true (the technician places each board, jogs the arm until the camera sees all of it and confirms), or list mounted boards in the config's [board] fixed_poses".into(),
-            ));
-        }
-        if fixed > 0 && r.placements > fixed && !r.confirm_placements {
-            return Err(invalid(format!(
-                "the config lists {fixed} fixed board pose(s) ([board] fixed_poses); ask for at most {fixed} placements, or set confirm_placements = true to place the others by hand"
-            )));
-        }
-        Ok(())
+        self.parts.sessions.create(r).await
     }
 
     /// A session with its progress.
     pub async fn session(&self, id: SessionId) -> Result<SessionView, ServiceError> {
-        let session = self.inner.store.get_session(id).await?;
-        let progress = lock(&self.inner.progress).get(&id).cloned();
-        Ok(SessionView { session, progress })
+        self.parts.sessions.view(id).await
     }
 
     /// Starts a created session: takes the arm and spawns its runner.
     pub async fn start_session(&self, id: SessionId) -> Result<Session, ServiceError> {
-        let s = self.inner.store.get_session(id).await?;
-        if s.state != SessionState::Created {
-            let hint = if s.state == SessionState::Paused {
-                "start; a paused session is resumed, not started"
-            } else {
-                "start; only a created session can be started"
-            };
-            return Err(refuse(&s, hint));
-        }
-        let arm = self.take_arm(id)?;
-        let s = self
-            .inner
-            .store
-            .set_session_state(id, SessionState::Running)
-            .await?;
-        self.spawn_runner(id, arm);
-        Ok(s)
+        self.parts.sessions.start(id).await
     }
 
     /// Pauses a running session after its current capture.
     pub async fn pause_session(&self, id: SessionId) -> Result<Session, ServiceError> {
-        let s = self
-            .inner
-            .store
-            .set_session_state(id, SessionState::Paused)
-            .await?;
-        self.wake(id);
-        Ok(s)
+        self.parts.sessions.pause(id).await
     }
 
     /// Resumes a paused session (restarting its runner if none is alive).
     pub async fn resume_session(&self, id: SessionId) -> Result<Session, ServiceError> {
-        let s = self.inner.store.get_session(id).await?;
-        if s.state != SessionState::Paused {
-            return Err(refuse(
-                &s,
-                "resume; only a paused session can be resumed (start a created one)",
-            ));
-        }
-        let alive = lock(&self.inner.runners).contains_key(&id);
-        let arm = if alive {
-            None
-        } else {
-            Some(self.take_arm(id)?)
-        };
-        let s = self
-            .inner
-            .store
-            .set_session_state(id, SessionState::Running)
-            .await?;
-        match arm {
-            Some(arm) => self.spawn_runner(id, arm),
-            None => self.wake(id),
-        }
-        Ok(s)
+        self.parts.sessions.resume(id).await
     }
 
     /// Aborts a session: stored captures stay; the arm is stopped if it was moving for it.
     pub async fn abort_session(&self, id: SessionId) -> Result<Session, ServiceError> {
-        let s = self
-            .inner
-            .store
-            .set_session_state(id, SessionState::Aborted)
-            .await?;
-        if *lock(&self.inner.owner) == Some(id) {
-            let robot = self.inner.robot.clone();
-            let _ = tokio::task::spawn_blocking(move || robot.stop()).await;
-        }
-        self.wake(id);
-        Ok(s)
+        self.parts.sessions.abort(id).await
     }
 
     /// The technician placed the board at position `placement` (0-based) of a session
@@ -676,73 +376,12 @@ impl Service {
         placement: usize,
         actor: &str,
     ) -> Result<(), ServiceError> {
-        let s = self.inner.store.get_session(id).await?;
-        let plan: SessionPlan =
-            serde_json::from_value(s.parameters.clone()).map_err(|e| ServiceError::Invalid {
-                what: format!("session {id}"),
-                reason: format!("its parameters are not a capture plan ({e})"),
-            })?;
-        if placement >= plan.placements {
-            return Err(ServiceError::Invalid {
-                what: format!("confirming placement {placement} of session {id}"),
-                reason: format!(
-                    "the session has placements 0..{}; confirm one of those",
-                    plan.placements
-                ),
-            });
-        }
-        if !plan.confirm_placements {
-            return Err(ServiceError::Conflict {
-                what: format!("confirming placement {placement} of session {id}"),
-                reason: "this session uses fixed boards and asks for no confirmation".into(),
-            });
-        }
-        if matches!(
-            s.state,
-            SessionState::Done | SessionState::Aborted | SessionState::Failed
-        ) {
-            return Err(ServiceError::Conflict {
-                what: format!("confirming placement {placement} of session {id}"),
-                reason: format!("the session is '{}'", s.state),
-            });
-        }
-        lock(&self.inner.confirmed).insert((id, placement));
-        self.inner
-            .store
-            .audit(
-                actor,
-                "placement.confirm",
-                Some(&format!("session/{id}")),
-                serde_json::json!({"placement": placement}),
-            )
-            .await?;
-        self.wake(id);
-        Ok(())
+        self.parts.sessions.confirm(id, placement, actor).await
     }
 
     /// Stops the arm at once, then pauses the session that owned it.
     pub async fn stop_robot(&self) -> Result<Option<SessionId>, ServiceError> {
-        let robot = self.inner.robot.clone();
-        tokio::task::spawn_blocking(move || robot.stop())
-            .await
-            .map_err(|e| ServiceError::Internal(format!("stopping the robot: {e}")))??;
-        let owner = *lock(&self.inner.owner);
-        let mut paused = None;
-        if let Some(id) = owner
-            && self
-                .inner
-                .store
-                .set_session_state(id, SessionState::Paused)
-                .await
-                .is_ok()
-        {
-            paused = Some(id);
-            self.wake(id);
-        }
-        self.publish(ServiceEvent::RobotStopped {
-            paused_session: paused,
-        });
-        Ok(paused)
+        self.parts.sessions.stop_robot().await
     }
 
     /// Queues a solve of a session and runs it in the background.
@@ -751,99 +390,13 @@ impl Service {
         session: SessionId,
         method: &str,
     ) -> Result<Solve, ServiceError> {
-        let s = self.inner.store.get_session(session).await?;
-        if matches!(s.state, SessionState::Running | SessionState::Created) {
-            return Err(ServiceError::Conflict {
-                what: format!("solving session {session}"),
-                reason: format!(
-                    "the session is '{}'; wait until it is done (or pause or abort it) before solving",
-                    s.state
-                ),
-            });
-        }
-        let id = self
-            .inner
-            .store
-            .add_solve(NewSolve {
-                session,
-                method: method.to_string(),
-                options: serde_json::json!({}),
-            })
-            .await?;
-        let solve = self.inner.store.get_solve(id).await?;
-        let svc = self.clone();
-        let handle = tokio::spawn(async move { solver::run(svc, id).await });
-        self.track(handle);
-        Ok(solve)
+        self.parts.solves.start(session, method).await
     }
 
     /// Cancels a queued or running solve: it is marked `cancelled` at once and its
     /// result, when the computation ends, is dropped (no calibration is stored).
     pub async fn cancel_solve(&self, id: SolveId, actor: &str) -> Result<Solve, ServiceError> {
-        let s = self
-            .inner
-            .store
-            .finish_solve(id, crate::store::SolveOutcome::Cancelled)
-            .await?;
-        self.inner
-            .store
-            .audit(
-                actor,
-                "solve.cancel",
-                Some(&format!("solve/{id}")),
-                serde_json::json!({}),
-            )
-            .await?;
-        self.publish(ServiceEvent::Solve(SolveProgress {
-            solve: id,
-            status: crate::store::SolveStatus::Cancelled,
-            iteration: None,
-            cost: None,
-            calibration: None,
-            error: None,
-        }));
-        Ok(s)
-    }
-
-    /// After a restart: solves left `queued` run now; a solve left `running` was cut
-    /// off by the crash (its calibration is stored with it in one transaction, so it has
-    /// none) and is marked failed, and the same solve is queued again.
-    async fn resume_solves(&self) -> Result<(), ServiceError> {
-        use crate::store::{SolveOutcome, SolveStatus};
-        for session in self.inner.store.list_sessions().await? {
-            for solve in self.inner.store.list_solves(session.id).await? {
-                let id = match solve.status {
-                    SolveStatus::Queued => solve.id,
-                    SolveStatus::Running => {
-                        let again = self
-                            .inner
-                            .store
-                            .add_solve(NewSolve {
-                                session: solve.session,
-                                method: solve.method.clone(),
-                                options: solve.options.clone(),
-                            })
-                            .await?;
-                        self.inner
-                            .store
-                            .finish_solve(
-                                solve.id,
-                                SolveOutcome::Failed(format!(
-                                    "interrupted: the daemon stopped during this solve; it was queued again as solve {again}"
-                                )),
-                            )
-                            .await?;
-                        again
-                    }
-                    _ => continue,
-                };
-                eprintln!("armcal: running solve {id} after a restart");
-                let svc = self.clone();
-                let handle = tokio::spawn(async move { solver::run(svc, id).await });
-                self.track(handle);
-            }
-        }
-        Ok(())
+        self.parts.solves.cancel(id, actor).await
     }
 
     /// A solve with its live progress and the calibration it produced.
@@ -851,20 +404,7 @@ impl Service {
         &self,
         id: SolveId,
     ) -> Result<(Solve, Option<SolveProgress>, Option<CalibrationId>), ServiceError> {
-        let solve = self.inner.store.get_solve(id).await?;
-        let progress = lock(&self.inner.solves).get(&id).cloned();
-        let calibration = match progress.as_ref().and_then(|p| p.calibration) {
-            Some(c) => Some(c),
-            None => self
-                .inner
-                .store
-                .list_calibrations(None)
-                .await?
-                .iter()
-                .find(|c| c.solve == Some(id))
-                .map(|c| c.id),
-        };
-        Ok((solve, progress, calibration))
+        self.parts.solves.view(id).await
     }
 
     /// Activates a calibration and writes the audit log.
@@ -873,159 +413,115 @@ impl Service {
         id: CalibrationId,
         actor: &str,
     ) -> Result<CalibrationRecord, ServiceError> {
-        let c = self.inner.store.activate_calibration(id).await?;
-        self.inner
-            .store
-            .audit(
-                actor,
-                "calibration.activate",
-                Some(&format!("calibration/{id}")),
-                serde_json::json!({"robot": c.robot, "version": c.version}),
-            )
-            .await?;
-        Ok(c)
+        self.parts.solves.activate(id, actor).await
     }
 
-    /// Stops background work (runners and solves) without changing stored states, as
-    /// a crash would: used at shutdown, after which sessions resume on the next start.
+    /// The `[schedules]` configuration.
+    pub fn schedules_config(&self) -> &crate::config::SchedulesSection {
+        self.parts.schedules.config()
+    }
+
+    /// Wakes the scheduler loop when notified.
+    pub fn scheduler_wake(&self) -> Arc<tokio::sync::Notify> {
+        self.parts.schedules.wake_handle()
+    }
+
+    /// Whether a run of schedule `id` is in progress in this process.
+    pub fn schedule_running(&self, id: ScheduleId) -> bool {
+        self.parts.schedules.is_running(id)
+    }
+
+    /// Creates a schedule after checking its cron expression and plan.
+    pub async fn create_schedule(&self, r: ScheduleRequest) -> Result<ScheduleView, ServiceError> {
+        self.parts.schedules.create(r).await
+    }
+
+    /// Changes a schedule.
+    pub async fn update_schedule(
+        &self,
+        id: ScheduleId,
+        c: ScheduleChange,
+    ) -> Result<ScheduleView, ServiceError> {
+        self.parts.schedules.update(id, c).await
+    }
+
+    /// Deletes a schedule and its runs. A run in progress finishes its session and
+    /// solve but its result is not stored.
+    pub async fn delete_schedule(&self, id: ScheduleId) -> Result<(), ServiceError> {
+        self.parts.schedules.delete(id).await
+    }
+
+    /// One schedule with its last run.
+    pub async fn schedule_view(&self, id: ScheduleId) -> Result<ScheduleView, ServiceError> {
+        self.parts.schedules.view(id).await
+    }
+
+    /// Every schedule with its last run, by id.
+    pub async fn schedule_views(&self) -> Result<Vec<ScheduleView>, ServiceError> {
+        self.parts.schedules.views().await
+    }
+
+    /// The API / webhook form of a run.
+    pub fn run_view(&self, schedule_name: &str, run: ScheduleRun) -> ScheduleRunView {
+        self.parts.schedules.run_view(schedule_name, run)
+    }
+
+    /// Runs of a schedule, newest first.
+    pub async fn schedule_runs(
+        &self,
+        id: ScheduleId,
+        limit: u32,
+    ) -> Result<Vec<ScheduleRunView>, ServiceError> {
+        self.parts.schedules.runs(id, limit).await
+    }
+
+    /// Starts a run of schedule `id` in the background and returns its row (verdict
+    /// pending). A run of the same schedule already in progress is a conflict. Cron
+    /// runs mark the schedule fired (see [`crate::jobs::cron`]); manual runs do not
+    /// move its cadence.
+    pub async fn start_schedule_run(
+        &self,
+        id: ScheduleId,
+        trigger: RunTrigger,
+        due_at_ms: Option<i64>,
+    ) -> Result<ScheduleRun, ServiceError> {
+        self.parts.schedules.start_run(id, trigger, due_at_ms).await
+    }
+
+    /// The thumbnail of capture `id` at `width` px (see [`THUMBNAIL_WIDTHS`]), from the
+    /// cache or rendered from the stored image.
+    pub async fn thumbnail(
+        &self,
+        id: crate::store::CaptureId,
+        width: u32,
+    ) -> Result<Png, ServiceError> {
+        self.parts.thumbnails.get(id, width).await
+    }
+
+    /// Runs the approach validation move with the robot's active calibration and stores
+    /// the result. Requests that cannot start (no active calibration, arm busy, bad
+    /// values) are errors and store nothing; a move that starts and then cannot be
+    /// completed (board not found, unreachable, collision) is stored with status
+    /// `error` and the reason.
+    pub async fn run_validation(
+        &self,
+        req: ValidationRequest,
+        actor: &str,
+    ) -> Result<Validation, ServiceError> {
+        self.parts.validations.run(req, actor).await
+    }
+
+    /// Stops background work (runners, solves, schedule runs, the scheduler) without
+    /// changing stored states, as a crash would: used at shutdown, after which sessions
+    /// resume on the next start.
     pub async fn shutdown(&self) {
-        let robot = self.inner.robot.clone();
-        let moving = lock(&self.inner.owner).is_some();
-        let tasks: Vec<_> = lock(&self.inner.tasks).drain(..).collect();
-        for t in &tasks {
-            t.abort();
-        }
+        let moving = self.parts.cell.owner().is_some();
+        let tasks = self.parts.tasks.abort_all();
         if moving {
-            let _ = tokio::task::spawn_blocking(move || robot.stop()).await;
+            let _ = self.parts.cell.stop().await;
         }
         for t in tasks {
             let _ = t.await;
         }
     }
-
-    fn wake(&self, id: SessionId) {
-        if let Some(tx) = lock(&self.inner.runners).get(&id) {
-            tx.send_modify(|n| *n += 1);
-        }
-    }
-
-    /// Ownership of the arm for a one-off motion (no session), or a conflict.
-    fn take_arm_for(&self, what: &str) -> Result<Arm, ServiceError> {
-        let guard =
-            self.inner
-                .motion
-                .clone()
-                .try_lock_owned()
-                .map_err(|_| ServiceError::Conflict {
-                    what: what.to_string(),
-                    reason: match *lock(&self.inner.owner) {
-                        Some(o) => {
-                            format!("session {o} holds the arm; pause and wait, or abort it first")
-                        }
-                        None => "the arm is busy; retry in a moment".into(),
-                    },
-                })?;
-        Ok(Arm(guard))
-    }
-
-    /// Takes the arm for session `id` (the one motion owner); released when the
-    /// runner it is given to ends.
-    fn take_arm(&self, id: SessionId) -> Result<Arm, ServiceError> {
-        let guard =
-            self.inner
-                .motion
-                .clone()
-                .try_lock_owned()
-                .map_err(|_| ServiceError::Conflict {
-                    what: format!("running session {id}"),
-                    reason: match *lock(&self.inner.owner) {
-                        Some(o) => format!(
-                            "session {o} holds the arm; wait for it to finish or abort it first"
-                        ),
-                        None => "the arm is busy; retry in a moment".into(),
-                    },
-                })?;
-        *lock(&self.inner.owner) = Some(id);
-        Ok(Arm(guard))
-    }
-
-    /// Spawns the runner of `id`, which owns `arm` until it ends.
-    fn spawn_runner(&self, id: SessionId, arm: Arm) {
-        let (tx, rx) = watch::channel(0u64);
-        lock(&self.inner.runners).insert(id, tx);
-        let svc = self.clone();
-        let handle = tokio::spawn(async move {
-            runner::run(svc.clone(), id, rx).await;
-            lock(&svc.inner.runners).remove(&id);
-            *lock(&svc.inner.owner) = None;
-            drop(arm);
-        });
-        self.track(handle);
-    }
-
-    /// Creates the data disk's reserve file (`data.reserve_mb`) if it is missing and the
-    /// disk has room for it above `data.min_free_mb`; see [`crate::store::RESERVE_FILE`].
-    /// Writing it (up to `reserve_mb` of zeros, then fsync) runs off the async workers.
-    pub(crate) async fn restore_reserve(&self) {
-        let d = &self.inner.data;
-        if d.reserve_mb == 0 {
-            return;
-        }
-        let (store, bytes, keep) = (
-            self.store().clone(),
-            d.reserve_mb << 20,
-            d.min_free_mb << 20,
-        );
-        match runner::blocking(move || store.ensure_reserve(bytes, keep)).await {
-            Ok(Ok(_)) => {}
-            Ok(Err(e)) => eprintln!("armcal: could not create the data disk's reserve file: {e}"),
-            Err(e) => eprintln!("armcal: creating the data disk's reserve file: {e}"),
-        }
-    }
-
-    fn track(&self, handle: tokio::task::JoinHandle<()>) {
-        let mut tasks = lock(&self.inner.tasks);
-        tasks.retain(|t| !t.is_finished());
-        tasks.push(handle);
-    }
-}
-
-/// The store's invalid-transition error for an API action that does not apply.
-fn refuse(s: &Session, action: &str) -> ServiceError {
-    let allowed: Vec<&str> = s.state.next().iter().map(|t| t.as_str()).collect();
-    ServiceError::Store(crate::store::StoreError::InvalidTransition {
-        what: "session",
-        id: s.id.0,
-        from: s.state.to_string(),
-        to: format!("{} ({action})", SessionState::Running),
-        allowed: if allowed.is_empty() {
-            "none (final state)".into()
-        } else {
-            allowed.join(", ")
-        },
-    })
-}
-
-type OpenedCell = (Arc<dyn Robot>, Arc<dyn Camera>, Option<SimCell>);
-
-fn open_cell(
-    cfg: &ArmcalConfig,
-    world: Option<WorldOptions>,
-    sim: Option<SimOptions>,
-) -> Result<OpenedCell, ServiceError> {
-    if cfg.robot.kind == RobotKind::Sim && (world.is_some() || sim.is_some()) {
-        cfg.validate()
-            .map_err(|e| ServiceError::Cell(e.to_string()))?;
-        let cell = SimCell::from_world_options(
-            &world.unwrap_or_else(|| cfg.world_options()),
-            cfg.sim.seed,
-            sim.unwrap_or_else(|| cfg.sim_options()),
-        )
-        .map_err(|e| ServiceError::Cell(e.to_string()))?;
-        let robot: Arc<dyn Robot> = Arc::new(cell.robot());
-        let camera: Arc<dyn Camera> = Arc::new(cell.camera());
-        return Ok((robot, camera, Some(cell)));
-    }
-    let c = crate::config::open_cell(cfg).map_err(|e| ServiceError::Cell(e.to_string()))?;
-    Ok((Arc::from(c.robot), Arc::from(c.camera), c.sim))
 }

@@ -5,9 +5,11 @@
 //! in the background, so a dashboard listing a session's captures does not decode a
 //! full-size PNG per request.
 
-use super::{Service, ServiceError, runner::blocking};
-use crate::store::CaptureId;
+use super::ServiceError;
+use super::tasks::blocking;
+use crate::store::{CaptureId, Store};
 use std::ops::RangeInclusive;
+use std::sync::Arc;
 
 /// Widths a thumbnail may have, px.
 pub const THUMBNAIL_WIDTHS: RangeInclusive<u32> = 32..=1920;
@@ -30,17 +32,11 @@ impl quick_cache::Weighter<(CaptureId, u32), Png> for PngBytes {
     }
 }
 
-/// Rendered thumbnails by (capture, width).
-pub(crate) struct ThumbnailCache(quick_cache::sync::Cache<(CaptureId, u32), Png, PngBytes>);
-
-impl ThumbnailCache {
-    pub(crate) fn new() -> Self {
-        ThumbnailCache(quick_cache::sync::Cache::with_weighter(
-            512,
-            CACHE_BYTES,
-            PngBytes,
-        ))
-    }
+/// The thumbnails owner: renders from the store and keeps what it rendered, by
+/// (capture, width).
+pub(super) struct Thumbnails {
+    store: Store,
+    cache: quick_cache::sync::Cache<(CaptureId, u32), Png, PngBytes>,
 }
 
 /// `img` scaled to `width` px (aspect kept) with `corners` (in `img`'s pixels) drawn,
@@ -67,10 +63,17 @@ pub fn render_thumbnail(
     Ok(out.into_inner())
 }
 
-impl Service {
+impl Thumbnails {
+    pub(super) fn new(store: Store) -> Self {
+        Thumbnails {
+            store,
+            cache: quick_cache::sync::Cache::with_weighter(512, CACHE_BYTES, PngBytes),
+        }
+    }
+
     /// The thumbnail of capture `id` at `width` px (see [`THUMBNAIL_WIDTHS`]), from the
     /// cache or rendered from the stored image.
-    pub async fn thumbnail(&self, id: CaptureId, width: u32) -> Result<Png, ServiceError> {
+    pub(super) async fn get(&self, id: CaptureId, width: u32) -> Result<Png, ServiceError> {
         if !THUMBNAIL_WIDTHS.contains(&width) {
             return Err(ServiceError::Invalid {
                 what: "thumbnail width".into(),
@@ -83,15 +86,13 @@ impl Service {
         }
         // One render per key: a request arriving while the runner's warm-up (or another
         // request) renders the same thumbnail waits for it instead of rendering again.
-        self.inner
-            .thumbnails
-            .0
+        self.cache
             .get_or_insert_async(&(id, width), self.render(id, width))
             .await
     }
 
     async fn render(&self, id: CaptureId, width: u32) -> Result<Png, ServiceError> {
-        let store = self.store();
+        let store = &self.store;
         let c = store.get_capture(id).await?;
         let cols = store.get_session(c.session).await?.board.cols;
         let path = store.file_path(&c.image_path);
@@ -109,10 +110,10 @@ impl Service {
 
     /// Renders the default-width thumbnail of a new capture in the background. A failure
     /// only means the first request renders it.
-    pub(super) fn warm_thumbnail(&self, id: CaptureId) {
-        let svc = self.clone();
+    pub(super) fn warm(self: &Arc<Self>, id: CaptureId) {
+        let thumbnails = self.clone();
         let task = tokio::spawn(async move {
-            let _ = svc.thumbnail(id, DEFAULT_THUMBNAIL_WIDTH).await;
+            let _ = thumbnails.get(id, DEFAULT_THUMBNAIL_WIDTH).await;
         });
         drop(task);
     }

@@ -8,13 +8,16 @@
 //! pose is a PnP on those found ([`crate::validation::measure_partial_view`]).
 //! The math is [`crate::validation`]; this module moves, grabs and stores.
 
-use super::runner::{blocking, encode_and_detect, frame_to_image};
-use super::{Service, ServiceError, ServiceEvent};
+use super::ServiceError;
+use super::cell::{Cell, encode_and_detect, frame_to_image};
+use super::events::{Events, ServiceEvent};
+use super::tasks::blocking;
 use crate::calib::CameraArm;
+use crate::config::ValidationSection;
 use crate::geometry::{Pose, pose_to_rows};
 use crate::hardware::RobotError;
 use crate::kinematics::{RobotModel, fk};
-use crate::store::{Validation, ValidationStatus};
+use crate::store::{Store, Validation, ValidationStatus};
 use crate::target::{BoardSpec, ImageSize};
 use crate::validation::{
     ApproachOffsets, ApproachView, approach_offsets, board_in_camera, camera_measured_offsets,
@@ -29,6 +32,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
+use std::sync::Arc;
 
 /// What `POST /api/v1/validations` asks for.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, utoipa::ToSchema)]
@@ -44,12 +48,12 @@ pub struct ValidationRequest {
 }
 
 /// Grabs a frame and detects the board; `Err` says why not.
-async fn grab_corners(svc: &Service) -> Result<Vec<[f64; 2]>, String> {
-    let frame = super::runner::grab_retrying(svc)
+async fn grab_corners(cell: &Cell, board: BoardSpec) -> Result<Vec<[f64; 2]>, String> {
+    let frame = cell
+        .grab_retrying()
         .await
         .map_err(|e| e.to_string())?
         .map_err(|e| format!("grabbing a frame: {e}"))?;
-    let board = svc.inner.board;
     let (_, detection) = blocking(move || encode_and_detect(frame, board))
         .await
         .map_err(|e| e.to_string())??;
@@ -62,27 +66,22 @@ async fn grab_corners(svc: &Service) -> Result<Vec<[f64; 2]>, String> {
     }
 }
 
-async fn move_to(svc: &Service, q: Vec<f64>) -> Result<(), ServiceError> {
-    let robot = svc.inner.robot.clone();
-    let limits = svc.inner.motion_limits.clone();
-    blocking(move || robot.move_joints(&q, &limits))
-        .await?
-        .map_err(|e| match e {
-            RobotError::LimitViolation { .. } | RobotError::InvalidRequest { .. } => {
-                ServiceError::Invalid {
-                    what: "the validation move".into(),
-                    reason: e.to_string(),
-                }
+async fn move_to(cell: &Cell, q: Vec<f64>) -> Result<(), ServiceError> {
+    cell.move_joints(q).await?.map_err(|e| match e {
+        RobotError::LimitViolation { .. } | RobotError::InvalidRequest { .. } => {
+            ServiceError::Invalid {
+                what: "the validation move".into(),
+                reason: e.to_string(),
             }
-            other => ServiceError::Robot(other),
-        })?;
-    tokio::time::sleep(svc.inner.settle).await;
+        }
+        other => ServiceError::Robot(other),
+    })?;
+    cell.settle().await;
     Ok(())
 }
 
-async fn joints(svc: &Service) -> Result<Vec<f64>, ServiceError> {
-    let robot = svc.inner.robot.clone();
-    Ok(blocking(move || robot.joint_state()).await??.positions)
+async fn joints(cell: &Cell) -> Result<Vec<f64>, ServiceError> {
+    Ok(cell.joint_state().await??.positions)
 }
 
 /// The camera's reading at the end pose from one grey image, with details for the
@@ -160,19 +159,47 @@ fn offsets_json(o: &ApproachOffsets) -> Value {
     })
 }
 
-impl Service {
+/// The validations owner: runs approach validation moves on the cell (holding the arm
+/// for the move) and stores their results.
+pub(super) struct Validations {
+    store: Store,
+    cell: Arc<Cell>,
+    events: Events,
+    /// The board the move locates.
+    board: BoardSpec,
+    /// `[validation]`: default standoff, pass threshold, tool centre.
+    settings: ValidationSection,
+}
+
+impl Validations {
+    pub(super) fn new(
+        store: Store,
+        cell: Arc<Cell>,
+        events: Events,
+        board: BoardSpec,
+        settings: ValidationSection,
+    ) -> Self {
+        Validations {
+            store,
+            cell,
+            events,
+            board,
+            settings,
+        }
+    }
+
     /// Runs the approach validation move with the robot's active calibration and stores
     /// the result. Requests that cannot start (no active calibration, arm busy, bad
     /// values) are errors and store nothing; a move that starts and then cannot be
     /// completed (board not found, unreachable, collision) is stored with status
     /// `error` and the reason.
-    pub async fn run_validation(
+    pub(super) async fn run(
         &self,
         req: ValidationRequest,
         actor: &str,
     ) -> Result<Validation, ServiceError> {
         let what = || "the validation move".to_string();
-        let cfg = self.inner.validation.clone();
+        let cfg = self.settings.clone();
         let standoff = req.standoff_m.unwrap_or(cfg.standoff_m);
         if !(standoff > 0.0 && standoff <= crate::validation::MAX_STANDOFF_M) {
             return Err(ServiceError::Invalid {
@@ -184,7 +211,7 @@ impl Service {
             });
         }
         if let Some(p) = req.placement {
-            let Some(cell) = self.sim() else {
+            let Some(cell) = self.cell.sim() else {
                 return Err(ServiceError::Invalid {
                     what: what(),
                     reason: "placement is for the simulated cell; on a real cell jog the arm so the board is in view and leave it out".into(),
@@ -201,15 +228,14 @@ impl Service {
             }
         }
         let record = self
-            .inner
             .store
-            .active_calibration(&self.inner.robot_name)
+            .active_calibration(self.cell.robot_name())
             .await?
             .ok_or_else(|| ServiceError::Invalid {
                 what: what(),
                 reason: format!(
                     "robot '{}' has no active calibration; solve a session and activate the result first",
-                    self.inner.robot_name
+                    self.cell.robot_name()
                 ),
             })?;
         let model = RobotModel::load_with(
@@ -228,7 +254,7 @@ impl Service {
                     what: what(),
                     reason: format!("calibration {}: {e}", record.id),
                 })?;
-        let _arm = self.take_arm_for("the validation move")?;
+        let _arm = self.cell.take_arm_for("the validation move")?;
         let tool = Vector3::from(cfg.tool_centre_for(&model.name));
         let mut metrics = json!({
             "standoff_mm": standoff * 1e3,
@@ -255,13 +281,11 @@ impl Service {
         }
         // A robot failure is reported as such after the record is written.
         let id = self
-            .inner
             .store
             .add_validation(record.id, None, status, metrics)
             .await?;
-        let v = self.inner.store.get_validation(id).await?;
-        self.inner
-            .store
+        let v = self.store.get_validation(id).await?;
+        self.store
             .audit(
                 actor,
                 "validation.run",
@@ -269,7 +293,7 @@ impl Service {
                 json!({"calibration": record.id, "status": status.as_str()}),
             )
             .await?;
-        self.publish(ServiceEvent::Validation(v.clone()));
+        self.events.send(ServiceEvent::Validation(v.clone()));
         match outcome {
             Err(e @ ServiceError::Robot(_)) => Err(e),
             _ => Ok(v),
@@ -291,7 +315,7 @@ impl Service {
             what: "the validation move".into(),
             reason,
         };
-        if let (Some(p), Some(cell)) = (placement, self.sim().cloned()) {
+        if let (Some(p), Some(cell)) = (placement, self.cell.sim().cloned()) {
             let seed = 0x7a11_da7e ^ p as u64;
             let q = blocking(move || {
                 let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -299,23 +323,22 @@ impl Service {
             })
             .await?
             .map_err(|e| failed(format!("no view of placement {p}: {e}")))?;
-            move_to(self, q).await?;
+            move_to(&self.cell, q).await?;
         }
-        let q0 = joints(self).await?;
+        let q0 = joints(&self.cell).await?;
         metrics["seed_joints"] = json!(q0);
-        let corners = grab_corners(self).await.map_err(failed)?;
-        let t_base_board = locate_board(cal, &self.inner.board, &q0, &corners)
-            .map_err(|e| failed(e.to_string()))?;
+        let corners = grab_corners(&self.cell, self.board).await.map_err(failed)?;
+        let t_base_board =
+            locate_board(cal, &self.board, &q0, &corners).map_err(|e| failed(e.to_string()))?;
         metrics["board_in_base"] = json!(pose_to_rows(&t_base_board));
-        let table_z = self.sim().map_or(0.0, |c| c.world().table_z);
-        let checker = crate::validation::approach_checker(model, table_z);
+        let checker = crate::validation::approach_checker(model, self.cell.table_z());
         // Without a collision model the path is not checked; the record says so.
         metrics["path_checked"] = json!(checker.is_some());
         let (m, c, board_q0, tool_c) = (model.clone(), cal.clone(), q0.clone(), *tool);
-        let info = self.inner.camera.info();
+        let info = self.cell.camera_info();
         // The yaw about the normal is chosen so the camera sees the board at the end.
         let view = ApproachView {
-            board: self.inner.board,
+            board: self.board,
             image: ImageSize {
                 width: info.width,
                 height: info.height,
@@ -338,10 +361,10 @@ impl Service {
         metrics["target_in_base_m"] = json!(plan.target_in_base.as_slice());
         metrics["normal_in_base"] = json!(plan.normal_in_base.as_slice());
         metrics["end_joints"] = json!(plan.joints);
-        move_to(self, plan.joints.clone()).await?;
-        let q1 = joints(self).await?;
+        move_to(&self.cell, plan.joints.clone()).await?;
+        let q1 = joints(&self.cell).await?;
         // Truth, when the cell is simulated: where the tool centre really is.
-        if let Some(cell) = self.sim() {
+        if let Some(cell) = self.cell.sim() {
             let world = cell.world();
             let located = t_base_board.translation.vector;
             let nearest = (0..world.boards.len()).min_by(|&a, &b| {
@@ -358,7 +381,7 @@ impl Service {
             }
         }
         let camera = self.grab_gray().await;
-        let (board, c, tool_c) = (self.inner.board, cal.clone(), *tool);
+        let (board, c, tool_c) = (self.board, cal.clone(), *tool);
         let reading = match camera {
             Ok(gray) => blocking(move || {
                 end_pose_reading(&c, &board, &gray, &q1, &t_base_board, &tool_c, standoff)
@@ -385,7 +408,9 @@ impl Service {
 
     /// Grabs a frame and converts it to 8-bit grey.
     async fn grab_gray(&self) -> Result<image::GrayImage, String> {
-        let frame = super::runner::grab_retrying(self)
+        let frame = self
+            .cell
+            .grab_retrying()
             .await
             .map_err(|e| e.to_string())?
             .map_err(|e| format!("grabbing a frame: {e}"))?;

@@ -7,70 +7,18 @@
 //! session's state; `paused` waits for a wake-up, `aborted`/`failed`/`done` end it. When
 //! every key is stored or skipped it moves the session to `done`.
 
-use super::{Service, ServiceError, ServiceEvent, SessionProgress};
+use super::{SessionPlan, Sessions, placement};
 use crate::dataset::Split;
-use crate::hardware::{Frame, PixelFormat, RobotError};
+use crate::hardware::RobotError;
 use crate::planner::PlannedPose;
-use crate::store::{
-    CaptureId, Detection, NewCapture, Session, SessionId, SessionState, StoreError,
-};
-use crate::target::BoardSpec;
-use crate::vision::{BoardSize, DetectOptions, detect_chessboard_dynamic};
-use serde::{Deserialize, Serialize};
+use crate::service::ServiceError;
+use crate::service::cell::{encode_and_detect, refuses_target};
+use crate::service::events::{SessionProgress, SkippedPose};
+use crate::service::storage::{self, MAX_RETRY as STORAGE_RETRY};
+use crate::service::tasks::{blocking, lock};
+use crate::store::{CaptureId, NewCapture, Session, SessionId, SessionState, StoreError};
 use std::collections::{HashMap, HashSet};
 use tokio::sync::watch;
-
-/// Upper bound of train + test poses per placement a session may ask for.
-pub const MAX_POSES_PER_PLACEMENT: usize = 1000;
-
-/// What a session captures; stored as the session's `parameters`.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-pub struct SessionPlan {
-    /// Board placements (the first N of the cell).
-    pub placements: usize,
-    /// Training poses per placement.
-    pub poses_per_placement: usize,
-    /// Test poses per placement (indices after the training ones).
-    pub test_poses: usize,
-    /// Seed of the pose sampler.
-    pub seed: u64,
-    /// Wait for the technician's confirmation before locating each placement's board.
-    #[serde(default)]
-    pub confirm_placements: bool,
-}
-
-impl SessionPlan {
-    /// Every pose in capture order: (placement, index, split).
-    pub fn poses(&self) -> Vec<(usize, usize, Split)> {
-        let per = self.poses_per_placement + self.test_poses;
-        (0..self.placements)
-            .flat_map(|p| {
-                (0..per).map(move |i| {
-                    let split = if i < self.poses_per_placement {
-                        Split::Train
-                    } else {
-                        Split::Test
-                    };
-                    (p, i, split)
-                })
-            })
-            .collect()
-    }
-
-    /// The capture key of a pose.
-    pub fn key(placement: usize, index: usize) -> String {
-        format!("p{placement}-{index}")
-    }
-}
-
-/// A pose that was not captured, and why.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
-pub struct SkippedPose {
-    /// Capture key.
-    pub key: String,
-    /// Why.
-    pub reason: String,
-}
 
 enum Step {
     Stored(CaptureId),
@@ -80,54 +28,48 @@ enum Step {
 }
 
 /// Runs a session until it is done, aborted, failed, or the task is cancelled.
-pub(super) async fn run(svc: Service, id: SessionId, mut wake: watch::Receiver<u64>) {
+pub(super) async fn run(sessions: &Sessions, id: SessionId, mut wake: watch::Receiver<u64>) {
     let mut memory = Memory::default();
     loop {
-        match run_inner(&svc, id, &mut wake, &mut memory).await {
+        match run_inner(sessions, id, &mut wake, &mut memory).await {
             Ok(()) => return,
             Err(ServiceError::Store(e)) if e.is_storage_full() => {
-                if !pause_for(&svc, id, PauseCause::StorageFull(&e), &mut wake).await {
+                if !pause_for(sessions, id, PauseCause::StorageFull(&e), &mut wake).await {
                     return;
                 }
             }
             Err(ServiceError::Robot(e)) => {
-                if !pause_for(&svc, id, PauseCause::Robot(&e), &mut wake).await {
+                if !pause_for(sessions, id, PauseCause::Robot(&e), &mut wake).await {
                     return;
                 }
             }
             Err(ServiceError::Store(e)) if e.is_busy() => {
-                if !wait_out_lock(&svc, id, &e, &mut wake).await {
+                if !wait_out_lock(sessions, id, &e, &mut wake).await {
                     return;
                 }
             }
-            Err(e) => return fail(&svc, id, e).await,
+            Err(e) => return fail(sessions, id, e).await,
         }
     }
 }
-
-/// How often a runner retries when the disk was too full even to pause its session,
-/// or the database stayed locked by another program.
-const STORAGE_RETRY: std::time::Duration = std::time::Duration::from_secs(10);
 
 /// Another program held the database locked past the busy timeout: nothing of the
 /// capture was stored. The lock is usually brief (a backup, an open `sqlite3` shell),
 /// so the runner says so and tries again after the busy timeout (1 to 10 s), or at a
 /// pause, abort or resume, without pausing the session. `false` when the runner should end.
 async fn wait_out_lock(
-    svc: &Service,
+    sessions: &Sessions,
     id: SessionId,
     e: &StoreError,
     wake: &mut watch::Receiver<u64>,
 ) -> bool {
-    // As often as a write is willing to wait, within reason.
-    let retry = std::time::Duration::from_millis(svc.inner.data.busy_timeout_ms)
-        .clamp(std::time::Duration::from_secs(1), STORAGE_RETRY);
+    let retry = storage::lock_retry(&sessions.settings.data);
     let message = format!(
         "the database is locked by another program ({e}); nothing was lost and the capture is taken again in {:.0} s: close the program holding armcal.sqlite",
         retry.as_secs_f64()
     );
     eprintln!("armcal: session {id}: {message}");
-    publish_with_message(svc, id, SessionState::Running, message);
+    publish_with_message(sessions, id, SessionState::Running, message);
     tokio::select! {
         woken = wake.changed() => woken.is_ok(),
         () = tokio::time::sleep(retry) => true,
@@ -174,16 +116,15 @@ impl PauseCause<'_> {
 /// without a pause, while a robot fault still waits for a person. `false` when the
 /// runner should end.
 async fn pause_for(
-    svc: &Service,
+    sessions: &Sessions,
     id: SessionId,
     cause: PauseCause<'_>,
     wake: &mut watch::Receiver<u64>,
 ) -> bool {
-    let store = svc.store();
+    let store = &sessions.store;
     if let PauseCause::Robot(_) = cause {
         // Stop first, record after. A disconnected robot cannot be told; it halts by itself.
-        let robot = svc.inner.robot.clone();
-        if let Ok(Err(e)) = blocking(move || robot.stop()).await {
+        if let Ok(Err(e)) = sessions.cell.stop().await {
             eprintln!("armcal: session {id}: stopping the robot: {e}");
         }
     }
@@ -225,7 +166,7 @@ async fn pause_for(
         .as_ref()
         .map(|s| s.state)
         .unwrap_or(SessionState::Running);
-    publish_with_message(svc, id, state, message);
+    publish_with_message(sessions, id, state, message);
     let go_on = if paused.is_ok() || matches!(cause, PauseCause::Robot(_)) {
         wake.changed().await.is_ok()
     } else {
@@ -234,49 +175,24 @@ async fn pause_for(
             () = tokio::time::sleep(STORAGE_RETRY) => true,
         }
     };
-    svc.restore_reserve().await;
+    sessions.restore_reserve().await;
     go_on
 }
 
-/// Refuses the next capture while the data disk has less than `data.min_free_mb` free.
-/// A disk whose free space cannot be read is not a reason to stop (the write itself
-/// still fails cleanly when it is full).
-fn check_space(svc: &Service) -> Result<(), StoreError> {
-    let required_mb = svc.inner.data.min_free_mb;
-    let store = svc.store();
-    match store.available_bytes() {
-        Ok(free) if free < required_mb << 20 => Err(StoreError::StorageLow {
-            dir: store.data_dir().display().to_string(),
-            available_mb: free >> 20,
-            required_mb,
-        }),
-        Ok(_) => Ok(()),
-        Err(e) => {
-            eprintln!("armcal: cannot read the data disk's free space: {e}");
-            Ok(())
-        }
-    }
-}
-
 /// Marks a session failed with the runner's error and says so.
-async fn fail(svc: &Service, id: SessionId, e: ServiceError) {
+async fn fail(sessions: &Sessions, id: SessionId, e: ServiceError) {
     let message = e.to_string();
     eprintln!("armcal: session {id} failed: {message}");
-    let state = match svc
-        .store()
-        .set_session_state(id, SessionState::Failed)
-        .await
-    {
+    let store = &sessions.store;
+    let state = match store.set_session_state(id, SessionState::Failed).await {
         Ok(s) => s.state,
-        Err(_) => svc
-            .store()
+        Err(_) => store
             .get_session(id)
             .await
             .map(|s| s.state)
             .unwrap_or(SessionState::Failed),
     };
-    let _ = svc
-        .store()
+    let _ = store
         .audit(
             "runner",
             "session.failed",
@@ -284,33 +200,19 @@ async fn fail(svc: &Service, id: SessionId, e: ServiceError) {
             serde_json::json!({ "error": message }),
         )
         .await;
-    publish_with_message(svc, id, state, message);
+    publish_with_message(sessions, id, state, message);
 }
 
 /// Publishes the session's last progress with its (new) state and a message.
-fn publish_with_message(svc: &Service, id: SessionId, state: SessionState, message: String) {
-    let mut p = super::lock(&svc.inner.progress)
+fn publish_with_message(sessions: &Sessions, id: SessionId, state: SessionState, message: String) {
+    let mut p = lock(&sessions.progress)
         .get(&id)
         .cloned()
-        .unwrap_or_else(|| empty_progress(id));
+        .unwrap_or_else(|| SessionProgress::empty(id));
     p.state = state;
     p.current = None;
     p.message = Some(message);
-    svc.publish(ServiceEvent::Session(p));
-}
-
-fn empty_progress(id: SessionId) -> SessionProgress {
-    SessionProgress {
-        session: id,
-        state: SessionState::Running,
-        captured: 0,
-        total: 0,
-        skipped: Vec::new(),
-        current: None,
-        last_capture: None,
-        message: None,
-        awaiting_placement: None,
-    }
+    sessions.publish(p);
 }
 
 /// What a runner keeps across the restarts of [`run_inner`] after a pause for a fault
@@ -318,24 +220,20 @@ fn empty_progress(id: SessionId) -> SessionProgress {
 #[derive(Default)]
 struct Memory {
     /// Keys skipped, with the reason, in order.
-    skipped: Vec<super::SkippedPose>,
+    skipped: Vec<SkippedPose>,
     /// Planned poses per placement (or why there are none).
     plans: HashMap<usize, Result<Vec<PlannedPose>, String>>,
 }
 
 async fn run_inner(
-    svc: &Service,
+    sessions: &Sessions,
     id: SessionId,
     wake: &mut watch::Receiver<u64>,
     memory: &mut Memory,
 ) -> Result<(), ServiceError> {
-    let store = svc.store();
+    let store = &sessions.store;
     let session = store.get_session(id).await?;
-    let plan: SessionPlan =
-        serde_json::from_value(session.parameters.clone()).map_err(|e| ServiceError::Invalid {
-            what: format!("session {id}"),
-            reason: format!("its parameters are not a capture plan ({e})"),
-        })?;
+    let plan = SessionPlan::of(&session)?;
     let poses = plan.poses();
     let mut stored: HashSet<String> = store
         .list_captures(id)
@@ -349,9 +247,9 @@ async fn run_inner(
         total: poses.len(),
         captured: stored.len(),
         skipped: memory.skipped.clone(),
-        ..empty_progress(id)
+        ..SessionProgress::empty(id)
     };
-    svc.publish(ServiceEvent::Session(progress.clone()));
+    sessions.publish(progress.clone());
     loop {
         let state = store.get_session(id).await?.state;
         progress.state = state;
@@ -359,7 +257,7 @@ async fn run_inner(
             SessionState::Running => {}
             SessionState::Paused => {
                 progress.current = None;
-                svc.publish(ServiceEvent::Session(progress.clone()));
+                sessions.publish(progress.clone());
                 if wake.changed().await.is_err() {
                     return Ok(());
                 }
@@ -370,7 +268,7 @@ async fn run_inner(
             | SessionState::Aborted
             | SessionState::Failed => {
                 progress.current = None;
-                svc.publish(ServiceEvent::Session(progress.clone()));
+                sessions.publish(progress.clone());
                 return Ok(());
             }
         }
@@ -383,7 +281,7 @@ async fn run_inner(
                 Ok(s) => {
                     progress.state = s.state;
                     progress.current = None;
-                    svc.publish(ServiceEvent::Session(progress.clone()));
+                    sessions.publish(progress.clone());
                     return Ok(());
                 }
                 // Paused or aborted just now: the loop handles it.
@@ -393,12 +291,13 @@ async fn run_inner(
         };
         let key = SessionPlan::key(placement, index);
         progress.current = Some(key.clone());
-        svc.publish(ServiceEvent::Session(progress.clone()));
+        sessions.publish(progress.clone());
         // Placements beyond the config's fixed boards are placed by the technician.
-        let asks_technician = plan.confirm_placements && placement >= svc.inner.fixed_boards.len();
+        let asks_technician =
+            plan.confirm_placements && placement >= sessions.settings.fixed_boards.len();
         if asks_technician
             && !plans.contains_key(&placement)
-            && !super::lock(&svc.inner.confirmed).contains(&(id, placement))
+            && !lock(&sessions.confirmed).contains(&(id, placement))
             && !store
                 .list_placements(id)
                 .await?
@@ -412,7 +311,7 @@ async fn run_inner(
                 "place the board at position {} so the camera sees it, then confirm",
                 placement + 1
             ));
-            svc.publish(ServiceEvent::Session(progress.clone()));
+            sessions.publish(progress.clone());
             if wake.changed().await.is_err() {
                 return Ok(());
             }
@@ -424,21 +323,21 @@ async fn run_inner(
         if let std::collections::hash_map::Entry::Vacant(slot) = plans.entry(placement) {
             let per = plan.poses_per_placement + plan.test_poses;
             let planned =
-                super::placement::plan_placement(svc, &session, plan.seed, placement, per).await?;
+                placement::plan_placement(sessions, &session, plan.seed, placement, per).await?;
             if let Err(reason) = &planned
                 && asks_technician
-                && svc.sim().is_none()
+                && sessions.cell.sim().is_none()
             {
                 // On a real cell the technician can fix this (move the board, jog the
                 // arm so the camera sees all of it): ask again instead of skipping.
-                super::lock(&svc.inner.confirmed).remove(&(id, placement));
+                lock(&sessions.confirmed).remove(&(id, placement));
                 progress.awaiting_placement = Some(placement);
                 progress.current = None;
                 progress.message = Some(format!(
                     "{reason}; move the board or jog the arm until the camera sees all of board position {}, then confirm again",
                     placement + 1
                 ));
-                svc.publish(ServiceEvent::Session(progress.clone()));
+                sessions.publish(progress.clone());
                 if wake.changed().await.is_err() {
                     return Ok(());
                 }
@@ -456,14 +355,14 @@ async fn run_inner(
             },
             Err(reason) => Err(reason.clone()),
         };
-        check_space(svc)?;
+        storage::check_space(store, &sessions.settings.data)?;
         let step = match target {
-            Ok(pose) => capture_one(svc, &session, &pose, placement, split, &key).await?,
+            Ok(pose) => capture_one(sessions, &session, &pose, placement, split, &key).await?,
             Err(reason) => Step::Skipped(reason),
         };
         match step {
             Step::Stored(c) => {
-                svc.warm_thumbnail(c);
+                sessions.thumbnails.warm(c);
                 stored.insert(key);
                 progress.captured = stored.len();
                 progress.last_capture = Some(c);
@@ -478,42 +377,23 @@ async fn run_inner(
                     )
                     .await?;
                 skipped.insert(key.clone());
-                let pose = super::SkippedPose { key, reason };
+                let pose = SkippedPose { key, reason };
                 memory.skipped.push(pose.clone());
                 progress.skipped.push(pose);
             }
             Step::Interrupted => {}
         }
         progress.current = None;
-        svc.publish(ServiceEvent::Session(progress.clone()));
+        sessions.publish(progress.clone());
     }
 }
 
-pub(super) async fn blocking<T: Send + 'static>(
-    f: impl FnOnce() -> T + Send + 'static,
-) -> Result<T, ServiceError> {
-    tokio::task::spawn_blocking(f)
-        .await
-        .map_err(|e| ServiceError::Internal(format!("a blocking task failed: {e}")))
-}
-
-/// Whether a move failed because of its target (out of limits, refused by the
-/// controller): the pose is skipped. Any other robot error is a fault of the cell.
-pub(super) fn refuses_target(e: &RobotError) -> bool {
-    matches!(
-        e,
-        RobotError::LimitViolation { .. }
-            | RobotError::InvalidRequest { .. }
-            | RobotError::Rejected { .. }
-    )
-}
-
-async fn still_running(svc: &Service, id: SessionId) -> Result<bool, ServiceError> {
-    Ok(svc.store().get_session(id).await?.state == SessionState::Running)
+async fn still_running(sessions: &Sessions, id: SessionId) -> Result<bool, ServiceError> {
+    Ok(sessions.store.get_session(id).await?.state == SessionState::Running)
 }
 
 async fn capture_one(
-    svc: &Service,
+    sessions: &Sessions,
     session: &Session,
     pose: &PlannedPose,
     placement: usize,
@@ -521,24 +401,19 @@ async fn capture_one(
     key: &str,
 ) -> Result<Step, ServiceError> {
     let id = session.id;
+    let cell = &sessions.cell;
     // Through the plan's start pose when the direct path is blocked.
-    if pose.via_start {
-        let robot = svc.inner.robot.clone();
-        let limits = svc.inner.motion_limits.clone();
-        let home = robot_home(session)?;
-        if let Err(e) = blocking(move || robot.move_joints(&home, &limits)).await? {
-            if !still_running(svc, id).await? {
-                return Ok(Step::Interrupted);
-            }
-            return Err(ServiceError::Robot(e));
+    if pose.via_start
+        && let Err(e) = cell.move_joints(robot_home(session)?).await?
+    {
+        if !still_running(sessions, id).await? {
+            return Ok(Step::Interrupted);
         }
+        return Err(ServiceError::Robot(e));
     }
-    let q = pose.joints.clone();
     // Move.
-    let robot = svc.inner.robot.clone();
-    let limits = svc.inner.motion_limits.clone();
-    if let Err(e) = blocking(move || robot.move_joints(&q, &limits)).await? {
-        if !still_running(svc, id).await? {
+    if let Err(e) = cell.move_joints(pose.joints.clone()).await? {
+        if !still_running(sessions, id).await? {
             return Ok(Step::Interrupted);
         }
         return if refuses_target(&e) {
@@ -548,15 +423,14 @@ async fn capture_one(
         };
     }
     // Settle.
-    tokio::time::sleep(svc.inner.settle).await;
+    cell.settle().await;
     // Grab, retrying once.
-    let frame = match grab_retrying(svc).await? {
+    let frame = match cell.grab_retrying().await? {
         Ok(f) => f,
         Err(reason) => return Ok(Step::Skipped(reason)),
     };
     // Where the arm is (at rest after the move).
-    let robot = svc.inner.robot.clone();
-    let (joints, flange) = blocking(move || (robot.joint_state(), robot.flange_pose())).await?;
+    let (joints, flange) = cell.joints_and_flange().await?;
     let joints = joints?;
     let captured_at_ms = Some((frame.unix_seconds() * 1e3) as i64);
     // Encode and detect.
@@ -576,7 +450,7 @@ async fn capture_one(
         captured_at_ms,
         detection: Some(detection),
     };
-    match svc.store().add_capture(id, capture).await {
+    match sessions.store.add_capture(id, capture).await {
         Ok(c) => Ok(Step::Stored(c)),
         // Paused (or aborted) while this capture was in flight: not an error; the loop
         // re-reads the state and, once resumed, takes the capture again under its key.
@@ -585,23 +459,6 @@ async fn capture_one(
         Err(StoreError::NotAcceptingCaptures { .. }) => Ok(Step::Interrupted),
         Err(e) => Err(e.into()),
     }
-}
-
-/// Grabs a frame, once more if the first grab fails (a corrupt or late frame);
-/// `Ok(Err(reason))` when both failed.
-pub(super) async fn grab_retrying(svc: &Service) -> Result<Result<Frame, String>, ServiceError> {
-    let mut first_error: Option<String> = None;
-    for _ in 0..2 {
-        let camera = svc.inner.camera.clone();
-        match blocking(move || camera.grab()).await? {
-            Ok(f) => return Ok(Ok(f)),
-            Err(e) => match &first_error {
-                Some(first) => return Ok(Err(format!("grab failed twice: {first}; then {e}"))),
-                None => first_error = Some(e.to_string()),
-            },
-        }
-    }
-    Ok(Err("no frame".into()))
 }
 
 /// The model's home pose (the planner's start).
@@ -613,87 +470,4 @@ fn robot_home(session: &Session) -> Result<Vec<f64>, ServiceError> {
             what: format!("session {}", session.id),
             reason: format!("robot model '{}': {e}", session.robot),
         })
-}
-
-/// PNG bytes of a frame and the board detection on it (`Err`: unusable frame): the
-/// per-capture work of a session besides motion and the store (benchmarked in
-/// `benches/capture.rs`).
-pub fn encode_and_detect(frame: Frame, board: BoardSpec) -> Result<(Vec<u8>, Detection), String> {
-    let sequence = frame.sequence;
-    let img = frame_to_image(frame)?;
-    let mut png = std::io::Cursor::new(Vec::new());
-    img.write_to(&mut png, image::ImageFormat::Png)
-        .map_err(|e| format!("encoding frame {sequence} as PNG: {e}"))?;
-    let size = BoardSize {
-        cols: board.cols,
-        rows: board.rows,
-    };
-    let detection = match detect_chessboard_dynamic(&img, size, &DetectOptions::default()) {
-        Ok(d) => Detection {
-            found: d.found,
-            corners: d.found.then_some(d.corners),
-        },
-        Err(_) => Detection {
-            found: false,
-            corners: None,
-        },
-    };
-    Ok((png.into_inner(), detection))
-}
-
-/// Decodes a camera frame (grey, RGB or MJPEG) into an image; `Err` says why not.
-pub(super) fn frame_to_image(frame: Frame) -> Result<image::DynamicImage, String> {
-    let (w, h) = (frame.width, frame.height);
-    match frame.format {
-        PixelFormat::Gray8 => {
-            image::GrayImage::from_raw(w, h, frame.data).map(image::DynamicImage::ImageLuma8)
-        }
-        PixelFormat::Rgb8 => {
-            image::RgbImage::from_raw(w, h, frame.data).map(image::DynamicImage::ImageRgb8)
-        }
-        // Bounded by the announced size before decoding (a corrupt header can announce
-        // 65535x65535 pixels in a frame of a few kilobytes); any other size is wrong too.
-        PixelFormat::Mjpeg => crate::vision::decode_image(&frame.data, w as u64 * h as u64)
-            .ok()
-            .filter(|img| (img.width(), img.height()) == (w, h)),
-        PixelFormat::Yuyv => return Err("YUYV frames are not supported by the runner yet".into()),
-    }
-    .ok_or_else(|| format!("frame {} has the wrong size for {w}x{h}", frame.sequence))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn mjpeg_frame(announced: (u32, u32), header: (u16, u16)) -> Frame {
-        let img = image::GrayImage::from_pixel(16, 16, image::Luma([100]));
-        let mut out = std::io::Cursor::new(Vec::new());
-        img.write_to(&mut out, image::ImageFormat::Jpeg).unwrap();
-        let mut data = out.into_inner();
-        let sof = data.windows(2).position(|m| m == [0xFF, 0xC0]).unwrap();
-        data[sof + 5..sof + 7].copy_from_slice(&header.1.to_be_bytes());
-        data[sof + 7..sof + 9].copy_from_slice(&header.0.to_be_bytes());
-        Frame {
-            width: announced.0,
-            height: announced.1,
-            format: PixelFormat::Mjpeg,
-            data,
-            timestamp: std::time::SystemTime::UNIX_EPOCH,
-            sequence: 3,
-            depth: None,
-        }
-    }
-
-    /// Found with the `detect_image` fuzz target's reproducer: an MJPEG frame whose
-    /// corrupt header announces 20000x20000 pixels was decoded in full before any check.
-    #[test]
-    fn mjpeg_frames_are_bounded_by_the_announced_size() {
-        let img = frame_to_image(mjpeg_frame((16, 16), (16, 16))).unwrap();
-        assert_eq!((img.width(), img.height()), (16, 16));
-        let t0 = std::time::Instant::now();
-        let err = frame_to_image(mjpeg_frame((640, 480), (20000, 20000))).unwrap_err();
-        assert!(err.contains("wrong size for 640x480"), "{err}");
-        assert!(t0.elapsed() < std::time::Duration::from_secs(1));
-        assert!(frame_to_image(mjpeg_frame((32, 16), (16, 16))).is_err());
-    }
 }

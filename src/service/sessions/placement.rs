@@ -10,8 +10,7 @@
 //! the arm happens to be), so a session resumed after a crash captures the missing keys
 //! at the poses it would have used.
 
-use super::runner::{blocking, encode_and_detect};
-use super::{Service, ServiceError};
+use super::Sessions;
 use crate::calib::{CameraArm, PnpOptions, solve_pnp};
 use crate::camera_model::Intrinsics;
 use crate::geometry::{Pose, pose_from_rows, pose_to_rows};
@@ -19,14 +18,20 @@ use crate::kinematics::{RobotModel, fk};
 use crate::planner::{
     CollisionModel, Environment, Estimate, PlanError, PlanOptions, PlanRequest, PlannedPose,
 };
+use crate::service::ServiceError;
+use crate::service::cell::{encode_and_detect, refuses_target};
+use crate::service::tasks::blocking;
 use crate::store::Session;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 /// The best current estimate of the cell: the active calibration, else nominal
 /// kinematics with the nominal D435-like camera scaled to the camera's image width.
-async fn estimate(svc: &Service, model: &RobotModel, width: u32) -> Estimate {
-    if let Ok(Some(rec)) = svc.store().active_calibration(svc.robot_name()).await
+async fn estimate(sessions: &Sessions, model: &RobotModel, width: u32) -> Estimate {
+    if let Ok(Some(rec)) = sessions
+        .store
+        .active_calibration(sessions.cell.robot_name())
+        .await
         && let Ok(cal) = rec.calibration.camera_arm(&model.nominal)
     {
         let CameraArm {
@@ -56,7 +61,7 @@ async fn estimate(svc: &Service, model: &RobotModel, width: u32) -> Estimate {
 /// poses around it. `Err(reason)`: the placement cannot be captured (its poses are
 /// skipped with that reason); `ServiceError`: the session cannot go on.
 pub(super) async fn plan_placement(
-    svc: &Service,
+    sessions: &Sessions,
     session: &Session,
     seed: u64,
     p: usize,
@@ -66,10 +71,10 @@ pub(super) async fn plan_placement(
         what: format!("session {}", session.id),
         reason: format!("robot model '{}': {e}", session.robot),
     })?;
-    let info = svc.inner.camera.info();
-    let est = estimate(svc, &model, info.width).await;
-    let stored = svc
-        .store()
+    let info = sessions.cell.camera_info();
+    let est = estimate(sessions, &model, info.width).await;
+    let stored = sessions
+        .store
         .list_placements(session.id)
         .await?
         .into_iter()
@@ -82,9 +87,9 @@ pub(super) async fn plan_placement(
             what: format!("placement {p} of session {}", session.id),
             reason: format!("its stored board pose: {e}"),
         })?,
-        None => match svc.inner.fixed_boards.get(p) {
+        None => match sessions.settings.fixed_boards.get(p) {
             Some(t) => *t,
-            None => match locate(svc, session, &est, seed, p).await? {
+            None => match locate(sessions, session, &est, seed, p).await? {
                 Ok(t) => t,
                 Err(reason) => return Ok(Err(reason)),
             },
@@ -106,7 +111,7 @@ pub(super) async fn plan_placement(
         board: session.board,
         t_base_board,
         environment: Environment {
-            table_z: Some(svc.sim().map_or(0.0, |c| c.world().table_z)),
+            table_z: Some(sessions.cell.table_z()),
             boxes: Vec::new(),
         },
         captured: Vec::new(),
@@ -133,7 +138,8 @@ pub(super) async fn plan_placement(
     // Kept with the session only once it has poses: a resumed session then plans the
     // same poses, and a board that could not be planned around is located afresh.
     if stored.is_none() && planned.is_ok() {
-        svc.store()
+        sessions
+            .store
             .set_placement_pose(session.id, p, pose_to_rows(&t_base_board))
             .await?;
     }
@@ -145,37 +151,36 @@ pub(super) async fn plan_placement(
 /// on a real cell it is the arm's current pose, where the technician left it when
 /// confirming the placement (the arm does not move).
 async fn locate(
-    svc: &Service,
+    sessions: &Sessions,
     session: &Session,
     est: &Estimate,
     seed: u64,
     p: usize,
 ) -> Result<Result<Pose, String>, ServiceError> {
-    if let Some(cell) = svc.sim().cloned() {
+    let cell = &sessions.cell;
+    if let Some(sim) = cell.sim().cloned() {
         let view_seed = seed ^ 0x05ee_d0fb_0a7d ^ p as u64;
         let q = blocking(move || {
             let mut rng = ChaCha8Rng::seed_from_u64(view_seed);
-            cell.world().sample_view(p, None, &mut rng)
+            sim.world().sample_view(p, None, &mut rng)
         })
         .await?;
         let q = match q {
             Ok(q) => q,
             Err(e) => return Ok(Err(format!("no seed view of placement {p}: {e}"))),
         };
-        let robot = svc.inner.robot.clone();
-        let limits = svc.inner.motion_limits.clone();
-        match blocking(move || robot.move_joints(&q, &limits)).await? {
+        match cell.move_joints(q).await? {
             Ok(_) => {}
-            Err(e) if super::runner::refuses_target(&e) => {
+            Err(e) if refuses_target(&e) => {
                 return Ok(Err(format!(
                     "moving to the seed view of placement {p}: {e}"
                 )));
             }
             Err(e) => return Err(ServiceError::Robot(e)),
         }
-        tokio::time::sleep(svc.inner.settle).await;
+        cell.settle().await;
     }
-    let frame = match super::runner::grab_retrying(svc).await? {
+    let frame = match cell.grab_retrying().await? {
         Ok(f) => f,
         Err(e) => return Ok(Err(format!("grabbing the seed view of placement {p}: {e}"))),
     };
@@ -189,8 +194,7 @@ async fn locate(
         }
         Err(e) => return Ok(Err(e)),
     };
-    let robot = svc.inner.robot.clone();
-    let joints = blocking(move || robot.joint_state()).await??.positions;
+    let joints = cell.joint_state().await??.positions;
     let pnp = match solve_pnp(
         &est.intrinsics,
         &board.object_points(),

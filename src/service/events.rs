@@ -1,0 +1,148 @@
+//! What the service publishes: [`ServiceEvent`] and the progress records it carries,
+//! on one broadcast channel ([`Events`]) that the API's server-sent events subscribe
+//! to. The owners publish after the store has the change, so an event never announces
+//! what a reader of the store could not see yet.
+
+use crate::store::{
+    CalibrationId, CaptureId, ScheduleRun, SessionId, SessionState, SolveId, SolveStatus,
+    Validation,
+};
+use serde::{Deserialize, Serialize};
+use tokio::sync::broadcast;
+
+/// How many events a slow SSE client may lag behind before it misses some.
+const EVENT_BUFFER: usize = 256;
+
+/// Version tag of the run JSON (API, events and webhook).
+pub const RUN_FORMAT: &str = "armcal-schedule-run/1";
+
+/// Progress of a capture session, as published and as returned by the API.
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct SessionProgress {
+    /// Session.
+    pub session: SessionId,
+    /// State as last seen by the runner.
+    pub state: SessionState,
+    /// Captures stored.
+    pub captured: usize,
+    /// Poses planned in total (placements × (train + test poses)).
+    pub total: usize,
+    /// Poses skipped in this run, with the reason.
+    pub skipped: Vec<SkippedPose>,
+    /// Key being worked on.
+    pub current: Option<String>,
+    /// Latest stored capture.
+    pub last_capture: Option<CaptureId>,
+    /// Last error or note.
+    pub message: Option<String>,
+    /// Placement the runner waits for the technician to place and confirm.
+    pub awaiting_placement: Option<usize>,
+}
+
+impl SessionProgress {
+    /// Nothing done yet.
+    pub(super) fn empty(session: SessionId) -> Self {
+        SessionProgress {
+            session,
+            state: SessionState::Running,
+            captured: 0,
+            total: 0,
+            skipped: Vec::new(),
+            current: None,
+            last_capture: None,
+            message: None,
+            awaiting_placement: None,
+        }
+    }
+}
+
+/// A pose that was not captured, and why.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct SkippedPose {
+    /// Capture key.
+    pub key: String,
+    /// Why.
+    pub reason: String,
+}
+
+/// Progress of a solve.
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct SolveProgress {
+    /// Solve.
+    pub solve: SolveId,
+    /// Status.
+    pub status: SolveStatus,
+    /// Optimiser iteration, when running.
+    pub iteration: Option<usize>,
+    /// Cost at that iteration.
+    pub cost: Option<f64>,
+    /// Calibration stored from it, when done.
+    pub calibration: Option<CalibrationId>,
+    /// Error, when failed.
+    pub error: Option<String>,
+}
+
+/// A run as the API, the event stream and the webhook carry it.
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct ScheduleRunView {
+    /// [`RUN_FORMAT`].
+    pub format: &'static str,
+    /// Robot identity.
+    pub robot: String,
+    /// Name of the schedule.
+    pub schedule_name: String,
+    /// The stored run.
+    #[serde(flatten)]
+    pub run: ScheduleRun,
+}
+
+/// What the event stream carries.
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum ServiceEvent {
+    /// A session changed or made progress.
+    Session(SessionProgress),
+    /// A solve changed or made progress.
+    Solve(SolveProgress),
+    /// A validation move finished (passed, failed or error).
+    Validation(Validation),
+    /// The arm was stopped through the API.
+    RobotStopped {
+        /// Session that was paused because of it.
+        paused_session: Option<SessionId>,
+    },
+    /// A scheduled re-calibration run finished (again when its webhook delivery ends).
+    ScheduleRun(Box<ScheduleRunView>),
+}
+
+impl ServiceEvent {
+    /// The SSE event name.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            ServiceEvent::Session(_) => "session",
+            ServiceEvent::Solve(_) => "solve",
+            ServiceEvent::Validation(_) => "validation",
+            ServiceEvent::RobotStopped { .. } => "robot",
+            ServiceEvent::ScheduleRun(_) => "schedule",
+        }
+    }
+}
+
+/// The broadcast channel of [`ServiceEvent`]s; clones send on the same channel.
+#[derive(Clone)]
+pub(super) struct Events(broadcast::Sender<ServiceEvent>);
+
+impl Events {
+    pub(super) fn new() -> Self {
+        Events(broadcast::channel(EVENT_BUFFER).0)
+    }
+
+    /// Sends `e` to every subscriber (none is fine).
+    pub(super) fn send(&self, e: ServiceEvent) {
+        let _ = self.0.send(e);
+    }
+
+    pub(super) fn subscribe(&self) -> broadcast::Receiver<ServiceEvent> {
+        self.0.subscribe()
+    }
+}

@@ -68,12 +68,18 @@ async fn session_survives_frame_faults_and_pauses_on_robot_faults() {
         let stops_before = faults.arm_state().stop_requests;
         faults.inject_mid_move(fault);
         let v = srv
-            .wait_session(id, stopped_and_said_why, "the session to stop")
+            .wait_session(id, |v| v["state"] != "running", "the session to stop")
             .await;
         assert_eq!(v["state"], "paused", "{fault:?}: {v}");
+        // The reason is stored with the state: the first view that shows the pause
+        // says why.
         let message = v["progress"]["message"].as_str().unwrap_or_default();
         assert!(
             message.contains(says) && message.contains("resume"),
+            "{fault:?}: {v}"
+        );
+        assert_eq!(
+            v["state_message"], v["progress"]["message"],
             "{fault:?}: {v}"
         );
         let arm = faults.arm_state();
@@ -132,12 +138,6 @@ impl Drop for Tmpfs {
 /// as few steps as possible: `fallocate` of all the free space at once, so the daemon
 /// does not see the disk pass through "nearly full" (its free-space check would then
 /// pause the session before any write fails, which is a different path).
-/// The session left `running`, and a pause's message has arrived: the runner records
-/// the state, then publishes the progress that says why, so a poll can fall between.
-fn stopped_and_said_why(v: &serde_json::Value) -> bool {
-    v["state"] != "running" && (v["state"] != "paused" || v["progress"]["message"].is_string())
-}
-
 fn fill_disk(path: &std::path::Path) {
     let dir = path.parent().expect("a directory");
     let f = std::fs::File::create(path).expect("filler file");
@@ -188,7 +188,7 @@ async fn a_full_disk_pauses_the_session_and_a_resume_completes_it() {
     let filler = data.join("filler");
     fill_disk(&filler);
     let v = srv
-        .wait_session(id, stopped_and_said_why, "the session to stop")
+        .wait_session(id, |v| v["state"] != "running", "the session to stop")
         .await;
     assert_eq!(v["state"], "paused", "{v}");
     let message = v["progress"]["message"].as_str().unwrap_or_default();

@@ -45,8 +45,11 @@
 //! # The store is the source of truth
 //! Session state changes requested through the API are written to the store first
 //! (compare-and-set, so an invalid transition is refused with a 409) and then the runner
-//! is woken; the runner re-reads the state at every capture boundary. A capture that was
-//! in flight when the session was paused is refused by the store (only `running`
+//! is woken; the runner re-reads the state at every capture boundary. When the runner
+//! changes the state itself (a pause for a robot fault or a full disk, a failure), the
+//! reason is written with the state in the same store write, and the session view reads
+//! both from there, so no reader sees the new state without its reason. A capture that
+//! was in flight when the session was paused is refused by the store (only `running`
 //! sessions accept captures) and simply taken again on resume, under the same key.
 //!
 //! # Crash recovery
@@ -343,7 +346,8 @@ impl Service {
         self.parts.sessions.create(r).await
     }
 
-    /// A session with its progress.
+    /// A session with its progress; the message of a state the runner entered for a
+    /// reason (a pause for a fault, a failure) is the one stored with that state.
     pub async fn session(&self, id: SessionId) -> Result<SessionView, ServiceError> {
         self.parts.sessions.view(id).await
     }

@@ -255,7 +255,8 @@ impl Schedules {
 
     async fn wait_session(&self, id: SessionId, deadline: Instant) -> Result<(), ServiceError> {
         loop {
-            // The runner's last note: why it paused or failed.
+            // The view's message is the reason stored with the state, if any, else the
+            // runner's last note.
             let view = self.sessions.view(id).await?;
             let (s, message) = (view.session, view.progress.and_then(|p| p.message));
             match s.state {

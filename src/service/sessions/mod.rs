@@ -5,8 +5,8 @@
 //!
 //! State changes asked for through the API are written to the store first (the store
 //! refuses an invalid transition), then the session's runner is woken; a runner that
-//! changes the state itself (a pause for a fault, a failure) writes the state, then
-//! publishes its progress with the reason.
+//! changes the state itself (a pause for a fault, a failure) writes the reason with the
+//! state in the same store write, and publishes its progress after it.
 
 mod placement;
 mod runner;
@@ -108,7 +108,8 @@ pub struct SessionView {
     /// The stored session.
     #[serde(flatten)]
     pub session: Session,
-    /// Progress of its runner in this process, if one ran.
+    /// Progress of its runner in this process, if one ran. Its `message` is the
+    /// stored reason of the session's state when one was recorded with it.
     pub progress: Option<SessionProgress>,
 }
 
@@ -245,10 +246,15 @@ impl Sessions {
         Ok(())
     }
 
-    /// A session with its progress.
+    /// A session with its progress. The state and its reason come from one read of
+    /// the store, so the view never shows a new state without the reason stored with
+    /// it (the runner's progress is published after the store write).
     pub(super) async fn view(&self, id: SessionId) -> Result<SessionView, ServiceError> {
         let session = self.store.get_session(id).await?;
-        let progress = lock(&self.progress).get(&id).cloned();
+        let mut progress = lock(&self.progress).get(&id).cloned();
+        if let (Some(p), Some(why)) = (progress.as_mut(), &session.state_message) {
+            p.message = Some(why.clone());
+        }
         Ok(SessionView { session, progress })
     }
 

@@ -128,18 +128,24 @@ async fn pause_for(
             eprintln!("armcal: session {id}: stopping the robot: {e}");
         }
     }
-    let mut paused = store.set_session_state(id, SessionState::Paused).await;
+    let (what, remedy) = (cause.what(), cause.remedy());
+    // Stored with the state, in the same write: whoever sees the pause sees why.
+    let why = format!(
+        "{what}; the session is paused and every capture stored so far is kept: {remedy}, then resume the session"
+    );
+    let mut paused = store
+        .set_session_state_with_message(id, SessionState::Paused, &why)
+        .await;
     if paused.as_ref().is_err_and(StoreError::is_storage_full)
         && store.release_reserve().unwrap_or(false)
     {
         eprintln!("armcal: the data disk is full: deleted the reserve file to record the pause");
-        paused = store.set_session_state(id, SessionState::Paused).await;
+        paused = store
+            .set_session_state_with_message(id, SessionState::Paused, &why)
+            .await;
     }
-    let (what, remedy) = (cause.what(), cause.remedy());
     let message = match &paused {
-        Ok(_) => format!(
-            "{what}; the session is paused and every capture stored so far is kept: {remedy}, then resume the session"
-        ),
+        Ok(_) => why,
         // Paused or aborted meanwhile: the loop handles the new state.
         Err(StoreError::InvalidTransition { .. }) => return true,
         // The arm never moves again without a person: a robot fault waits for a resume
@@ -179,12 +185,15 @@ async fn pause_for(
     go_on
 }
 
-/// Marks a session failed with the runner's error and says so.
+/// Marks a session failed with the runner's error (stored with the state) and says so.
 async fn fail(sessions: &Sessions, id: SessionId, e: ServiceError) {
     let message = e.to_string();
     eprintln!("armcal: session {id} failed: {message}");
     let store = &sessions.store;
-    let state = match store.set_session_state(id, SessionState::Failed).await {
+    let state = match store
+        .set_session_state_with_message(id, SessionState::Failed, &message)
+        .await
+    {
         Ok(s) => s.state,
         Err(_) => store
             .get_session(id)

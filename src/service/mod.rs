@@ -69,6 +69,8 @@ mod settings;
 mod solves;
 mod storage;
 mod tasks;
+#[cfg(test)]
+mod tests;
 mod thumbnails;
 mod validations;
 

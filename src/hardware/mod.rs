@@ -14,6 +14,8 @@
 //! * [`conformance`] — one behaviour suite every `Robot`/`Camera` implementation must pass.
 //! * [`open`] — opening a robot, a camera or a whole cell from [`open::RobotSpec`] and
 //!   [`open::CameraSpec`] (what the configuration's sections turn into).
+//! * [`mock`] — a scripted robot and camera for tests (expected calls with their replies,
+//!   `done()` checks that all happened).
 //!
 //! All calls block (std::net and threads, no async runtime); call them from
 //! `spawn_blocking` in async code.
@@ -43,6 +45,7 @@ pub mod decode;
 #[cfg(feature = "franka")]
 pub mod franka;
 pub mod open;
+pub mod mock;
 pub mod realsense;
 pub mod replay;
 pub mod robot;

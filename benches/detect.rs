@@ -8,7 +8,7 @@
 //! 31 (1080p) or 51 runs each. Without `--bench` (e.g. under `cargo test --all-targets`) every
 //! frame runs once, as a smoke test. With `out_dir`, the generated frames are written there
 //! as PNG so the same pixels can be timed with OpenCV.
-#[path = "../tests/vision_common/render.rs"]
+#[path = "../tests/common/vision/render.rs"]
 mod render;
 use armcal::vision::*;
 use std::time::Instant;

@@ -18,7 +18,7 @@
 #                  ignored_auth: its unauthenticated requests trip the auth-failure
 #                  limit (10 per minute per address, then 429 even with a valid
 #                  token), which leaves the rest of the run untested; the auth matrix
-#                  is tested in tests/api.rs.
+#                  is tested in tests/api/api.rs.
 #   MAX_EXAMPLES   examples per operation (default: 30)
 #   SEED           hypothesis seed (default: 1, so a run can be repeated)
 #

@@ -2,7 +2,7 @@
 //!
 //! Each takes arbitrary bytes, runs them through a parser or the detector the way the
 //! daemon does, and panics only when an invariant of that code is broken (a panic inside
-//! the library is a finding too). `tests/fuzz_regression.rs` replays the committed corpora
+//! the library is a finding too). `tests/calib/fuzz_regression.rs` replays the committed corpora
 //! and crash reproducers through the same functions on stable Rust, so CI needs no
 //! nightly toolchain. See RELIABILITY.md, "Fuzzing".
 

@@ -5,7 +5,7 @@
 //! [`geometry`] (conventions: read them first); [`camera_model`], [`kinematics`];
 //! [`target`]; [`vision`]; [`calib`]; [`dataset`]; [`sim`]; [`export`]; [`hardware`];
 //! [`planner`]; [`validation`]; [`config`], [`experiments`], [`store`]; [`jobs`];
-//! [`service`]; [`api`]. `ARCHITECTURE.md` describes each layer, and `tests/layers.rs`
+//! [`service`]; [`api`]. `ARCHITECTURE.md` describes each layer, and `tests/calib/layers.rs`
 //! checks the order. The CLI lives in the binary.
 
 // `!(x > 0.0)` is the idiom that also rejects NaN; clippy's suggested rewrite would not.

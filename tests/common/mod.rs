@@ -1,6 +1,11 @@
-//! The API test harness: the daemon on a small simulated cell with a temp data
-//! directory, served over real HTTP on a random loopback port.
+//! What the integration test binaries (`tests/*/main.rs`) share, included by each as
+//! `#[path = "../common/mod.rs"] mod common;`. Here: the API test harness, the daemon
+//! on a small simulated cell with a temp data directory, served over real HTTP on a
+//! random loopback port. In submodules: the chessboard renderer and vision helpers
+//! ([`vision`]).
 #![allow(dead_code)] // each test binary uses a different part
+
+pub mod vision;
 
 use armcal::api::{self, AppState};
 use armcal::config::ArmcalConfig;

@@ -1,4 +1,4 @@
-// Drives the armcal dashboard in headless Chromium (run by tests/dashboard.rs):
+// Drives the armcal dashboard in headless Chromium (run by tests/daemon/dashboard.rs):
 // sign in (a viewer first: controls disabled; then an admin), run a small capture
 // session with pause and resume, compute the calibration, check that the charts, the
 // 3D view and the corner overlay really drew pixels, activate it, then validation and

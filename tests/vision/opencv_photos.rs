@@ -1,8 +1,7 @@
 //! Real photos: OpenCV's `samples/data/left*.jpg` (9x6 inner corners) and negatives.
-mod vision_common;
 
 use armcal::vision::{BoardSize, DetectOptions, decode_image, detect_chessboard_dynamic};
-use vision_common::dist;
+use crate::common::vision::dist;
 
 const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data");
 const BOARD: BoardSize = BoardSize { cols: 9, rows: 6 };

@@ -1,12 +1,11 @@
 //! Synthetic renders with exact truth: accuracy, order, completeness, board-size checks.
-mod vision_common;
 
 use armcal::vision::{
     BoardSize, DetectOptions, SubpixOptions, detect_chessboard, detect_chessboard_dynamic,
     refine_corners_subpixel,
 };
-use vision_common::render::{self, Scene};
-use vision_common::{gray, rms};
+use crate::common::vision::render::{self, Scene};
+use crate::common::vision::{gray, rms};
 
 /// OpenCV 5.1 on the same renders, measured offline (findChessboardCorners with
 /// ADAPTIVE_THRESH + NORMALIZE_IMAGE, then cornerSubPix 30 iterations, eps 1e-3): the better
@@ -113,7 +112,7 @@ fn transposed_request() {
     assert_eq!(d.corners.len(), 54);
     let p = &d.corners;
     // Six corners per row: corner 6 starts the second row, one square away from corner 0.
-    let step = vision_common::dist(p[0], p[6]);
+    let step = crate::common::vision::dist(p[0], p[6]);
     assert!((step - 40.0).abs() < 3.0, "row step {step}");
 }
 

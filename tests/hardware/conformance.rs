@@ -92,7 +92,7 @@ fn replay_camera_fresh_frames() {
 }
 
 /// A real camera: `ARMCAL_V4L2_DEVICE=/dev/videoN` (or `auto` for a RealSense D435)
-/// `cargo test --test conformance -- --ignored v4l2`. Ignored by default: CI has no
+/// `cargo test --test hardware -- --ignored v4l2`. Ignored by default: CI has no
 /// camera, and a container cannot load the `vivid` virtual driver.
 #[cfg(feature = "v4l2")]
 #[test]

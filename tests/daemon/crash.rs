@@ -8,9 +8,8 @@
 //! land at every phase of a capture: planning, moving, rendering, encoding, writing the
 //! image, committing the row.
 
-mod common;
+use crate::common::assert_captures_intact;
 use armcal::store::{SessionId, SessionState, Store};
-use common::assert_captures_intact;
 use rand::{Rng, SeedableRng};
 use serde_json::{Value, json};
 use std::io::{BufRead, BufReader};

@@ -2,7 +2,7 @@
 //! crash reproducer under `fuzz/` goes through the same harness as its cargo-fuzz target
 //! (`armcal::fuzzing`), on stable Rust. See RELIABILITY.md, "Fuzzing".
 //!
-//! `cargo test --test fuzz_regression -- --ignored write_seeds` regenerates `fuzz/seeds/`
+//! `cargo test --test calib -- --ignored write_seeds` regenerates `fuzz/seeds/`
 //! from the test images and the library's own encoders.
 
 use std::path::{Path, PathBuf};

@@ -2,7 +2,7 @@
 //! controller, over loopback: the shared conformance suite, each injected fault
 //! surfacing as its typed error in bounded time with the arm left still, and the
 //! CLI wiring. Needs feature `franka`:
-//! `cargo test --features franka --test hardware_franka`.
+//! `cargo test --features franka --test hardware franka::`.
 //!
 //! libfranka connects to port 1337 only, so every test's fake binds its own loopback
 //! address (127.0.0.20, .21, ...).

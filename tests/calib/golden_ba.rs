@@ -6,7 +6,7 @@
 //! numerics or of the simulator shows here first.
 //!
 //! After an intended change, regenerate with `ARMCAL_BLESS=1 cargo test --test
-//! golden_ba` and say in the commit why the numbers moved. The file is produced by this
+//! calib golden_ba` and say in the commit why the numbers moved. The file is produced by this
 //! test from armcal's own simulator (no external data, same licence as the project).
 
 use armcal::calib::{Method, SolveOptions, solve};

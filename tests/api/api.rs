@@ -10,8 +10,7 @@ use armcal::store::{NewCapture, NewSession, Role, SessionState, Store};
 use serde_json::json;
 use std::time::{Duration, Instant};
 
-mod common;
-use common::*;
+use crate::common::*;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn whole_session_solve_activate_over_http() {

@@ -3,9 +3,8 @@
 //! solves, compares with the active calibration and POSTs its result to a webhook that
 //! fails once (proving the retry); a run that finds the arm busy is `skipped`.
 
-mod common;
+use crate::common::*;
 use armcal::jobs::webhook;
-use common::*;
 use serde_json::{Value, json};
 use std::time::{Duration, Instant};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};

@@ -3,8 +3,7 @@
 //! on refused ones, not at shutdown; a wrong token is never echoed; and no file in the
 //! data directory (SQLite database, WAL, audit log rows) holds a token, only its hash.
 
-mod common;
-use common::files_under;
+use crate::common::files_under;
 use std::io::{BufRead, BufReader, Read};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};

@@ -4,7 +4,7 @@
 //! The buffers are converted, not recorded: no recorded YUYV/MJPG frames with a clear
 //! license were found (see `tests/data/README.md`). They are made from OpenCV's real
 //! photo `left01.jpg`, cropped to the board, by [`make_yuyv`] and [`make_mjpg`] below:
-//! `ARMCAL_BLESS=1 cargo test --test hardware_raw_frames` writes them again.
+//! `ARMCAL_BLESS=1 cargo test --test hardware raw_frames` writes them again.
 
 use std::path::{Path, PathBuf};
 use std::time::SystemTime;

@@ -6,9 +6,8 @@
 //! the fault is cleared completes it. The store's: a full data disk and a database
 //! locked by another program.
 
-mod common;
+use crate::common::*;
 use armcal::hardware::sim::SimFault;
-use common::*;
 use serde_json::json;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -5,8 +5,7 @@
 //! the camera sees only part of the board; with `ba` its reading (corners found near the
 //! calibration's prediction) agrees with the truth and the move passes.
 
-mod common;
-use common::*;
+use crate::common::*;
 use serde_json::{Value, json};
 
 fn truth_from_normal(v: &Value) -> f64 {

@@ -3,13 +3,11 @@
 //! controller's KinematicsInfo), solves start from them and report them, and exported
 //! datasets carry them.
 
-mod common;
-
 use armcal::config::{ArmcalConfig, NominalSource, RobotKind, nominal_model};
 use armcal::dataset::Dataset;
 use armcal::kinematics::{NominalTable, ParamKind, RobotModel};
 use armcal::store::SessionId;
-use common::{Server, options};
+use crate::common::{Server, options};
 use serde_json::Value;
 
 /// Small factory-like deltas on every entry (UR's `[mounting]` section: metres, radians).

@@ -19,8 +19,7 @@ use serde_json::{Map, Value, json};
 use std::collections::BTreeMap;
 use std::sync::Mutex;
 
-mod common;
-use common::*;
+use crate::common::*;
 
 /// Default number of generated requests.
 const CASES: u32 = 250;

@@ -1,0 +1,9 @@
+//! The calibration engine against stored references, and the source's shape: the `ba`
+//! golden regression (`golden_ba`), the camera model and hand-eye solvers against
+//! OpenCV (`opencv_fixtures`), the committed fuzzing corpora replayed
+//! (`fuzz_regression`), and the layer order of ARCHITECTURE.md (`layers`).
+
+mod fuzz_regression;
+mod golden_ba;
+mod layers;
+mod opencv_fixtures;

@@ -3,138 +3,16 @@
 //! the store. Every export is read back with armcal's readers and checked against
 //! armcal's own FK and projection.
 
-use armcal::api::{self, AppState};
+use crate::common::{IMAGE, Server};
 use armcal::calib::{CALIBRATION_FORMAT, Calibration, ResidualSummary};
 use armcal::camera_model::Intrinsics;
-use armcal::config::ArmcalConfig;
-use armcal::dataset::ImageSize;
 use armcal::export::{camera, parse_json, ur, urdf};
 use armcal::geometry::{Pose, pose_from_rows, pose_to_rows, rot_zyx};
-use armcal::hardware::sim::SimOptions;
 use armcal::kinematics::{ParamKind, RobotModel, fk};
-use armcal::service::{Service, ServiceOptions};
-use armcal::sim::WorldOptions;
 use armcal::store::{CalibrationId, NewCalibration, Role};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use serde_json::{Value, json};
-use std::path::Path;
-use std::time::Duration;
-
-const IMAGE: ImageSize = ImageSize {
-    width: 800,
-    height: 450,
-};
-
-fn options(data: &Path) -> ServiceOptions {
-    let mut cfg = ArmcalConfig::default();
-    cfg.sim.placements = 3;
-    cfg.sim.seed = 7;
-    let mut o = ServiceOptions::new(cfg.clone(), data);
-    o.world = Some(WorldOptions {
-        image: IMAGE,
-        ..cfg.world_options()
-    });
-    o.sim = Some(SimOptions {
-        time_scale: 0.002,
-        ..cfg.sim_options()
-    });
-    o.settle = Duration::from_millis(1);
-    o
-}
-
-struct Server {
-    base: String,
-    http: reqwest::Client,
-    token: Option<String>,
-    service: Service,
-    stop: Option<tokio::sync::oneshot::Sender<()>>,
-    task: Option<tokio::task::JoinHandle<std::io::Result<()>>>,
-}
-
-/// A response: status, headers, body text.
-struct Reply {
-    status: u16,
-    headers: reqwest::header::HeaderMap,
-    text: String,
-}
-
-impl Reply {
-    fn json(&self) -> Value {
-        serde_json::from_str(&self.text).unwrap_or(Value::Null)
-    }
-    fn header(&self, name: &str) -> &str {
-        self.headers
-            .get(name)
-            .and_then(|v| v.to_str().ok())
-            .unwrap_or("")
-    }
-}
-
-impl Server {
-    async fn start(data: &Path, auth: bool) -> Server {
-        let service = Service::start_with(options(data)).await.expect("service");
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
-            .await
-            .expect("bind");
-        let addr = listener.local_addr().expect("addr");
-        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-        let state = AppState::new(service.clone(), auth);
-        let task = tokio::spawn(api::serve(listener, state, async move {
-            let _ = rx.await;
-        }));
-        Server {
-            base: format!("http://{addr}/api/v1"),
-            http: reqwest::Client::new(),
-            token: None,
-            service,
-            stop: Some(tx),
-            task: Some(task),
-        }
-    }
-
-    async fn send(&self, method: reqwest::Method, path: &str, body: Option<Value>) -> Reply {
-        let mut r = self.http.request(method, format!("{}{path}", self.base));
-        if let Some(t) = &self.token {
-            r = r.bearer_auth(t);
-        }
-        if let Some(b) = body {
-            r = r.json(&b);
-        }
-        let resp = r.send().await.expect("request");
-        Reply {
-            status: resp.status().as_u16(),
-            headers: resp.headers().clone(),
-            text: resp.text().await.expect("body"),
-        }
-    }
-
-    async fn get(&self, path: &str) -> Reply {
-        self.send(reqwest::Method::GET, path, None).await
-    }
-
-    async fn post(&self, path: &str, body: Value) -> Reply {
-        self.send(reqwest::Method::POST, path, Some(body)).await
-    }
-
-    async fn stop(mut self) {
-        if let Some(tx) = self.stop.take() {
-            let _ = tx.send(());
-        }
-        if let Some(t) = self.task.take() {
-            t.await.expect("server task").expect("server");
-        }
-        self.service.shutdown().await;
-    }
-}
-
-fn assert_error(r: &Reply, status: u16, code: &str) -> Value {
-    let body = r.json();
-    assert_eq!(r.status, status, "{}", r.text);
-    assert_eq!(body["error"], code, "{}", r.text);
-    assert!(body["message"].as_str().is_some_and(|m| !m.is_empty()));
-    body
-}
 
 /// The nominal model of `robot` with every MDH parameter moved by up to `scale` (m or
 /// rad; Hayati betas where the model has them) and a generic hand-eye.
@@ -238,7 +116,7 @@ async fn every_export_reads_back_to_armcals_fk_and_projection() {
 
     // json: the stored calibration, bit for bit.
     let r = srv
-        .get(&format!("/calibrations/{id}/export?format=json"))
+        .get_reply(&format!("/calibrations/{id}/export?format=json"))
         .await;
     assert_eq!(r.status, 200, "{}", r.text);
     assert_eq!(r.header("content-type"), "application/json");
@@ -255,7 +133,7 @@ async fn every_export_reads_back_to_armcals_fk_and_projection() {
         ("opencv", "opencv-panda-v1.yml"),
     ] {
         let r = srv
-            .get(&format!("/calibrations/{id}/export?format={format}"))
+            .get_reply(&format!("/calibrations/{id}/export?format={format}"))
             .await;
         assert_eq!(r.status, 200, "{}", r.text);
         assert_eq!(r.header("content-type"), "application/yaml");
@@ -278,7 +156,7 @@ async fn every_export_reads_back_to_armcals_fk_and_projection() {
     }
     assert!(worst_px <= 1e-9, "{worst_px} px");
     let r = srv
-        .get(&format!(
+        .get_reply(&format!(
             "/calibrations/{id}/export?format=ros&width=1920&height=1080"
         ))
         .await;
@@ -287,7 +165,7 @@ async fn every_export_reads_back_to_armcals_fk_and_projection() {
 
     // urdf: the parsed joint chain is armcal's FK, camera included.
     let r = srv
-        .get(&format!("/calibrations/{id}/export?format=urdf"))
+        .get_reply(&format!("/calibrations/{id}/export?format=urdf"))
         .await;
     assert_eq!(r.status, 200, "{}", r.text);
     assert_eq!(r.header("content-type"), "application/xml");
@@ -305,9 +183,9 @@ async fn every_export_reads_back_to_armcals_fk_and_projection() {
 
     // ur: refused for the Panda, exact for the UR5e.
     let r = srv
-        .get(&format!("/calibrations/{id}/export?format=ur"))
+        .get_reply(&format!("/calibrations/{id}/export?format=ur"))
         .await;
-    let body = assert_error(&r, 400, "unsupported_format");
+    let body = r.assert_error(400, "unsupported_format");
     assert!(
         body["message"]
             .as_str()
@@ -316,7 +194,7 @@ async fn every_export_reads_back_to_armcals_fk_and_projection() {
         "{body}"
     );
     let r = srv
-        .get(&format!("/calibrations/{ur_id}/export?format=ur"))
+        .get_reply(&format!("/calibrations/{ur_id}/export?format=ur"))
         .await;
     assert_eq!(r.status, 200, "{}", r.text);
     assert!(r.header("content-type").starts_with("text/plain"));
@@ -338,23 +216,23 @@ async fn every_export_reads_back_to_armcals_fk_and_projection() {
 
     // Errors.
     let r = srv
-        .get(&format!("/calibrations/{id}/export?format=pdf"))
+        .get_reply(&format!("/calibrations/{id}/export?format=pdf"))
         .await;
-    let body = assert_error(&r, 400, "invalid_query");
+    let body = r.assert_error(400, "invalid_query");
     assert_eq!(
         body["detail"]["formats"],
         json!(["json", "ros", "opencv", "urdf", "ur"])
     );
-    let r = srv.get(&format!("/calibrations/{id}/export")).await;
-    assert_error(&r, 400, "invalid_query");
+    let r = srv.get_reply(&format!("/calibrations/{id}/export")).await;
+    r.assert_error(400, "invalid_query");
     let r = srv
-        .get(&format!("/calibrations/{id}/export?format=ros&width=10"))
+        .get_reply(&format!("/calibrations/{id}/export?format=ros&width=10"))
         .await;
-    assert_error(&r, 400, "invalid_query");
-    let r = srv.get("/calibrations/999/export?format=json").await;
-    assert_error(&r, 404, "not_found");
-    let r = srv.get("/calibrations/abc/export?format=json").await;
-    assert_error(&r, 422, "invalid_path");
+    r.assert_error(400, "invalid_query");
+    let r = srv.get_reply("/calibrations/999/export?format=json").await;
+    r.assert_error(404, "not_found");
+    let r = srv.get_reply("/calibrations/abc/export?format=json").await;
+    r.assert_error(422, "invalid_path");
     srv.stop().await;
 }
 
@@ -374,7 +252,7 @@ async fn diff_rollback_and_roles() {
     let u = insert(&srv, &other).await;
 
     srv.token = Some(viewer.clone());
-    let r = srv.get(&format!("/calibrations/diff?a={a}&b={a}")).await;
+    let r = srv.get_reply(&format!("/calibrations/diff?a={a}&b={a}")).await;
     assert_eq!(r.status, 200, "{}", r.text);
     let d = r.json();
     assert_eq!(d["summary"]["prediction_drift"]["max_mm"], 0.0, "{d}");
@@ -382,7 +260,7 @@ async fn diff_rollback_and_roles() {
     assert_eq!(d["parameters"]["hand_eye"]["translation_norm_mm"], 0.0);
 
     let r = srv
-        .get(&format!(
+        .get_reply(&format!(
             "/calibrations/diff?a={a}&b={b}&samples=300&seed=5"
         ))
         .await;
@@ -403,32 +281,32 @@ async fn diff_rollback_and_roles() {
     assert!((theta["delta"].as_f64().unwrap() - 1e-3_f64.to_degrees()).abs() < 1e-9);
     // The same seed gives the same drift.
     let again = srv
-        .get(&format!(
+        .get_reply(&format!(
             "/calibrations/diff?a={a}&b={b}&samples=300&seed=5"
         ))
         .await
         .json();
     assert_eq!(again["summary"]["prediction_drift"], *drift);
 
-    let r = srv.get(&format!("/calibrations/diff?a={a}&b={u}")).await;
-    assert_error(&r, 422, "invalid_request");
-    let r = srv.get(&format!("/calibrations/diff?a={a}&b=999")).await;
-    assert_error(&r, 404, "not_found");
-    let r = srv.get(&format!("/calibrations/diff?a={a}")).await;
-    assert_error(&r, 400, "invalid_query");
+    let r = srv.get_reply(&format!("/calibrations/diff?a={a}&b={u}")).await;
+    r.assert_error(422, "invalid_request");
+    let r = srv.get_reply(&format!("/calibrations/diff?a={a}&b=999")).await;
+    r.assert_error(404, "not_found");
+    let r = srv.get_reply(&format!("/calibrations/diff?a={a}")).await;
+    r.assert_error(400, "invalid_query");
     let r = srv
-        .get(&format!("/calibrations/diff?a={a}&b={b}&samples=0"))
+        .get_reply(&format!("/calibrations/diff?a={a}&b={b}&samples=0"))
         .await;
-    assert_error(&r, 400, "invalid_query");
+    r.assert_error(400, "invalid_query");
 
     // Rollback: viewers may not, operators may; it walks back and stops at v1.
-    let r = srv.post("/calibrations/rollback", json!({})).await;
-    assert_error(&r, 403, "forbidden");
+    let r = srv.post_reply("/calibrations/rollback", json!({})).await;
+    r.assert_error(403, "forbidden");
     srv.token = Some(operator);
-    let r = srv.post("/calibrations/rollback", json!({})).await;
-    assert_error(&r, 409, "conflict"); // nothing active yet
+    let r = srv.post_reply("/calibrations/rollback", json!({})).await;
+    r.assert_error(409, "conflict"); // nothing active yet
     store.activate_calibration(b).await.unwrap();
-    let r = srv.post("/calibrations/rollback", json!({})).await;
+    let r = srv.post_reply("/calibrations/rollback", json!({})).await;
     assert_eq!(r.status, 200, "{}", r.text);
     let v = r.json();
     assert_eq!(
@@ -445,13 +323,13 @@ async fn diff_rollback_and_roles() {
         Some(a)
     );
     let r = srv
-        .post("/calibrations/rollback", json!({"robot": "panda"}))
+        .post_reply("/calibrations/rollback", json!({"robot": "panda"}))
         .await;
-    assert_error(&r, 409, "conflict"); // v1 is the oldest
+    r.assert_error(409, "conflict"); // v1 is the oldest
     let r = srv
-        .post("/calibrations/rollback", json!({"robobt": "x"}))
+        .post_reply("/calibrations/rollback", json!({"robobt": "x"}))
         .await;
-    assert_error(&r, 422, "invalid_body");
+    r.assert_error(422, "invalid_body");
     let audit = store.list_audit(100, None).await.unwrap();
     let entry = audit
         .iter()
@@ -469,16 +347,16 @@ async fn diff_rollback_and_roles() {
     // Viewers can export; nobody without a token can.
     srv.token = Some(viewer);
     let r = srv
-        .get(&format!("/calibrations/{a}/export?format=urdf"))
+        .get_reply(&format!("/calibrations/{a}/export?format=urdf"))
         .await;
     assert_eq!(r.status, 200, "{}", r.text);
     srv.token = None;
     let r = srv
-        .get(&format!("/calibrations/{a}/export?format=urdf"))
+        .get_reply(&format!("/calibrations/{a}/export?format=urdf"))
         .await;
-    assert_error(&r, 401, "unauthorized");
+    r.assert_error(401, "unauthorized");
 
-    let doc = srv.get("/openapi.json").await.json();
+    let doc = srv.get_reply("/openapi.json").await.json();
     for (path, method) in [
         ("/api/v1/calibrations/{id}/export", "get"),
         ("/api/v1/calibrations/diff", "get"),

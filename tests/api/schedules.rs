@@ -9,27 +9,6 @@ use serde_json::{Value, json};
 use std::time::{Duration, Instant};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
-async fn put(srv: &Server, path: &str, body: Value) -> (u16, Value) {
-    let r = srv
-        .req(reqwest::Method::PUT, path)
-        .json(&body)
-        .send()
-        .await
-        .expect("PUT");
-    let status = r.status().as_u16();
-    (status, r.json().await.unwrap_or(Value::Null))
-}
-
-async fn delete(srv: &Server, path: &str) -> (u16, Value) {
-    let r = srv
-        .req(reqwest::Method::DELETE, path)
-        .send()
-        .await
-        .expect("DELETE");
-    let status = r.status().as_u16();
-    (status, r.json().await.unwrap_or(Value::Null))
-}
-
 /// Polls the runs of a schedule until `pred` holds for the newest finished run.
 async fn wait_run(srv: &Server, schedule: i64, pred: impl Fn(&Value) -> bool) -> Value {
     let deadline = Instant::now() + Duration::from_secs(240);
@@ -142,17 +121,15 @@ async fn schedules_crud_validation_and_roles() {
     assert_eq!((s, &one["name"]), (200, &json!("nightly")));
     let (s, v) = srv.get("/schedules/999").await;
     assert_error(s, &v, 404, "not_found");
-    let (s, v) = put(&srv, &format!("/schedules/{id}"), json!({"enabled": false})).await;
+    let (s, v) = srv.put(&format!("/schedules/{id}"), json!({"enabled": false})).await;
     assert_error(s, &v, 403, "forbidden");
-    let (s, v) = delete(&srv, &format!("/schedules/{id}")).await;
+    let (s, v) = srv.delete(&format!("/schedules/{id}")).await;
     assert_error(s, &v, 403, "forbidden");
     let (s, v) = srv.post(&format!("/schedules/{id}/run"), json!({})).await;
     assert_error(s, &v, 403, "forbidden");
 
     srv.token = Some(admin.clone());
-    let (s, changed) = put(
-        &srv,
-        &format!("/schedules/{id}"),
+    let (s, changed) = srv.put(&format!("/schedules/{id}"),
         json!({"enabled": false, "cron": "*/5 * * * *", "method": "hand-eye", "test_poses": 3}),
     )
     .await;
@@ -172,20 +149,18 @@ async fn schedules_crud_validation_and_roles() {
         )
     );
     assert!(changed["next_run_at_ms"].is_null(), "disabled: {changed}");
-    let (s, v) = put(&srv, &format!("/schedules/{id}"), json!({"cron": "x"})).await;
+    let (s, v) = srv.put(&format!("/schedules/{id}"), json!({"cron": "x"})).await;
     assert_error(s, &v, 422, "invalid_cron");
     let (s, other) = srv
         .post("/schedules", json!({"name": "other", "cron": "@hourly"}))
         .await;
     assert_eq!(s, 201, "{other}");
-    let (s, v) = put(
-        &srv,
-        &format!("/schedules/{}", other["id"]),
+    let (s, v) = srv.put(&format!("/schedules/{}", other["id"]),
         json!({"name": "nightly"}),
     )
     .await;
     assert_error(s, &v, 409, "conflict");
-    let (s, v) = put(&srv, "/schedules/999", json!({"enabled": true})).await;
+    let (s, v) = srv.put("/schedules/999", json!({"enabled": true})).await;
     assert_error(s, &v, 404, "not_found");
 
     // Run now without an active calibration: recorded as failed, saying why.
@@ -208,7 +183,7 @@ async fn schedules_crud_validation_and_roles() {
     let (s, v) = srv.get(&format!("/schedules/{id}/runs?limit=0")).await;
     assert_error(s, &v, 400, "invalid_query");
 
-    let (s, _) = delete(&srv, &format!("/schedules/{id}")).await;
+    let (s, _) = srv.delete(&format!("/schedules/{id}")).await;
     assert_eq!(s, 204);
     let (s, v) = srv.get(&format!("/schedules/{id}")).await;
     assert_error(s, &v, 404, "not_found");
@@ -405,7 +380,7 @@ async fn a_cron_run_compares_with_the_active_calibration_and_retries_its_webhook
     let (first, body) = (first.json, second.json);
     eprintln!("webhook delivered after {:?}", t0.elapsed());
     // Stop further firings.
-    let (s, v) = put(&srv, &format!("/schedules/{id}"), json!({"enabled": false})).await;
+    let (s, v) = srv.put(&format!("/schedules/{id}"), json!({"enabled": false})).await;
     assert_eq!(s, 200, "{v}");
     assert_eq!((first_status, second_status), (500, 200));
     assert_eq!(first, body, "the retry sends the same result");

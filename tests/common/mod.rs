@@ -1,10 +1,16 @@
 //! What the integration test binaries (`tests/*/main.rs`) share, included by each as
 //! `#[path = "../common/mod.rs"] mod common;`. Here: the API test harness, the daemon
 //! on a small simulated cell with a temp data directory, served over real HTTP on a
-//! random loopback port. In submodules: the chessboard renderer and vision helpers
-//! ([`vision`]).
+//! random loopback port, and waiting for a condition ([`eventually`]). In submodules:
+//! the `armcal` binary as a child process ([`cli`]), the fake UR controller with the
+//! driver on it ([`ur`]), the chessboard renderer and vision helpers ([`vision`]).
+//!
+//! Helpers live here, not in the test files: a second copy of one in a test file is a
+//! bug waiting to differ.
 #![allow(dead_code)] // each test binary uses a different part
 
+pub mod cli;
+pub mod ur;
 pub mod vision;
 
 use armcal::api::{self, AppState};
@@ -80,6 +86,7 @@ impl Server {
         }
     }
 
+    /// A request to `path` under `/api/v1`, with the token when one is set.
     pub fn req(&self, method: reqwest::Method, path: &str) -> reqwest::RequestBuilder {
         let r = self.http.request(method, format!("{}{path}", self.base));
         match &self.token {
@@ -88,25 +95,54 @@ impl Server {
         }
     }
 
-    pub async fn get(&self, path: &str) -> (u16, Value) {
-        let r = self
-            .req(reqwest::Method::GET, path)
+    /// Sends a request with an optional JSON body; the whole answer.
+    pub async fn send(&self, method: reqwest::Method, path: &str, body: Option<Value>) -> Reply {
+        let mut r = self.req(method.clone(), path);
+        if let Some(b) = body {
+            r = r.json(&b);
+        }
+        let resp = r
             .send()
             .await
-            .expect("GET");
-        let status = r.status().as_u16();
-        (status, r.json().await.unwrap_or(Value::Null))
+            .unwrap_or_else(|e| panic!("{method} {path}: {e}"));
+        Reply {
+            status: resp.status().as_u16(),
+            headers: resp.headers().clone(),
+            text: resp.text().await.expect("body"),
+        }
+    }
+
+    /// Sends a request; the status and the body as JSON (`Null` when it is not).
+    async fn call(&self, method: reqwest::Method, path: &str, body: Option<Value>) -> (u16, Value) {
+        let r = self.send(method, path, body).await;
+        let json = r.json();
+        (r.status, json)
+    }
+
+    pub async fn get(&self, path: &str) -> (u16, Value) {
+        self.call(reqwest::Method::GET, path, None).await
     }
 
     pub async fn post(&self, path: &str, body: Value) -> (u16, Value) {
-        let r = self
-            .req(reqwest::Method::POST, path)
-            .json(&body)
-            .send()
-            .await
-            .expect("POST");
-        let status = r.status().as_u16();
-        (status, r.json().await.unwrap_or(Value::Null))
+        self.call(reqwest::Method::POST, path, Some(body)).await
+    }
+
+    pub async fn put(&self, path: &str, body: Value) -> (u16, Value) {
+        self.call(reqwest::Method::PUT, path, Some(body)).await
+    }
+
+    pub async fn delete(&self, path: &str) -> (u16, Value) {
+        self.call(reqwest::Method::DELETE, path, None).await
+    }
+
+    /// `GET`, the whole answer (headers, body as text).
+    pub async fn get_reply(&self, path: &str) -> Reply {
+        self.send(reqwest::Method::GET, path, None).await
+    }
+
+    /// `POST` with a JSON body, the whole answer.
+    pub async fn post_reply(&self, path: &str, body: Value) -> Reply {
+        self.send(reqwest::Method::POST, path, Some(body)).await
     }
 
     pub async fn wait_session(&self, id: i64, pred: impl Fn(&Value) -> bool, what: &str) -> Value {
@@ -136,6 +172,38 @@ impl Server {
     }
 }
 
+/// A whole answer: status, headers and the body as text (for routes that do not
+/// answer JSON, or tests of headers).
+pub struct Reply {
+    pub status: u16,
+    pub headers: reqwest::header::HeaderMap,
+    pub text: String,
+}
+
+impl Reply {
+    /// The body as JSON (`Null` when it is not).
+    pub fn json(&self) -> Value {
+        serde_json::from_str(&self.text).unwrap_or(Value::Null)
+    }
+
+    /// A header's value ("" when absent).
+    pub fn header(&self, name: &str) -> &str {
+        self.headers
+            .get(name)
+            .and_then(|v| v.to_str().ok())
+            .unwrap_or("")
+    }
+
+    /// Asserts the documented error shape with `status` and `code`; returns the body.
+    pub fn assert_error(&self, status: u16, code: &str) -> Value {
+        let body = self.json();
+        assert_error(self.status, &body, status, code);
+        body
+    }
+}
+
+/// Asserts an answer has the documented error shape `{"error", "message", "detail"}`
+/// with `want_status` and `want_code`.
 pub fn assert_error(status: u16, body: &Value, want_status: u16, want_code: &str) {
     assert_eq!(status, want_status, "{body}");
     assert_eq!(body["error"], want_code, "{body}");
@@ -287,4 +355,21 @@ pub async fn assert_captures_intact(
     let temps = files_under(&data.join("tmp"));
     assert!(temps.is_empty(), "temp files left: {temps:?}");
     all
+}
+
+/// How long a test waits for a state it expects before it fails: far above what a
+/// loaded CI machine needs, so only a real fault runs into it.
+pub const PATIENCE: Duration = Duration::from_secs(10);
+
+/// Polls `f` every few milliseconds until it holds (true) or `within` has passed
+/// (then one last try).
+pub fn eventually(within: Duration, mut f: impl FnMut() -> bool) -> bool {
+    let t0 = Instant::now();
+    while t0.elapsed() < within {
+        if f() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    f()
 }

@@ -1,19 +1,8 @@
 //! `armcal robot status|move` and `armcal fake-ur` end to end through the binary.
 
+use crate::common::cli::{KillOnDrop, armcal, text};
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
-
-fn armcal(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_armcal"))
-        .args(args)
-        .env_remove("ARMCAL_CONFIG")
-        .output()
-        .expect("run armcal")
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
-}
 
 #[test]
 fn status_and_move_on_the_default_simulated_cell() {
@@ -83,16 +72,6 @@ fn bad_moves_and_configs_fail_with_one_line_and_a_hint() {
         text(&out.stderr)
     );
     let _ = std::fs::remove_dir_all(&dir);
-}
-
-/// Ends the child process if the test fails before it exits by itself.
-struct KillOnDrop(std::process::Child);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
 }
 
 /// `armcal fake-ur` on free ports with `extra` arguments, ended by closing its stdin

@@ -1,14 +1,7 @@
 //! `armcal sim dataset` end to end through the binary.
 
+use crate::common::cli::armcal;
 use std::path::Path;
-use std::process::Command;
-
-fn armcal(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_armcal"))
-        .args(args)
-        .output()
-        .expect("run armcal")
-}
 
 fn small(out: &Path, seed: &str) -> std::process::Output {
     armcal(&[

@@ -9,59 +9,19 @@
 //! image, committing the row.
 
 use crate::common::assert_captures_intact;
+use crate::common::cli::Daemon;
 use armcal::store::{SessionId, SessionState, Store};
 use rand::{Rng, SeedableRng};
 use serde_json::{Value, json};
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 const KILLS: usize = 20;
 
-/// The daemon process; killed when dropped.
-struct Daemon {
-    child: Child,
-    base: String,
-}
-
-impl Drop for Daemon {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
+/// `armcal serve` on the simulated cell of `config`, without auth.
 fn start(config: &Path) -> Daemon {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_armcal"))
-        .args(["serve", "--no-auth", "--listen", "127.0.0.1:0", "--config"])
-        .arg(config)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("start armcal serve");
-    let stdout = child.stdout.take().expect("stdout");
-    let mut lines = BufReader::new(stdout).lines();
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let base = loop {
-        assert!(Instant::now() < deadline, "armcal serve did not start");
-        let line = lines
-            .next()
-            .expect("armcal serve exited before listening")
-            .expect("read stdout");
-        if let Some(rest) = line.split("on http://").nth(1) {
-            let addr = rest.split('/').next().expect("address");
-            break format!("http://{addr}/api/v1");
-        }
-    };
-    // Keep draining stdout so the daemon never blocks on a full pipe.
-    std::thread::spawn(move || for _ in lines.by_ref() {});
-    Daemon { child, base }
-}
-
-fn kill9(mut d: Daemon) {
-    d.child.kill().expect("SIGKILL");
-    d.child.wait().expect("reap");
+    let config = config.to_str().expect("a UTF-8 path");
+    Daemon::start(&["--no-auth", "--listen", "127.0.0.1:0", "--config", config])
 }
 
 fn call(method: &str, url: &str, body: Option<Value>) -> (u16, Value) {
@@ -135,22 +95,22 @@ fn kill_9_during_capture_loses_and_duplicates_nothing() {
     let mut rng = kill_rng("crash test", 20261213);
 
     let mut daemon = start(&config);
-    let mut sessions = vec![new_session(&daemon.base)];
+    let mut sessions = vec![new_session(&daemon.api())];
     let mut kills = 0;
     let mut captured_at_kill = Vec::new();
     while kills < KILLS {
         // Let it work for a random moment, then pull the plug.
         std::thread::sleep(Duration::from_millis(rng.random_range(150..1500)));
         let last = *sessions.last().expect("a session");
-        let v = state(&daemon.base, last);
+        let v = state(&daemon.api(), last);
         captured_at_kill.push(v["progress"]["captured"].as_u64().unwrap_or(0));
-        kill9(daemon);
+        daemon.kill9();
         kills += 1;
         daemon = start(&config);
         // A finished session gets a successor so every kill lands during capture.
-        let v = state(&daemon.base, last);
+        let v = state(&daemon.api(), last);
         if v["state"] == "done" {
-            sessions.push(new_session(&daemon.base));
+            sessions.push(new_session(&daemon.api()));
         } else {
             assert_eq!(v["state"], "running", "after kill {kills}: {v}");
         }
@@ -159,7 +119,7 @@ fn kill_9_during_capture_loses_and_duplicates_nothing() {
     let deadline = Instant::now() + Duration::from_secs(600);
     for &id in &sessions {
         loop {
-            let v = state(&daemon.base, id);
+            let v = state(&daemon.api(), id);
             if v["state"] == "done" {
                 break;
             }
@@ -171,7 +131,7 @@ fn kill_9_during_capture_loses_and_duplicates_nothing() {
             std::thread::sleep(Duration::from_millis(200));
         }
     }
-    kill9(daemon);
+    daemon.kill9();
     eprintln!(
         "crash test: {kills} kills over {} sessions; captures stored at the kills: {captured_at_kill:?}",
         sessions.len()
@@ -235,9 +195,9 @@ fn kill_9_during_solves_leaves_no_half_written_calibration() {
     let (data, config) = sim_config(dir.path(), 5, 0.01);
     let mut rng = kill_rng("solve crash test", 20261214);
     let mut daemon = start(&config);
-    let session = new_session(&daemon.base);
+    let session = new_session(&daemon.api());
     let deadline = Instant::now() + Duration::from_secs(600);
-    while state(&daemon.base, session)["state"] != "done" {
+    while state(&daemon.api(), session)["state"] != "done" {
         assert!(Instant::now() < deadline, "the session did not finish");
         std::thread::sleep(Duration::from_millis(200));
     }
@@ -245,16 +205,16 @@ fn kill_9_during_solves_leaves_no_half_written_calibration() {
         let method = if kill % 2 == 0 { "ba" } else { "paper-full" };
         let (s, v) = call(
             "POST",
-            &format!("{}/solves", daemon.base),
+            &format!("{}/solves", daemon.api()),
             Some(json!({"session_id": session, "method": method})),
         );
         assert_eq!(s, 202, "{v}");
         std::thread::sleep(Duration::from_millis(rng.random_range(0..400)));
-        kill9(daemon);
+        daemon.kill9();
         daemon = start(&config);
     }
-    wait_solves_settled(&daemon.base);
-    kill9(daemon);
+    wait_solves_settled(&daemon.api());
+    daemon.kill9();
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()

@@ -9,25 +9,14 @@
 //! test fails and says how to install them (`apt-get install chromium`,
 //! `npm ci --prefix tests/dashboard`).
 
+use crate::common::cli::Daemon;
 use armcal::store::{Role, Store};
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// Longest the browser flow may take before the test gives up.
 const FLOW_TIMEOUT: Duration = Duration::from_secs(420);
-
-/// Kills the server when the test ends, passing or not.
-struct Server(Child);
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
 
 fn chromium() -> PathBuf {
     std::env::var_os("CHROMIUM")
@@ -80,40 +69,19 @@ fn create_tokens(data: &Path) -> (String, String) {
     })
 }
 
-/// Starts `armcal serve` on `127.0.0.1:0` and returns it with its base URL, read from
-/// the line it prints once it listens.
-fn start_server(dir: &Path, data: &Path) -> (Server, String) {
+/// Starts `armcal serve` on `127.0.0.1:0` (killed when the test ends, passing or not).
+fn start_server(dir: &Path, data: &Path) -> Daemon {
     let config = dir.join("armcal.toml");
     // Instant moves and three fixed board positions keep a session to seconds.
     std::fs::write(&config, "[sim]\ntime_scale = 0.0\nplacements = 3\n").expect("config");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_armcal"))
-        .arg("serve")
-        .arg("--config")
-        .arg(&config)
-        .arg("--data")
-        .arg(data)
-        .args(["--listen", "127.0.0.1:0"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("start armcal serve");
-    let stdout = child.stdout.take().expect("stdout");
-    let server = Server(child);
-    let (tx, rx) = mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-            println!("armcal: {line}");
-            if let Some(rest) = line.split(" on http://").nth(1)
-                && let Some(addr) = rest.split('/').next()
-            {
-                let _ = tx.send(format!("http://{addr}"));
-            }
-        }
-    });
-    let base = rx
-        .recv_timeout(Duration::from_secs(60))
-        .expect("armcal serve did not print its address within 60 s");
-    (server, base)
+    Daemon::start(&[
+        "--config".as_ref(),
+        config.as_os_str(),
+        "--data".as_ref(),
+        data.as_os_str(),
+        "--listen".as_ref(),
+        "127.0.0.1:0".as_ref(),
+    ])
 }
 
 #[test]
@@ -124,7 +92,8 @@ fn dashboard_flow_in_headless_chromium() {
     let dir = tempfile::tempdir().expect("temp dir");
     let data = dir.path().join("data");
     let (admin, viewer) = create_tokens(&data);
-    let (_server, base) = start_server(dir.path(), &data);
+    let server = start_server(dir.path(), &data);
+    let base = server.url.clone();
     // target/<profile>/armcal -> target/dashboard-artifacts
     let artifacts = Path::new(env!("CARGO_BIN_EXE_armcal"))
         .parent()

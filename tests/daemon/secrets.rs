@@ -3,10 +3,9 @@
 //! on refused ones, not at shutdown; a wrong token is never echoed; and no file in the
 //! data directory (SQLite database, WAL, audit log rows) holds a token, only its hash.
 
+use crate::common::cli::Daemon;
 use crate::common::files_under;
-use std::io::{BufRead, BufReader, Read};
-use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 #[test]
 fn tokens_are_printed_once_and_stored_only_hashed() {
@@ -21,41 +20,17 @@ fn tokens_are_printed_once_and_stored_only_hashed() {
         ),
     )
     .unwrap();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_armcal"))
-        .args(["serve", "--listen", "127.0.0.1:0", "--config"])
-        .arg(&config)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start armcal serve");
-    let mut stderr = child.stderr.take().unwrap();
-    let err_reader = std::thread::spawn(move || {
-        let mut s = String::new();
-        let _ = stderr.read_to_string(&mut s);
-        s
-    });
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    let mut seen = Vec::new();
-    let mut token = None;
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let base = loop {
-        assert!(Instant::now() < deadline, "armcal serve did not start");
-        let line = lines.next().expect("serve exited").expect("stdout");
-        seen.push(line.clone());
-        if let Some(t) = line.split("(shown once, keep it): ").nth(1) {
-            token = Some(t.trim().to_string());
-        }
-        if let Some(rest) = line.split("on http://").nth(1) {
-            break format!("http://{}/api/v1", rest.split('/').next().unwrap());
-        }
-    };
-    let out_reader = std::thread::spawn(move || {
-        for l in lines.map_while(Result::ok) {
-            seen.push(l);
-        }
-        seen.join("\n")
-    });
-    let token = token.expect("the first start prints an admin token");
+    let config = config.to_str().expect("a UTF-8 path");
+    let daemon =
+        Daemon::start_capturing_stderr(&["--listen", "127.0.0.1:0", "--config", config]);
+    let base = daemon.api();
+    // The token line comes before the address line, which `start` waited for.
+    let token = daemon
+        .stdout_lines()
+        .iter()
+        .find_map(|l| l.split("(shown once, keep it): ").nth(1))
+        .map(|t| t.trim().to_string())
+        .expect("the first start prints an admin token");
     assert!(token.len() >= 32, "{token}");
 
     let http = reqwest::blocking::Client::new();
@@ -88,17 +63,8 @@ fn tokens_are_printed_once_and_stored_only_hashed() {
     }
 
     // Graceful stop (SIGTERM), then read everything the process wrote.
-    let _ = Command::new("kill").arg(child.id().to_string()).status();
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while child.try_wait().unwrap().is_none() {
-        assert!(Instant::now() < deadline, "serve did not stop on SIGTERM");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    let output = format!(
-        "{}\n{}",
-        out_reader.join().unwrap(),
-        err_reader.join().unwrap()
-    );
+    let (stdout, stderr) = daemon.terminate(Duration::from_secs(30));
+    let output = format!("{stdout}\n{stderr}");
     assert_eq!(
         output.matches(&token).count(),
         1,

@@ -9,38 +9,19 @@ use armcal::hardware::JointLimits;
 use armcal::hardware::conformance::{self, FaultHooks, MidMoveFault};
 use armcal::hardware::replay::{EndBehaviour, ReplayCamera};
 use armcal::hardware::sim::{SimCell, SimFault, SimOptions};
-use armcal::hardware::ur::fake::Kinematics;
-use armcal::hardware::ur::{FakeUr, FakeUrConfig, FakeUrHandle, Fault, UrConfig, UrRobot};
+use armcal::hardware::ur::{FakeUrHandle, Fault, UrRobot};
 use armcal::sim::WorldOptions;
 
-const Q0: [f64; 6] = [0.0, -1.2, 1.0, -0.5, 0.3, 0.1];
-
-/// Toy forward kinematics: position from the first three joints, rotation about z by q5.
-fn toy_fk() -> Kinematics {
-    Box::new(|q: &[f64]| {
-        let (s, c) = q[5].sin_cos();
-        [
-            [c, -s, 0.0, 0.1 * q[0]],
-            [s, c, 0.0, 0.1 * q[1]],
-            [0.0, 0.0, 1.0, 0.1 * q[2]],
-            [0.0, 0.0, 0.0, 1.0],
-        ]
-    })
-}
+use crate::common::ur::{driver_cfg, fake_with};
 
 fn fake() -> FakeUrHandle {
-    FakeUr::start(FakeUrConfig::new(Q0, toy_fk())).expect("start fake UR")
+    fake_with(|_| {})
 }
 
+/// The driver on `fake`, giving up after two reconnect attempts.
 fn connect(fake: &FakeUrHandle) -> UrRobot {
-    let mut c = UrConfig::new("127.0.0.1", "ur5e");
-    c.rtde_port = fake.rtde_port();
-    c.script_port = fake.script_port();
-    c.dashboard_port = fake.dashboard_port();
-    c.stream_timeout = Duration::from_millis(400);
-    c.stop_deceleration = 20.0;
+    let mut c = driver_cfg(fake);
     c.reconnect_attempts = 2;
-    c.reconnect_backoff = Duration::from_millis(50);
     UrRobot::connect(c).expect("connect to fake UR")
 }
 

@@ -22,6 +22,8 @@ use armcal::hardware::franka::{
 use armcal::hardware::{JointLimits, MotionLimits, Robot, RobotError, RobotMode, SafetyState};
 use armcal::kinematics::{RobotModel, fk};
 
+use crate::common::eventually;
+
 const HOME: [f64; 7] = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
 
 static NEXT: AtomicU8 = AtomicU8::new(20);
@@ -80,17 +82,6 @@ fn long_move() -> (Vec<f64>, MotionLimits) {
         limit_margin: 0.05,
     };
     (t, m)
-}
-
-fn eventually(within: Duration, mut f: impl FnMut() -> bool) -> bool {
-    let t0 = Instant::now();
-    while t0.elapsed() < within {
-        if f() {
-            return true;
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    f()
 }
 
 /// Waits for a fresh state, then clears a latched reflex through the driver.

@@ -5,49 +5,13 @@ use std::time::{Duration, Instant};
 
 use armcal::hardware::robot::{Robot, RobotError, RobotMode, SafetyState};
 use armcal::hardware::ur::dashboard::DashboardClient;
-use armcal::hardware::ur::fake::{FakeUr, FakeUrConfig, FakeUrHandle, Fault, Kinematics};
+use armcal::hardware::ur::fake::{FakeUr, FakeUrConfig, FakeUrHandle, Fault};
 use armcal::hardware::ur::rtde::RtdeClient;
 use armcal::hardware::ur::rtde::codec::{self, ClientPacket, Framer, ServerPacket};
-use armcal::hardware::ur::{UrConfig, UrRobot, runtime_state, safety_mode};
+use armcal::hardware::ur::{UrRobot, runtime_state, safety_mode};
 use armcal::hardware::{JointLimits, MotionLimits};
 
-const Q0: [f64; 6] = [0.0, -1.2, 1.0, -0.5, 0.3, 0.1];
-
-/// Toy forward kinematics: position from the first three joints, rotation about z by q5.
-fn toy_fk() -> Kinematics {
-    Box::new(|q: &[f64]| {
-        let (s, c) = q[5].sin_cos();
-        [
-            [c, -s, 0.0, 0.1 * q[0]],
-            [s, c, 0.0, 0.1 * q[1]],
-            [0.0, 0.0, 1.0, 0.1 * q[2]],
-            [0.0, 0.0, 0.0, 1.0],
-        ]
-    })
-}
-
-fn fake_with(f: impl FnOnce(&mut FakeUrConfig)) -> FakeUrHandle {
-    let mut cfg = FakeUrConfig::new(Q0, toy_fk());
-    f(&mut cfg);
-    FakeUr::start(cfg).expect("start fake UR")
-}
-
-fn driver_cfg(fake: &FakeUrHandle) -> UrConfig {
-    let mut c = UrConfig::new("127.0.0.1", "ur5e");
-    c.rtde_port = fake.rtde_port();
-    c.script_port = fake.script_port();
-    c.dashboard_port = fake.dashboard_port();
-    c.stream_timeout = Duration::from_millis(400);
-    c.io_timeout = Duration::from_secs(2);
-    c.stop_deceleration = 20.0;
-    c.reconnect_attempts = 3;
-    c.reconnect_backoff = Duration::from_millis(50);
-    c
-}
-
-fn connect(fake: &FakeUrHandle) -> UrRobot {
-    UrRobot::connect(driver_cfg(fake)).expect("connect to fake UR")
-}
+use crate::common::ur::{Q0, connect, driver_cfg, fake_with, toy_fk};
 
 fn fast() -> MotionLimits {
     MotionLimits {

@@ -13,24 +13,11 @@ use armcal::hardware::robot::{
 };
 use armcal::hardware::ur::ffi::{RECEIVE_VARIABLES, UR_RTDE_PORT, UrRtdeReceive};
 use armcal::hardware::ur::{
-    FakeUr, FakeUrConfig, FakeUrError, FakeUrHandle, Fault, UrConfig, UrRobot, fake::Kinematics,
-    robot_mode, runtime_state, safety_mode,
+    FakeUr, FakeUrConfig, FakeUrError, FakeUrHandle, Fault, UrConfig, UrRobot, robot_mode,
+    runtime_state, safety_mode,
 };
 
-const Q0: [f64; 6] = [0.0, -1.2, 1.0, -0.5, 0.3, 0.1];
-
-/// Toy forward kinematics: position from the first three joints, rotation about z by q5.
-fn toy_fk() -> Kinematics {
-    Box::new(|q: &[f64]| {
-        let (s, c) = q[5].sin_cos();
-        [
-            [c, -s, 0.0, 0.1 * q[0]],
-            [s, c, 0.0, 0.1 * q[1]],
-            [0.0, 0.0, 1.0, 0.1 * q[2]],
-            [0.0, 0.0, 0.0, 1.0],
-        ]
-    })
-}
+use crate::common::ur::{Q0, toy_fk};
 
 static NEXT_HOST: AtomicU8 = AtomicU8::new(2);
 

@@ -22,7 +22,7 @@ use armcal::hardware::franka::{
 use armcal::hardware::{JointLimits, MotionLimits, Robot, RobotError, RobotMode, SafetyState};
 use armcal::kinematics::{RobotModel, fk};
 
-use crate::common::eventually;
+use crate::common::{PATIENCE, eventually};
 
 const HOME: [f64; 7] = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
 
@@ -87,7 +87,7 @@ fn long_move() -> (Vec<f64>, MotionLimits) {
 /// Waits for a fresh state, then clears a latched reflex through the driver.
 fn recover_when_streaming(robot: &FrankaRobot) {
     assert!(
-        eventually(Duration::from_secs(3), || robot.joint_state().is_ok()),
+        eventually(PATIENCE, || robot.joint_state().is_ok()),
         "no state after clearing"
     );
     robot.recover().expect("error recovery");
@@ -165,13 +165,15 @@ fn faults_surface_typed_within_bounds() {
             Fault::StalledStream => matches!(&res, Err(RobotError::Timeout { .. })),
         };
         assert!(typed, "{fault:?}: {res:?}");
+        // About 0.3 s (the stream timeout) measured; 3 s leaves a loaded machine room
+        // and still tells a fault noticed from one that waited out the 20 s settle.
         assert!(
-            latency < Duration::from_millis(1500),
+            latency < Duration::from_secs(3),
             "{fault:?} took {latency:?}"
         );
         let still_after = Instant::now();
         assert!(
-            eventually(Duration::from_secs(2), || f.arm_still()),
+            eventually(PATIENCE, || f.arm_still()),
             "{fault:?}: the arm is still moving"
         );
         let (q, _) = f.joints();
@@ -202,7 +204,7 @@ fn faults_surface_typed_within_bounds() {
                     "{e:?}"
                 );
                 f.clear();
-                assert!(eventually(Duration::from_secs(2), || {
+                assert!(eventually(PATIENCE, || {
                     robot
                         .status()
                         .is_ok_and(|s| s.safety == SafetyState::Normal)
@@ -226,7 +228,7 @@ fn guiding_mode_is_rejected_with_instructions() {
     let f = fake();
     let robot = connect(&f);
     f.set_guiding(true);
-    assert!(eventually(Duration::from_secs(1), || {
+    assert!(eventually(PATIENCE, || {
         robot.status().is_ok_and(|s| s.mode == RobotMode::Backdrive)
     }));
     let mut t = HOME.to_vec();
@@ -237,7 +239,7 @@ fn guiding_mode_is_rejected_with_instructions() {
         "{e:?}"
     );
     f.set_guiding(false);
-    assert!(eventually(Duration::from_secs(1), || {
+    assert!(eventually(PATIENCE, || {
         robot.status().is_ok_and(|s| s.mode == RobotMode::Idle)
     }));
     robot.move_joints(&t, &MotionLimits::default()).unwrap();
@@ -298,7 +300,8 @@ fn incompatible_version_and_absent_robot_fail_typed_and_bounded() {
     let t0 = Instant::now();
     let e = FrankaRobot::connect(cfg).err().unwrap();
     assert!(matches!(e, RobotError::Disconnected { .. }), "{e:?}");
-    assert!(t0.elapsed() < Duration::from_secs(6));
+    // Within the 5 s connect timeout and some: not a hang.
+    assert!(t0.elapsed() < Duration::from_secs(15));
 }
 
 #[test]

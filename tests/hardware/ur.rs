@@ -1,4 +1,13 @@
 //! The UR `Robot` implementation against the fake UR controller (loopback, random ports).
+//!
+//! Nothing here sleeps for a fixed time and then expects the fake or the driver to have
+//! got somewhere: every wait polls for the state it needs, up to [`PATIENCE`], so a
+//! loaded machine makes a test slower, not red. Bounds on how long an operation may
+//! take stay where they are what a test proves (a fault surfaces before the settle
+//! timeout, a read does not wait for another call's reconnect), set well above what
+//! the machine needs and below what the failure they catch would take. The few fixed
+//! sleeps left show that something does *not* happen within a while; a loaded machine
+//! cannot make them fail.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -12,6 +21,7 @@ use armcal::hardware::ur::{UrRobot, runtime_state, safety_mode};
 use armcal::hardware::{JointLimits, MotionLimits};
 
 use crate::common::ur::{Q0, connect, driver_cfg, fake_with, toy_fk};
+use crate::common::{PATIENCE, eventually};
 
 fn fast() -> MotionLimits {
     MotionLimits {
@@ -28,29 +38,27 @@ fn target() -> Vec<f64> {
     vec![0.4, -1.0, 1.2, -0.5, 0.3, -0.2]
 }
 
-/// Wait until the fake arm is still (bounded).
+/// Waits until the fake arm is still.
 fn assert_arm_stops(fake: &FakeUrHandle) {
-    let t0 = Instant::now();
-    while fake.arm_state().moving {
-        assert!(
-            t0.elapsed() < Duration::from_secs(2),
-            "fake arm still moving: {:?}",
-            fake.arm_state()
-        );
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    assert!(
+        eventually(PATIENCE, || !fake.arm_state().moving),
+        "fake arm still moving: {:?}",
+        fake.arm_state()
+    );
 }
 
-/// Whether a stopj program reached the fake (it reads scripts asynchronously: wait up to 1 s).
-fn stopj_sent(fake: &FakeUrHandle) -> bool {
-    let t0 = Instant::now();
-    while t0.elapsed() < Duration::from_secs(1) {
-        if fake.programs().iter().any(|p| p.contains("stopj(")) {
-            return true;
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    false
+/// Whether a stopj program has reached the fake.
+fn stopj_received(fake: &FakeUrHandle) -> bool {
+    fake.programs().iter().any(|p| p.contains("stopj("))
+}
+
+/// Waits until a stopj program reaches the fake (it reads scripts asynchronously).
+fn assert_stopj_arrives(fake: &FakeUrHandle) {
+    assert!(
+        eventually(PATIENCE, || stopj_received(fake)),
+        "no stopj reached the fake: {:?}",
+        fake.programs()
+    );
 }
 
 #[test]
@@ -64,8 +72,9 @@ fn connect_reports_state_pose_and_status() {
     assert_eq!(js.velocities, vec![0.0; 6]);
     assert!(js.timestamp >= 0.0);
     // Timestamps advance with the stream.
-    std::thread::sleep(Duration::from_millis(50));
-    assert!(robot.joint_state().unwrap().timestamp > js.timestamp);
+    assert!(eventually(PATIENCE, || {
+        robot.joint_state().unwrap().timestamp > js.timestamp
+    }));
 
     let pose = robot.flange_pose().unwrap();
     let expect = (toy_fk())(&Q0);
@@ -92,7 +101,7 @@ fn move_joints_reaches_target_and_settles() {
     let robot = connect(&fake);
     let t0 = Instant::now();
     let report = robot.move_joints(&target(), &fast()).unwrap();
-    assert!(t0.elapsed() < Duration::from_secs(5));
+    assert!(t0.elapsed() < Duration::from_secs(8));
     assert!(report.max_joint_error <= 1e-3, "{report:?}");
     for (q, t) in report.final_positions.iter().zip(target()) {
         assert!((q - t).abs() <= 1e-3);
@@ -153,13 +162,13 @@ fn limit_violation_is_rejected_before_anything_is_sent() {
         robot.move_joints(&[0.0; 5], &fast()),
         Err(RobotError::InvalidRequest { .. })
     ));
-    std::thread::sleep(Duration::from_millis(50));
-    assert!(
-        fake.programs().is_empty(),
-        "something was sent: {:?}",
-        fake.programs()
-    );
     assert!(!fake.arm_state().moving);
+    // The fake runs programs in the order their connections arrived, so a program sent
+    // by a refused move would run before this one (no wait for one that might come).
+    robot.move_joints(&target(), &fast()).unwrap();
+    let progs = fake.programs();
+    assert_eq!(progs.len(), 1, "something else was sent: {progs:?}");
+    assert!(progs[0].contains("movej([0.4, -1.0, 1.2"), "{progs:?}");
 }
 
 fn long_move() -> (Vec<f64>, MotionLimits) {
@@ -176,8 +185,9 @@ fn long_move() -> (Vec<f64>, MotionLimits) {
 }
 
 /// A fresh fake and driver, `fault` armed for half way through a long move, and the
-/// move's error with how long it took to surface; the arm must have stopped within 4 s
-/// (told by `stopj`, except where the controller went away and halted by itself).
+/// move's error with how long it took to surface: well before the move's 10 s settle
+/// timeout, the arm stopped (told by `stopj`, except where the controller went away and
+/// halted by itself).
 fn fail_mid_move(fault: Fault) -> (FakeUrHandle, UrRobot, RobotError, Duration) {
     let fake = fake_with(|_| {});
     let robot = connect(&fake);
@@ -186,9 +196,15 @@ fn fail_mid_move(fault: Fault) -> (FakeUrHandle, UrRobot, RobotError, Duration) 
     let t0 = Instant::now();
     let err = robot.move_joints(&t, &lim).unwrap_err();
     let took = t0.elapsed();
-    assert!(took < Duration::from_secs(4), "{fault:?}: {took:?}");
+    assert!(took < Duration::from_secs(8), "{fault:?}: {took:?}");
     assert_arm_stops(&fake);
-    assert_eq!(stopj_sent(&fake), fault != Fault::Unreachable);
+    if fault == Fault::Unreachable {
+        // Nothing reaches an unreachable controller (the reconnect test below shows the
+        // stop arrives once, after the outage).
+        assert!(!stopj_received(&fake), "{:?}", fake.programs());
+    } else {
+        assert_stopj_arrives(&fake);
+    }
     (fake, robot, err, took)
 }
 
@@ -211,7 +227,10 @@ fn protective_stop_mid_move_is_typed_and_arm_stopped() {
     assert_eq!(fake.programs().len(), n);
     robot.unlock_protective_stop().unwrap();
     assert_eq!(fake.arm_state().safety_mode, safety_mode::NORMAL);
-    std::thread::sleep(Duration::from_millis(50));
+    // The driver learns it from the stream.
+    assert!(eventually(PATIENCE, || {
+        robot.status().is_ok_and(|s| s.safety == SafetyState::Normal)
+    }));
     robot.move_joints(&Q0, &fast()).unwrap();
 }
 
@@ -241,7 +260,9 @@ fn unreachable_controller_fails_boundedly_then_reconnects() {
     let took = t0.elapsed();
     assert!(matches!(err, RobotError::Disconnected { .. }), "{err:?}");
     assert!(err.to_string().contains("1 reconnect attempt "), "{err}");
-    assert!(took < Duration::from_secs(3), "{took:?}");
+    // One attempt against a refusing controller: no back-off (a move would wait
+    // 50 + 100 ms), bounded by the 2 s I/O timeout.
+    assert!(took < Duration::from_secs(8), "{took:?}");
     eprintln!("drop surfaced after {surfaced:?} of the move; unreachable reported after {took:?}");
     let t0 = Instant::now();
     let err = robot.move_joints(&Q0, &fast()).unwrap_err();
@@ -255,10 +276,8 @@ fn unreachable_controller_fails_boundedly_then_reconnects() {
     let t0 = Instant::now();
     let js = robot.joint_state().expect("reconnected after the reboot");
     eprintln!("reconnected in {:?}", t0.elapsed());
-    assert!(
-        stopj_sent(&fake),
-        "the pending stop is sent after reconnecting"
-    );
+    // The pending stop is sent after reconnecting.
+    assert_stopj_arrives(&fake);
     robot.joint_state().unwrap();
     let stops = fake
         .programs()
@@ -287,34 +306,38 @@ fn reads_do_not_wait_for_another_calls_reconnect() {
     cfg.reconnect_backoff = Duration::from_millis(400);
     let robot = std::sync::Arc::new(UrRobot::connect(cfg).expect("connect"));
     fake.inject(Fault::Unreachable);
+    assert!(
+        eventually(PATIENCE, || robot.joint_state().is_err()),
+        "the drop is noticed"
+    );
     let t0 = Instant::now();
-    while robot.joint_state().is_ok() {
-        assert!(t0.elapsed() < Duration::from_secs(3), "the drop is noticed");
-        std::thread::sleep(Duration::from_millis(10));
-    }
     let mover = {
         let robot = robot.clone();
         std::thread::spawn(move || robot.move_joints(&Q0, &fast()))
     };
-    // Let the move take the link and start backing off (400 + 800 + 1600 ms).
-    std::thread::sleep(Duration::from_millis(150));
+    // Wait until the move holds the link and backs off (400 + 800 + 1600 ms).
+    let reconnecting = |e: &RobotError| e.to_string().contains("another call is reconnecting");
+    assert!(
+        eventually(PATIENCE, || robot.status().is_err_and(|e| reconnecting(&e))),
+        "the move never started reconnecting"
+    );
     let mut worst = Duration::ZERO;
     for _ in 0..5 {
         let t = Instant::now();
         let err = robot.status().unwrap_err();
         worst = worst.max(t.elapsed());
         assert!(matches!(err, RobotError::Disconnected { .. }), "{err:?}");
-        assert!(
-            err.to_string().contains("another call is reconnecting"),
-            "{err}"
-        );
+        assert!(reconnecting(&err), "{err}");
         let t = Instant::now();
         let _ = robot.stop();
         worst = worst.max(t.elapsed());
-        std::thread::sleep(Duration::from_millis(100));
+        std::thread::sleep(Duration::from_millis(50));
     }
     eprintln!("status and stop during a reconnect answered within {worst:?}");
-    assert!(worst < Duration::from_millis(300), "{worst:?}");
+    // Waiting for the link would take the rest of the move's 2.8 s of back-off; 208 us
+    // measured, so 1 s only fails if they wait.
+    assert!(worst < Duration::from_secs(1), "{worst:?}");
+    assert!(!mover.is_finished(), "the samples fell inside the reconnect");
     let err = mover.join().expect("mover").unwrap_err();
     assert!(err.to_string().contains("4 reconnect attempts"), "{err}");
     assert!(
@@ -332,7 +355,7 @@ fn reconnect_can_be_disabled() {
     c.reconnect_attempts = 0;
     let robot = UrRobot::connect(c).unwrap();
     fake.inject(Fault::DropConnection);
-    std::thread::sleep(Duration::from_millis(100));
+    assert!(eventually(PATIENCE, || robot.joint_state().is_err()));
     assert!(matches!(
         robot.joint_state(),
         Err(RobotError::Disconnected { .. })
@@ -350,9 +373,8 @@ fn stalled_stream_mid_move_times_out_and_arm_stopped() {
         Err(RobotError::Timeout { .. })
     ));
     fake.clear_faults();
-    std::thread::sleep(Duration::from_millis(50));
     assert!(
-        robot.joint_state().is_ok(),
+        eventually(PATIENCE, || robot.joint_state().is_ok()),
         "stream resumes after the stall"
     );
 }
@@ -385,7 +407,8 @@ fn not_in_remote_without_dashboard_check_fails_within_start_timeout() {
     let t0 = Instant::now();
     let err = robot.move_joints(&target(), &fast()).unwrap_err();
     assert!(matches!(err, RobotError::Rejected { .. }), "{err:?}");
-    assert!(t0.elapsed() < Duration::from_secs(3));
+    // The 0.5 s program start timeout, not the 10 s settle timeout.
+    assert!(t0.elapsed() < Duration::from_secs(8));
     assert!(!fake.arm_state().moving);
 }
 
@@ -396,18 +419,17 @@ fn stop_from_another_thread_aborts_a_blocking_move() {
     let (t, lim) = long_move();
     let r2 = robot.clone();
     let mover = std::thread::spawn(move || r2.move_joints(&t, &lim));
-    // Wait until the arm moves, then stop it.
-    let t0 = Instant::now();
-    while !fake.arm_state().moving {
-        assert!(t0.elapsed() < Duration::from_secs(3));
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    std::thread::sleep(Duration::from_millis(100));
+    // Wait until the arm is on its way, then stop it.
+    assert!(
+        eventually(PATIENCE, || fake.arm_state().q[0] > Q0[0] + 0.05),
+        "the arm never moved: {:?}",
+        fake.arm_state()
+    );
     robot.stop().unwrap();
     let res = mover.join().unwrap();
     assert!(matches!(res, Err(RobotError::Aborted { .. })), "{res:?}");
-    assert!(t0.elapsed() < Duration::from_secs(3));
     assert_arm_stops(&fake);
+    // Stopped short of the 1.5 rad target.
     assert!(fake.arm_state().q[0] < 1.0);
 }
 
@@ -422,8 +444,9 @@ fn unpowered_arm_is_rejected_until_powered_via_dashboard() {
         "{err:?}"
     );
     robot.power_on_and_release_brakes().unwrap();
-    std::thread::sleep(Duration::from_millis(30));
-    assert_eq!(robot.status().unwrap().mode, RobotMode::Idle);
+    assert!(eventually(PATIENCE, || {
+        robot.status().is_ok_and(|s| s.mode == RobotMode::Idle)
+    }));
     robot.move_joints(&target(), &fast()).unwrap();
 }
 
@@ -440,7 +463,7 @@ fn settle_timeout_is_reported_and_arm_stopped() {
     let err = robot.move_joints(&t, &lim).unwrap_err();
     assert!(matches!(err, RobotError::Timeout { .. }), "{err:?}");
     assert_arm_stops(&fake);
-    assert!(stopj_sent(&fake));
+    assert_stopj_arrives(&fake);
 }
 
 #[test]
@@ -538,25 +561,43 @@ fn stream_frequency_follows_recipe() {
     assert!(c.setup_outputs(&["timestamp"], 500.0).is_err());
     c.setup_outputs(&["timestamp"], 100.0).unwrap();
     c.start().unwrap();
+    let stamps = timestamps(&mut c, 50);
+    // The controller's clock: a 10 ms period between most packages (a starved sender
+    // skips some, as a real controller does, which moves the mean, not the median).
+    let mut dt: Vec<f64> = stamps.windows(2).map(|w| w[1] - w[0]).collect();
+    dt.sort_by(f64::total_cmp);
+    let median = dt[dt.len() / 2];
+    assert!((median - 0.01).abs() < 0.002, "median period {median}");
+    assert_rate_at_most(&stamps, 100.0);
+    c.pause().unwrap();
+}
+
+/// The controller timestamps of the next `n` data packages of a started recipe whose
+/// first output is `timestamp`; checks they never go back.
+fn timestamps(c: &mut RtdeClient, n: usize) -> Vec<f64> {
     let t0 = Instant::now();
     let mut stamps = Vec::new();
-    while t0.elapsed() < Duration::from_millis(500) {
+    while stamps.len() < n {
+        assert!(t0.elapsed() < PATIENCE, "{} packages", stamps.len());
         if let armcal::hardware::ur::rtde::Incoming::Data(v) = c.read().unwrap()
             && let codec::Value::Double(t) = v[0]
         {
             stamps.push(t);
         }
     }
-    // 100 Hz for 0.5 s: about 50 packages; allow for a loaded machine.
+    assert!(stamps.windows(2).all(|w| w[1] >= w[0]), "{stamps:?}");
+    stamps
+}
+
+/// The packages never come faster than `hz` (the schedule is absolute: a late package
+/// is followed by at most one catching up).
+fn assert_rate_at_most(stamps: &[f64], hz: f64) {
+    let span = stamps[stamps.len() - 1] - stamps[0];
     assert!(
-        stamps.len() >= 40 && stamps.len() <= 55,
-        "{} packages",
+        (stamps.len() - 1) as f64 <= span * hz * 1.05 + 2.0,
+        "{} packages in {span} s",
         stamps.len()
     );
-    assert!(stamps.windows(2).all(|w| w[1] >= w[0]));
-    let mean_dt = (stamps[stamps.len() - 1] - stamps[0]) / (stamps.len() - 1) as f64;
-    assert!((mean_dt - 0.01).abs() < 0.002, "mean period {mean_dt}");
-    c.pause().unwrap();
 }
 
 #[test]
@@ -566,15 +607,10 @@ fn fake_shuts_down_cleanly_and_frees_ports() {
     let robot = connect(&fake);
     fake.shutdown();
     // The driver notices.
-    let t0 = Instant::now();
-    loop {
-        match robot.joint_state() {
-            Err(RobotError::Disconnected { .. }) | Err(RobotError::Timeout { .. }) => break,
-            _ => {}
-        }
-        assert!(t0.elapsed() < Duration::from_secs(2));
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    assert!(eventually(PATIENCE, || matches!(
+        robot.joint_state(),
+        Err(RobotError::Disconnected { .. }) | Err(RobotError::Timeout { .. })
+    )));
     // The port can be bound again.
     let mut cfg = FakeUrConfig::new(Q0, toy_fk());
     cfg.rtde_port = port;
@@ -607,7 +643,7 @@ fn connect_failures_are_typed_and_bounded() {
         "{:?}",
         r.err()
     );
-    assert!(t0.elapsed() < Duration::from_secs(2));
+    assert!(t0.elapsed() < Duration::from_secs(8), "not a hang");
 
     // A server that answers garbage: Protocol error, no panic.
     let garbage = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
@@ -650,11 +686,7 @@ fn rtde_text_messages_both_ways() {
         level: 3,
     };
     s.write_all(&codec::encode_client(&msg).unwrap()).unwrap();
-    let t0 = Instant::now();
-    while fake.client_messages().is_empty() {
-        assert!(t0.elapsed() < Duration::from_secs(2));
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    assert!(eventually(PATIENCE, || !fake.client_messages().is_empty()));
     assert_eq!(
         fake.client_messages(),
         vec!["[3] armcal: hello".to_string()]
@@ -668,15 +700,13 @@ fn e_series_streams_at_500_hz() {
         RtdeClient::connect(("127.0.0.1", fake.rtde_port()), Duration::from_secs(2)).unwrap();
     c.setup_outputs(&["timestamp", "actual_q"], 500.0).unwrap();
     c.start().unwrap();
-    let t0 = Instant::now();
-    let mut n = 0;
-    while t0.elapsed() < Duration::from_millis(500) {
-        if let armcal::hardware::ur::rtde::Incoming::Data(_) = c.read().unwrap() {
-            n += 1;
-        }
-    }
-    // 250 expected; a loaded machine may skip some.
-    assert!((150..=260).contains(&n), "{n} packages in 0.5 s");
+    let stamps = timestamps(&mut c, 250);
+    // 500 Hz on the controller's clock; a starved sender skips packages, so only the
+    // upper bound is tight, and half the rate still tells 500 Hz from CB3's 125 Hz.
+    assert_rate_at_most(&stamps, 500.0);
+    let span = stamps[stamps.len() - 1] - stamps[0];
+    let hz = (stamps.len() - 1) as f64 / span;
+    assert!(hz > 250.0, "{hz} Hz");
 }
 
 #[test]
@@ -760,7 +790,8 @@ fn factory_kinematics_from_the_controller_become_the_nominal_model() {
         ),
         "{e}"
     );
-    assert!(t0.elapsed() < Duration::from_secs(8));
+    // The 5 s read timeout, not a hang.
+    assert!(t0.elapsed() < Duration::from_secs(20));
 }
 
 #[test]
@@ -772,7 +803,8 @@ fn fake_binds_on_a_chosen_loopback_address() {
     cfg.host = ip.to_string();
     let robot = UrRobot::connect(cfg).expect("connect on the chosen address");
     assert_eq!(robot.joint_state().unwrap().positions, Q0.to_vec());
-    // The same port on 127.0.0.1 is not this fake (refused, or someone else's socket).
+    // The same port on 127.0.0.1 is not this fake (refused, or someone else's socket);
+    // a while for an accept that should not come.
     let _probe = std::net::TcpStream::connect(("127.0.0.1", fake.rtde_port()));
     std::thread::sleep(Duration::from_millis(100));
     assert_eq!(
@@ -803,8 +835,9 @@ fn fake_runs_script_connections_in_arrival_order() {
     use std::io::Write;
     let fake = fake_with(|_| {});
     let addr = ("127.0.0.1", fake.script_port());
+    // Connected (in the kernel's accept queue, which is first in, first out) before the
+    // second.
     let mut first = std::net::TcpStream::connect(addr).unwrap();
-    std::thread::sleep(Duration::from_millis(100)); // accepted before the second
     let mut second = std::net::TcpStream::connect(addr).unwrap();
     let mut t = Q0;
     t[0] += 0.5;
@@ -814,7 +847,9 @@ fn fake_runs_script_connections_in_arrival_order() {
     );
     second.write_all(movej.as_bytes()).unwrap();
     second.shutdown(std::net::Shutdown::Write).unwrap();
-    std::thread::sleep(Duration::from_millis(300));
+    // A while for a program that should not run yet; short, as the fake waits for an
+    // earlier connection for 1 s at most.
+    std::thread::sleep(Duration::from_millis(100));
     assert!(
         fake.programs().is_empty() && !fake.arm_state().moving,
         "the second connection's program waits for the first"
@@ -823,20 +858,17 @@ fn fake_runs_script_connections_in_arrival_order() {
         .write_all(b"def stop():\n  stopj(20.0)\nend\n")
         .unwrap();
     first.shutdown(std::net::Shutdown::Write).unwrap();
-    let t0 = Instant::now();
-    while fake.programs().len() < 2 {
-        assert!(
-            t0.elapsed() < Duration::from_secs(3),
-            "{:?}",
-            fake.programs()
-        );
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    assert!(
+        eventually(PATIENCE, || fake.programs().len() >= 2),
+        "{:?}",
+        fake.programs()
+    );
     let p = fake.programs();
     assert!(p[0].contains("stopj") && p[1].contains("movej"), "{p:?}");
-    std::thread::sleep(Duration::from_millis(100));
+    // The move is not cancelled by the earlier stop: it gets to its target.
     assert!(
-        fake.arm_state().moving,
-        "the move is not cancelled by the earlier stop"
+        eventually(PATIENCE, || (fake.arm_state().q[0] - t[0]).abs() < 1e-6),
+        "{:?}",
+        fake.arm_state()
     );
 }

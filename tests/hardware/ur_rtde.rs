@@ -17,6 +17,7 @@ use armcal::hardware::ur::{
     runtime_state, safety_mode,
 };
 
+use crate::common::PATIENCE;
 use crate::common::ur::{Q0, toy_fk};
 
 static NEXT_HOST: AtomicU8 = AtomicU8::new(2);
@@ -94,11 +95,10 @@ fn receive_interface_reads_what_the_fake_reports() {
     assert_eq!(rtde.mode().unwrap(), RobotMode::Idle);
     assert_eq!(rtde.safety().unwrap(), SafetyState::Normal);
     let t1 = rtde.timestamp().unwrap();
-    std::thread::sleep(Duration::from_millis(50));
-    let t2 = rtde.timestamp().unwrap();
     assert!(
-        t2 > t1 + 0.03,
-        "timestamps advance with the stream: {t1} then {t2}"
+        wait_for(PATIENCE, || rtde.timestamp().unwrap() > t1 + 0.03).is_some(),
+        "timestamps advance with the stream: {t1} then {}",
+        rtde.timestamp().unwrap()
     );
 
     // Cost of one read through the binding (a mutex and a copy in ur_rtde).
@@ -127,23 +127,26 @@ fn receive_interface_reads_what_the_fake_reports() {
     };
     std::thread::scope(|s| {
         let mover = s.spawn(|| robot.move_joints(&target, &limits));
-        let playing = wait_for(Duration::from_secs(5), || {
+        let playing = wait_for(PATIENCE, || {
             rtde.runtime_state().unwrap() == runtime_state::PLAYING
         });
         assert!(playing.is_some(), "ur_rtde never saw the program playing");
         assert_eq!(rtde.mode().unwrap(), RobotMode::Running);
-        let moving = wait_for(Duration::from_secs(5), || {
+        let moving = wait_for(PATIENCE, || {
             rtde.actual_qd().unwrap().iter().any(|v| v.abs() > 1e-3)
         });
         assert!(moving.is_some(), "ur_rtde never saw the joints move");
         mover.join().unwrap().expect("move");
     });
     assert!(
-        wait_for(Duration::from_secs(2), || !fake.arm_state().moving).is_some(),
+        wait_for(PATIENCE, || !fake.arm_state().moving).is_some(),
         "fake arm still moving"
     );
-    // Stopped: ur_rtde's latest package matches the fake's state (2 ms at 500 Hz).
-    std::thread::sleep(Duration::from_millis(20));
+    // Stopped: ur_rtde's latest package comes to match the fake's state (2 ms at 500 Hz).
+    let caught_up = wait_for(PATIENCE, || {
+        rtde.actual_q().unwrap() == fake.arm_state().q && rtde.actual_qd().unwrap() == [0.0; 6]
+    });
+    assert!(caught_up.is_some(), "ur_rtde never caught up with the fake");
     let state = fake.arm_state();
     assert_close(&state.q, &target, 1e-9, "fake at target");
     assert_eq!(rtde.actual_q().unwrap(), state.q);
@@ -161,7 +164,7 @@ fn receive_interface_reads_what_the_fake_reports() {
     drop(rtde);
     eprintln!("ur_rtde drop (disconnect): {:?}", t0.elapsed());
     assert!(
-        wait_for(Duration::from_secs(2), || fake.rtde_clients() == 1).is_some(),
+        wait_for(PATIENCE, || fake.rtde_clients() == 1).is_some(),
         "ur_rtde's connection still open after drop"
     );
 }
@@ -172,7 +175,7 @@ fn receive_interface_survives_a_dropped_connection() {
     let mut rtde = connect(&host);
 
     fake.inject(Fault::DropConnection);
-    let seen = wait_for(Duration::from_secs(3), || !rtde.is_connected())
+    let seen = wait_for(PATIENCE, || !rtde.is_connected())
         .expect("ur_rtde did not notice the dropped connection");
     eprintln!("ur_rtde noticed the dropped connection after {seen:?}");
     // No stale values once the connection is gone.
@@ -207,7 +210,7 @@ fn receive_interface_survives_a_dropped_connection() {
 
     // While the controller refuses RTDE clients, reconnect fails typed, then recovers.
     fake.inject(Fault::Unreachable);
-    assert!(wait_for(Duration::from_secs(3), || !rtde.is_connected()).is_some());
+    assert!(wait_for(PATIENCE, || !rtde.is_connected()).is_some());
     match rtde.reconnect() {
         Err(RobotError::Disconnected { what }) => assert!(what.contains("ur_rtde"), "{what}"),
         other => panic!("reconnect to an unreachable controller: {other:?}"),
@@ -224,7 +227,7 @@ fn receive_interface_survives_a_dropped_connection() {
 
     // The controller going away entirely.
     fake.shutdown();
-    assert!(wait_for(Duration::from_secs(3), || !rtde.is_connected()).is_some());
+    assert!(wait_for(PATIENCE, || !rtde.is_connected()).is_some());
     assert!(matches!(
         rtde.reconnect(),
         Err(RobotError::Disconnected { .. })
@@ -238,7 +241,7 @@ fn receive_interface_reports_a_protective_stop() {
     assert_eq!(rtde.safety().unwrap(), SafetyState::Normal);
 
     fake.inject(Fault::ProtectiveStop);
-    let seen = wait_for(Duration::from_secs(2), || {
+    let seen = wait_for(PATIENCE, || {
         rtde.safety_mode().unwrap() == safety_mode::PROTECTIVE_STOP
     })
     .expect("ur_rtde never reported the protective stop");
@@ -250,7 +253,7 @@ fn receive_interface_reports_a_protective_stop() {
 
     fake.clear_faults();
     assert!(
-        wait_for(Duration::from_secs(2), || rtde.safety().unwrap()
+        wait_for(PATIENCE, || rtde.safety().unwrap()
             == SafetyState::Normal)
         .is_some(),
         "safety mode did not return to normal"

@@ -684,35 +684,6 @@ mod tests {
     }
 
     #[test]
-    #[ignore]
-    fn print_pair_stats() {
-        for name in ["panda", "ur5e", "ur10e"] {
-            let m = RobotModel::load(name).unwrap();
-            let chk = Checker::new(
-                CollisionModel::for_robot(&m, None).unwrap(),
-                Environment::default(),
-                0.0,
-                0.0,
-            );
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
-            let mut stats = std::collections::BTreeMap::new();
-            for _ in 0..2000 {
-                let q: Vec<f64> = m
-                    .limits
-                    .iter()
-                    .map(|l| rng.random_range(l.lower..l.upper))
-                    .collect();
-                if let Some(Contact::SelfCollision { a, b, .. }) =
-                    chk.check(&fk_all(&m.nominal, &q).unwrap())
-                {
-                    *stats.entry(format!("{a}-{b}")).or_insert(0) += 1;
-                }
-            }
-            println!("{name}: {stats:?}");
-        }
-    }
-
-    #[test]
     fn bad_files_name_the_problem() {
         let e = CollisionModel::from_toml(
             "robot='x'\n[[capsule]]\nname='a'\nframe=9\na=[0,0,0]\nb=[0,0,1]\nradius=0.1\n",

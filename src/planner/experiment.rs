@@ -445,13 +445,4 @@ mod tests {
             })
         ));
     }
-
-    /// Small version of the curve (a few seconds in release, slow in debug).
-    #[test]
-    #[ignore = "slow: cargo test --release -- --ignored observability_curve_prints"]
-    fn observability_curve_prints() {
-        let c = observability_curve(&CurveOptions::default()).unwrap();
-        println!("{}", format_curve(&c));
-        println!("{}", serde_json::to_string(&c).unwrap());
-    }
 }

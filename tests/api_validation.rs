@@ -92,6 +92,23 @@ async fn validation_move_and_kinematics_under_the_active_calibration() {
     let (s, list) = srv.get(&format!("/validations?calibration={ba}")).await;
     assert_eq!(s, 200);
     assert!(!list.as_array().unwrap().is_empty());
+    // Without a query: the active calibration's (hand-eye's), oldest first, as the
+    // dashboard's list of earlier moves reads them.
+    let (s, active) = srv.get("/validations").await;
+    assert_eq!(s, 200, "{active}");
+    let ids: Vec<i64> = active
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| {
+            assert_eq!(v["calibration_id"], hand_eye, "{v}");
+            v["id"].as_i64().unwrap()
+        })
+        .collect();
+    assert!(
+        !ids.is_empty() && ids.windows(2).all(|w| w[0] < w[1]),
+        "{ids:?}"
+    );
 
     // FK and IK under the active calibration round-trip.
     let q = json!([0.1, -0.3, 0.2, -2.0, 0.1, 1.8, 0.5]);

@@ -3,7 +3,10 @@
 //! picks), then runs `tests/dashboard/flow.mjs` (Playwright, `playwright-core` driving
 //! Debian's Chromium), which signs in as a viewer and as an admin, runs a small session,
 //! solves, checks the charts and the 3D view drew pixels, activates, and visits the
-//! validation and schedules pages. Screenshots: `target/dashboard-artifacts/`.
+//! validation and schedules pages; all along it checks that no request answers 404.
+//! Screenshots: `target/dashboard-artifacts/`. A second test type-checks the
+//! dashboard's modules (`// @ts-check` and JSDoc types) with TypeScript
+//! (`web/tsconfig.json`).
 //!
 //! Needs Chromium and Node.js with the script's packages; when they are missing the
 //! test fails and says how to install them (`apt-get install chromium`,
@@ -56,6 +59,30 @@ fn check_prerequisites(root: &Path) {
             .is_dir(),
         "tests/dashboard/node_modules is missing: run `npm ci --prefix tests/dashboard` \
          (installs playwright-core; the browser is the system Chromium, no download)."
+    );
+}
+
+/// `tsc --noEmit -p web/tsconfig.json` with the TypeScript of `tests/dashboard/`.
+#[test]
+fn dashboard_modules_type_check() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let tsc = root.join("tests/dashboard/node_modules/typescript/bin/tsc");
+    assert!(
+        tsc.is_file(),
+        "TypeScript is missing ({}): run `npm ci --prefix tests/dashboard`.",
+        tsc.display()
+    );
+    let out = Command::new("node")
+        .arg(&tsc)
+        .args(["--noEmit", "--pretty", "false", "-p"])
+        .arg(root.join("web/tsconfig.json"))
+        .output()
+        .expect("run node (Node.js 20 or newer is needed)");
+    assert!(
+        out.status.success(),
+        "the dashboard's modules do not type-check:\n{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
     );
 }
 

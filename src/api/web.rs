@@ -37,9 +37,9 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_table_serves_the_pages_and_scripts_and_nothing_else() {
+    fn the_table_serves_the_pages_and_modules_and_nothing_else() {
         let paths: Vec<&str> = FILES.iter().map(|(p, _, _)| *p).collect();
-        for p in ["/", "/api-docs", "/style.css", "/app.js"] {
+        for p in ["/", "/api-docs", "/style.css", "/js/main.js", "/js/api.js"] {
             assert!(paths.contains(&p), "{p} missing from {paths:?}");
         }
         for (p, mime, _) in FILES {

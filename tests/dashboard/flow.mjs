@@ -2,7 +2,10 @@
 // sign in (a viewer first: controls disabled; then an admin), run a small capture
 // session with pause and resume, compute the calibration, check that the charts, the
 // 3D view and the corner overlay really drew pixels, activate it, then validation and
-// schedules when the server has those routes. Screenshots go to $ARTIFACTS.
+// schedules when the server has those routes. Throughout: no request answers 404 (no
+// broken picture before the first capture), and the solve is followed by events, not
+// polled.
+// Screenshots go to $ARTIFACTS.
 //
 // Environment: BASE_URL (http://127.0.0.1:PORT), ARTIFACTS (directory), CHROMIUM
 // (default /usr/bin/chromium), ARMCAL_ADMIN_TOKEN and ARMCAL_VIEWER_TOKEN (unset: the
@@ -36,9 +39,19 @@ const page = context.pages()[0] || await context.newPage();
 page.setDefaultTimeout(30000);
 const pageErrors = [];
 page.on("pageerror", (e) => pageErrors.push(e.message));
-// 401s before signing in and 404s of the feature probes (validations, schedules) are
-// expected; other errors are logged.
-page.on("console", (m) => { if (m.type() === "error" && !/status of 40[14]/.test(m.text())) log("browser console error:", m.text()); });
+// 401s before signing in are expected; other errors are logged.
+page.on("console", (m) => { if (m.type() === "error" && !/status of 401/.test(m.text())) log("browser console error:", m.text()); });
+// Every 404 (a missing picture, favicon or route) and every request of a capture or a
+// solve, to check what the page asked for and when.
+const notFound = [];
+const captureRequests = [];
+const solveRequests = [];
+page.on("response", (r) => { if (r.status() === 404) notFound.push(r.request().method() + " " + r.url()); });
+page.on("request", (r) => {
+  const u = new URL(r.url());
+  if (u.pathname.startsWith("/api/v1/captures/")) captureRequests.push(u.pathname);
+  if (r.method() === "GET" && /^\/api\/v1\/solves\/\d+$/.test(u.pathname)) solveRequests.push(u.pathname);
+});
 page.on("dialog", (d) => d.accept());
 
 let shot = 0;
@@ -77,6 +90,22 @@ async function apiStatus(p) {
   }, { p, token: ADMIN });
 }
 
+/** The session page shows a placeholder, not a broken picture, before the first capture. */
+async function checkNoCapturePlaceholder(what) {
+  const p = await page.evaluate(() => {
+    const visible = (e) => !!e && e.offsetParent !== null;
+    const broken = [...document.querySelectorAll("#page-session img")].filter((i) => visible(i) && (!i.complete || i.naturalWidth === 0));
+    return {
+      placeholder: visible(document.getElementById("latest-placeholder")) ? document.getElementById("latest-placeholder").textContent : null,
+      picture: visible(document.getElementById("latest")),
+      src: document.getElementById("latest").getAttribute("src"),
+      broken: broken.length,
+    };
+  });
+  check(p.placeholder && /No capture yet/.test(p.placeholder), `${what}: the picture box says no capture yet (${JSON.stringify(p)})`);
+  check(!p.picture && !p.src && p.broken === 0, `${what}: no picture element is shown or loading (${JSON.stringify(p)})`);
+}
+
 async function signIn(token, role) {
   await page.goto(BASE + "/#signin");
   await page.getByLabel("Access token", { exact: true }).fill(token);
@@ -87,8 +116,8 @@ async function signIn(token, role) {
 
 async function main() {
   // --- sign-in and roles
+  await page.goto(BASE + "/");
   if (ADMIN) {
-    await page.goto(BASE + "/");
     await page.waitForSelector("#page-signin:not([hidden])");
     log("sign-in page shown for a browser without a token");
     await page.getByLabel("Access token", { exact: true }).fill("not-a-token");
@@ -110,7 +139,6 @@ async function main() {
     await signIn(ADMIN, "admin");
   } else {
     log("server runs with --no-auth: no sign-in step");
-    await page.goto(BASE + "/");
     await page.waitForSelector("body[data-ready='1']");
   }
 
@@ -150,6 +178,10 @@ async function main() {
 
   // --- new session: 2 positions x 4 poses + 1 check pose
   await page.click("nav a[data-page='session']");
+  await page.waitForSelector("#page-session:not([hidden])");
+  await checkNoCapturePlaceholder("before the first session");
+  check(captureRequests.length === 0, "no capture was requested before one exists: " + captureRequests.join(", "));
+  log("before the first capture: a placeholder, no picture requested");
   await page.getByLabel("Board positions", { exact: true }).fill("2");
   await page.getByLabel("Pictures per position", { exact: true }).fill("4");
   await page.getByLabel("Extra check pictures per position", { exact: true }).fill("1");
@@ -180,6 +212,7 @@ async function main() {
   await screenshot("session-done");
 
   // --- solve and results
+  const solveReadsBefore = solveRequests.length;
   await page.getByRole("button", { name: "Compute calibration" }).click();
   await page.waitForSelector("#page-results:not([hidden])");
   await page.waitForSelector("#solve-state[data-state='done']", { timeout: 120000 });
@@ -201,6 +234,8 @@ async function main() {
   const fixedRows = await page.locator("#params tbody tr[data-fixed='1']").count();
   check(fixedRows > 0, "some parameters are fixed with a reason");
   log("parameter table:", rows, "rows,", fixedRows, "fixed;", await page.textContent("#solve-state"));
+  const solveReads = solveRequests.length - solveReadsBefore;
+  check(solveReads <= 1, `the solve is followed by events, not polled (${solveReads} GET /solves/{id})`);
   await screenshot("results");
   // The 3D view turns by dragging.
   await page.locator("#view3d canvas").scrollIntoViewIfNeeded();
@@ -239,6 +274,26 @@ async function main() {
     const result = await page.textContent("#validation-result");
     log("validation:", await page.textContent("#validation-state"), "|", result);
     check(/Simulated truth: distance from the normal line/.test(result), "the simulated cell reports the true offset from the normal line");
+    const firstId = (await page.textContent("#validation-state")).match(/^Validation #(\d+)/)[1];
+    await page.waitForSelector(`#validation-history tbody tr[data-id='${firstId}']`);
+    // Earlier moves are listed from the server: after a reload, and under a newer one.
+    await page.reload();
+    await page.waitForSelector("body[data-ready='1']");
+    await page.click("nav a[data-page='validation']");
+    await page.waitForSelector(`#validation-history tbody tr[data-id='${firstId}']`);
+    log("after a reload the page lists validation #" + firstId);
+    await page.getByLabel("Board position", { exact: true }).selectOption("1");
+    await page.getByRole("button", { name: "Run validation move" }).click();
+    await page.waitForFunction((id) => {
+      const m = /^Validation #(\d+)/.exec(document.getElementById("validation-state").textContent);
+      return m && m[1] !== id;
+    }, firstId, { timeout: 150000 });
+    const secondId = (await page.textContent("#validation-state")).match(/^Validation #(\d+)/)[1];
+    await page.waitForFunction(([a, b]) => {
+      const ids = [...document.querySelectorAll("#validation-history tbody tr[data-id]")].map((r) => r.dataset.id);
+      return ids.length >= 2 && ids[0] === b && ids.includes(a);
+    }, [firstId, secondId]);
+    log("validation #" + secondId + " listed first, above #" + firstId);
   }
   await screenshot("validation");
 
@@ -274,8 +329,11 @@ async function main() {
   await page.getByLabel("Extra check pictures per position", { exact: true }).fill("0");
   await page.getByLabel("Ask me to place the board at each position").check();
   await page.getByRole("button", { name: "Start session" }).click();
+  const capturesAtStart = captureRequests.length;
   await page.waitForSelector("#placement-prompt:not([hidden])", { timeout: 60000 });
   check(/position 1/.test(await page.textContent("#placement-prompt-text")), "the prompt names the position");
+  await checkNoCapturePlaceholder("a new session waiting for the board");
+  check(captureRequests.length === capturesAtStart, "no capture was requested for the new session before it has one");
   await screenshot("placement-prompt");
   await page.getByRole("button", { name: "The board is in place" }).click();
   await page.waitForSelector("#session-state[data-state='done']", { timeout: 120000 });
@@ -289,6 +347,10 @@ async function main() {
   check(ops >= 20, "the API docs list the routes (" + ops + " shown)");
   log("API docs:", ops, "operations shown");
   await screenshot("api-docs");
+
+  check(notFound.length === 0, "no request answered 404: " + notFound.join(", "));
+  check(pageErrors.length === 0, "no uncaught errors in the page: " + pageErrors.join(" | "));
+  log("no 404, no uncaught error during the whole flow");
 }
 
 let code = 0;

@@ -225,6 +225,99 @@ async fn errors_have_the_documented_shape_and_status() {
     srv.stop().await;
 }
 
+/// Checks the security headers of one answer (`what` names it in the messages).
+fn assert_security_headers(headers: &reqwest::header::HeaderMap, what: &str) {
+    let get = |name: &str| {
+        headers
+            .get(name)
+            .and_then(|v| v.to_str().ok())
+            .unwrap_or_else(|| panic!("{what}: no {name} header in {headers:?}"))
+    };
+    let csp = get("content-security-policy");
+    for directive in [
+        "default-src 'self'",
+        "script-src 'self'",
+        "style-src 'self'",
+        "img-src 'self' data: blob:",
+        "connect-src 'self'",
+        "frame-ancestors 'none'",
+        "base-uri 'none'",
+        "form-action 'self'",
+    ] {
+        assert!(
+            csp.split(';').any(|d| d.trim().starts_with(directive)),
+            "{what}: {directive} missing from {csp}"
+        );
+    }
+    assert!(
+        !csp.contains("unsafe") && !csp.contains('*'),
+        "{what}: {csp}"
+    );
+    assert_eq!(get("x-frame-options"), "DENY", "{what}");
+    assert_eq!(get("x-content-type-options"), "nosniff", "{what}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_answer_carries_the_security_headers() {
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(&dir.path().join("data"), false).await;
+    let root = format!("http://{}", srv.addr);
+    for (method, url, status) in [
+        ("GET", format!("{root}/"), 200),
+        ("GET", format!("{root}/js/main.js"), 200),
+        ("GET", format!("{root}/style.css"), 200),
+        ("GET", format!("{root}/api-docs"), 200),
+        ("GET", format!("{root}/metrics"), 200),
+        ("GET", format!("{}/health", srv.base), 200),
+        ("GET", format!("{}/sessions/999", srv.base), 404),
+        ("GET", format!("{}/sessions/abc", srv.base), 422),
+        ("GET", format!("{}/no/such/route", srv.base), 404),
+        ("GET", format!("{root}/no-such-file.js"), 404),
+        ("DELETE", format!("{}/health", srv.base), 405),
+    ] {
+        let r = srv
+            .http
+            .request(method.parse().unwrap(), &url)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status().as_u16(), status, "{method} {url}");
+        assert_security_headers(r.headers(), &format!("{method} {url}"));
+    }
+    let big = "x".repeat(api::MAX_BODY_BYTES + 10);
+    let r = srv
+        .req(reqwest::Method::POST, "/sessions")
+        .json(&json!({ "name": big }))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 413);
+    assert_security_headers(r.headers(), "a body too large");
+
+    // The event stream: its head, read off the socket (the body never ends).
+    let mut events = open_events(srv.addr).await;
+    let head = read_until(&mut events, "\r\n\r\n").await;
+    let head = head.split("\r\n\r\n").next().unwrap();
+    assert!(head.starts_with("HTTP/1.1 200"), "{head}");
+    assert!(
+        head.to_ascii_lowercase()
+            .contains("content-type: text/event-stream"),
+        "{head}"
+    );
+    let mut headers = reqwest::header::HeaderMap::new();
+    for line in head.lines().skip(1) {
+        if let Some((k, v)) = line.split_once(':') {
+            headers.insert(
+                reqwest::header::HeaderName::from_bytes(k.trim().as_bytes()).unwrap(),
+                v.trim().parse().unwrap(),
+            );
+        }
+    }
+    assert_security_headers(&headers, "the event stream");
+    drop(events);
+    srv.stop().await;
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn auth_matrix() {
     let dir = tempfile::tempdir().unwrap();

@@ -3,8 +3,9 @@
 //! picks), then runs `tests/dashboard/flow.mjs` (Playwright, `playwright-core` driving
 //! Debian's Chromium), which signs in as a viewer and as an admin, runs a small session,
 //! solves, checks the charts and the 3D view drew pixels, activates, and visits the
-//! validation and schedules pages; all along it checks that no request answers 404.
-//! Screenshots: `target/dashboard-artifacts/`. A second test type-checks the
+//! validation and schedules pages; all along it checks the security headers, that the
+//! Content-Security-Policy is enforced and never violated, and that no request answers
+//! 404. Screenshots: `target/dashboard-artifacts/`. A second test type-checks the
 //! dashboard's modules (`// @ts-check` and JSDoc types) with TypeScript
 //! (`web/tsconfig.json`).
 //!

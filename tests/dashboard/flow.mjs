@@ -2,9 +2,10 @@
 // sign in (a viewer first: controls disabled; then an admin), run a small capture
 // session with pause and resume, compute the calibration, check that the charts, the
 // 3D view and the corner overlay really drew pixels, activate it, then validation and
-// schedules when the server has those routes. Throughout: no request answers 404 (no
-// broken picture before the first capture), and the solve is followed by events, not
-// polled.
+// schedules when the server has those routes. Throughout: the security headers are on
+// the page and the API's answers, the Content-Security-Policy is enforced and nothing
+// of the dashboard or the API docs violates it, no request answers 404 (no broken
+// picture before the first capture), and the solve is followed by events, not polled.
 // Screenshots go to $ARTIFACTS.
 //
 // Environment: BASE_URL (http://127.0.0.1:PORT), ARTIFACTS (directory), CHROMIUM
@@ -39,8 +40,21 @@ const page = context.pages()[0] || await context.newPage();
 page.setDefaultTimeout(30000);
 const pageErrors = [];
 page.on("pageerror", (e) => pageErrors.push(e.message));
+// Content-Security-Policy violations, as the page's `securitypolicyviolation` events
+// and as the console messages Chromium writes for them.
+const violations = [];
+const cspConsole = [];
+await page.exposeFunction("armcalCspViolation", (v) => violations.push(v));
+await page.addInitScript(() => {
+  document.addEventListener("securitypolicyviolation", (e) => {
+    window.armcalCspViolation({ directive: e.violatedDirective, blocked: e.blockedURI, source: e.sourceFile, line: e.lineNumber, sample: e.sample });
+  });
+});
 // 401s before signing in are expected; other errors are logged.
-page.on("console", (m) => { if (m.type() === "error" && !/status of 401/.test(m.text())) log("browser console error:", m.text()); });
+page.on("console", (m) => {
+  if (/Content[- ]Security[- ]Policy/i.test(m.text())) cspConsole.push(m.text());
+  else if (m.type() === "error" && !/status of 401/.test(m.text())) log("browser console error:", m.text());
+});
 // Every 404 (a missing picture, favicon or route) and every request of a capture or a
 // solve, to check what the page asked for and when.
 const notFound = [];
@@ -90,6 +104,18 @@ async function apiStatus(p) {
   }, { p, token: ADMIN });
 }
 
+/** The security headers every answer carries (`what` names the answer in messages). */
+function checkSecurityHeaders(headers, what) {
+  const csp = headers["content-security-policy"] || "";
+  for (const directive of ["default-src 'self'", "script-src 'self'", "style-src 'self'", "img-src 'self' data: blob:",
+    "connect-src 'self'", "frame-ancestors 'none'", "base-uri 'none'", "form-action 'self'"]) {
+    check(csp.split(";").some((d) => d.trim().startsWith(directive)), `${what}: the policy has ${directive} (${csp})`);
+  }
+  check(!/unsafe-|\*/.test(csp), `${what}: the policy allows no unsafe source or wildcard (${csp})`);
+  check(headers["x-frame-options"] === "DENY", `${what}: X-Frame-Options DENY (${headers["x-frame-options"]})`);
+  check(headers["x-content-type-options"] === "nosniff", `${what}: X-Content-Type-Options nosniff`);
+}
+
 /** The session page shows a placeholder, not a broken picture, before the first capture. */
 async function checkNoCapturePlaceholder(what) {
   const p = await page.evaluate(() => {
@@ -116,7 +142,31 @@ async function signIn(token, role) {
 
 async function main() {
   // --- sign-in and roles
-  await page.goto(BASE + "/");
+  const first = await page.goto(BASE + "/");
+  checkSecurityHeaders(first.headers(), "the dashboard page");
+  const api = await page.evaluate(async () => {
+    const r = await fetch("/api/v1/health");
+    return Object.fromEntries(r.headers.entries());
+  });
+  checkSecurityHeaders(api, "an API answer");
+  log("security headers on the page and on an API answer");
+  // The policy is enforced, and the two ways of noticing a violation work: an inline
+  // script put into the page is refused and reported.
+  await page.waitForSelector("body[data-ready='1'], #page-signin:not([hidden])");
+  const ran = await page.evaluate(() => {
+    const s = document.createElement("script");
+    s.textContent = "window.armcalInlineRan = true;";
+    document.body.append(s);
+    return window.armcalInlineRan === true;
+  });
+  check(!ran, "an injected inline script does not run");
+  for (let i = 0; i < 50 && !(violations.length && cspConsole.length); i++) await new Promise((r) => setTimeout(r, 100));
+  check(violations.some((v) => /script-src/.test(v.directive)), "the injected script is reported as a violation: " + JSON.stringify(violations));
+  check(cspConsole.length > 0, "Chromium writes the violation to the console");
+  violations.length = 0;
+  cspConsole.length = 0;
+  log("the Content-Security-Policy is enforced and its violations are noticed");
+
   if (ADMIN) {
     await page.waitForSelector("#page-signin:not([hidden])");
     log("sign-in page shown for a browser without a token");
@@ -341,16 +391,23 @@ async function main() {
   log("confirmed session done:", await page.textContent("#session-state"));
 
   // --- the interactive API docs (Swagger UI from the binary) render every route
+  const docs = page.waitForResponse((r) => new URL(r.url()).pathname === "/api-docs");
   await page.getByRole("link", { name: "API documentation" }).click();
+  checkSecurityHeaders((await docs).headers(), "the API docs page");
   await page.waitForSelector(".opblock-summary-path", { timeout: 30000 });
   const ops = await page.locator(".opblock-summary-path").count();
   check(ops >= 20, "the API docs list the routes (" + ops + " shown)");
   log("API docs:", ops, "operations shown");
+  // Expand one operation: Swagger UI draws more (and styles it) on demand.
+  await page.locator(".opblock-summary").first().click();
+  await page.waitForSelector(".opblock-body");
   await screenshot("api-docs");
 
+  check(violations.length === 0, "no Content-Security-Policy violation: " + JSON.stringify(violations));
+  check(cspConsole.length === 0, "no Content-Security-Policy message in the console: " + cspConsole.join(" | "));
   check(notFound.length === 0, "no request answered 404: " + notFound.join(", "));
   check(pageErrors.length === 0, "no uncaught errors in the page: " + pageErrors.join(" | "));
-  log("no 404, no uncaught error during the whole flow");
+  log("no policy violation, no 404, no uncaught error during the whole flow");
 }
 
 let code = 0;

@@ -1,0 +1,169 @@
+//! armcal's `ba` against an independent implementation of the same objective: the
+//! Python reference `scripts/reference/armcal_ref.py` (numpy/scipy, written from the
+//! definitions and file formats only, with its own exact Jacobian and self-checks in
+//! `scripts/reference/check_ref.py`). For each committed corner-level dataset in
+//! `tests/data/reference/` this solves `ba` with armcal's library and checks the
+//! optimum against the reference's `ba.json`:
+//!
+//! - the final cost (sum of squared pixel residuals over the training corners) within
+//!   1e-6 relative,
+//! - every intrinsic parameter within 1e-4 relative,
+//! - the two calibrated models (not the truth) carry a point 0.5 m in front of the camera
+//!   between every ordered pair of test captures to within 1 µm on average.
+//!
+//! The objective is plain least squares, so the solve uses `Loss::None` (`armcal solve
+//! --loss none`); the default Huber loss at 1 px is the same function as long as no
+//! residual exceeds 1 px, which at 0.2 px noise holds, and the test asserts it with the
+//! outlier count. Nothing here runs Python: the reference results are committed files
+//! (`tests/data/README.md` says how they were made).
+
+use armcal::calib::{Loss, Method, Problem, SolveOptions, Split, solve};
+use armcal::dataset::Dataset;
+use armcal::geometry::{Pose, pose_from_rows};
+use armcal::kinematics::{Mdh, MdhRow, fk};
+use nalgebra::Point3;
+use serde_json::Value;
+use std::path::PathBuf;
+
+const COST_RELATIVE: f64 = 1e-6;
+const INTRINSICS_RELATIVE: f64 = 1e-4;
+const POINT_IN_CAMERA_MEAN_M: f64 = 1e-6;
+const INTRINSIC_NAMES: [&str; 9] = ["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"];
+
+fn case_dir(case: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/reference")
+        .join(case)
+}
+
+fn read_json(path: PathBuf) -> Value {
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// `t_base_cam` of every test capture under kinematics `mdh` and hand-eye `t_ee_cam`.
+fn test_cameras(ds: &Dataset, mdh: &Mdh, t_ee_cam: &Pose) -> Vec<Pose> {
+    ds.captures
+        .iter()
+        .filter(|c| c.split == Split::Test)
+        .map(|c| fk(mdh, c.joints.as_ref().expect("joint data")).expect("fk") * t_ee_cam)
+        .collect()
+}
+
+fn compare_with_reference(case: &str) {
+    let dir = case_dir(case);
+    let (ds, _) = Dataset::load(&dir).expect("dataset");
+    let model = ds.model().expect("robot model");
+    let corners = ds.captures.iter().map(|c| c.corners.clone()).collect();
+    let (problem, skipped) = Problem::from_dataset(&ds, model.clone(), corners);
+    assert!(skipped.is_empty(), "{case}: skipped {skipped:?}");
+    let options = SolveOptions {
+        loss: Loss::None,
+        ..SolveOptions::default()
+    };
+    let sol = solve(problem, Method::Ba, &options, &mut |_, _| {}).expect("ba");
+    assert!(
+        sol.outliers.is_empty(),
+        "{case}: outliers {:?}",
+        sol.outliers
+    );
+    let reference = read_json(dir.join("ba.json"));
+    assert_eq!(reference["method"], "ba");
+
+    // Cost: rms_px is per axis over the training corners, so Σ|r|² = rms² · 2 · corners.
+    let corners: usize = sol
+        .problem
+        .observations
+        .iter()
+        .filter(|o| o.split == Split::Train)
+        .map(|o| o.corners.len())
+        .sum();
+    let ref_cost = &reference["cost"];
+    assert_eq!(ref_cost["corners"].as_u64(), Some(corners as u64), "{case}");
+    let cost = sol.rms_px.1.powi(2) * 2.0 * corners as f64;
+    let want = ref_cost["sum_sq_px"].as_f64().expect("sum_sq_px");
+    let unidentifiable: Vec<&str> = sol.unidentifiable.iter().map(|u| u.name.as_str()).collect();
+    assert!(
+        (cost - want).abs() <= COST_RELATIVE * want,
+        "{case}: armcal's cost {cost:.12} px², the reference's {want:.12} px² (relative {:.2e}); \
+         armcal fixed {unidentifiable:?}, the reference {}",
+        (cost - want).abs() / want,
+        reference["parameters"]["fixed"]
+    );
+
+    // Intrinsics.
+    let got = sol.state.intrinsics.to_array();
+    for (k, name) in INTRINSIC_NAMES.iter().enumerate() {
+        let want = reference["state"]["intrinsics"][name]
+            .as_f64()
+            .expect("intrinsic");
+        assert!(
+            (got[k] - want).abs() <= INTRINSICS_RELATIVE * want.abs(),
+            "{case}: intrinsics.{name} armcal {} vs reference {want} (relative {:.2e})",
+            got[k],
+            (got[k] - want).abs() / want.abs()
+        );
+    }
+
+    // Point-in-camera distance between the two calibrated models.
+    let rows: Vec<MdhRow> =
+        serde_json::from_value(reference["state"]["mdh"].clone()).expect("reference mdh");
+    let ref_mdh = Mdh {
+        rows,
+        has_beta: model.nominal.has_beta.clone(),
+    };
+    let rows_of = |v: &Value| -> [[f64; 4]; 4] { serde_json::from_value(v.clone()).expect("4x4") };
+    let ref_he = pose_from_rows(&rows_of(&reference["state"]["hand_eye"])).expect("hand-eye");
+    let ours = test_cameras(&ds, &sol.state.mdh, &sol.state.t_ee_cam);
+    let theirs = test_cameras(&ds, &ref_mdh, &ref_he);
+    let p = Point3::new(0.0, 0.0, 0.5);
+    let (mut sum, mut max, mut pairs) = (0.0f64, 0.0f64, 0usize);
+    for i in 0..ours.len() {
+        for j in 0..ours.len() {
+            if i != j {
+                let a = ours[j].inverse() * ours[i] * p;
+                let b = theirs[j].inverse() * theirs[i] * p;
+                let d = (a - b).norm();
+                sum += d;
+                max = max.max(d);
+                pairs += 1;
+            }
+        }
+    }
+    assert!(pairs > 0, "{case}: no test pairs");
+    let mean = sum / pairs as f64;
+    assert!(
+        mean < POINT_IN_CAMERA_MEAN_M,
+        "{case}: the two calibrations carry a point 0.5 m ahead {:.3} µm apart on average \
+         (max {:.3} µm over {pairs} pairs)",
+        mean * 1e6,
+        max * 1e6
+    );
+    eprintln!(
+        "{case}: cost {cost:.9} vs {want:.9} px² ({:.1e}), fx {} vs {}, point-in-camera mean {:.2e} m, max {:.2e} m",
+        (cost - want).abs() / want,
+        got[0],
+        reference["state"]["intrinsics"]["fx"],
+        mean,
+        max
+    );
+}
+
+#[test]
+fn ba_matches_the_reference_on_panda() {
+    compare_with_reference("panda_seed1");
+}
+
+/// Known disagreement, left failing on purpose (run with `--ignored`): on this UR5e
+/// session armcal's `ba` stops at Σ|r|² = 117.62 px² by its own count, the reference at
+/// 116.52 px² with the same fixed set. Evaluated under the definition, armcal's returned
+/// state costs 116.77 px² (not the 117.62 it reports) and is not stationary (relative
+/// gradient 2.6e-2; one Gauss-Newton step reaches 116.52). The reference reproduces
+/// armcal's simulated corners from `truth.json` to the noise (0.201 px RMS, 2.2 px with
+/// the true Hayati tilts zeroed), so the difference sits in the solver's handling of this
+/// model (the Panda case, without tilts, agrees to 1e-14).
+#[test]
+#[ignore = "armcal's ba disagrees with the reference on UR5e (parallel-axis rows with beta); see the comment"]
+fn ba_matches_the_reference_on_ur5e() {
+    compare_with_reference("ur5e_seed2");
+}

@@ -154,16 +154,13 @@ fn ba_matches_the_reference_on_panda() {
     compare_with_reference("panda_seed1");
 }
 
-/// Known disagreement, left failing on purpose (run with `--ignored`): on this UR5e
-/// session armcal's `ba` stops at Σ|r|² = 117.62 px² by its own count, the reference at
-/// 116.52 px² with the same fixed set. Evaluated under the definition, armcal's returned
-/// state costs 116.77 px² (not the 117.62 it reports) and is not stationary (relative
-/// gradient 2.6e-2; one Gauss-Newton step reaches 116.52). The reference reproduces
-/// armcal's simulated corners from `truth.json` to the noise (0.201 px RMS, 2.2 px with
-/// the true Hayati tilts zeroed), so the difference sits in the solver's handling of this
-/// model (the Panda case, without tilts, agrees to 1e-14).
+/// Ignored (run with `--ignored`): on this UR5e session armcal's solver leaves out 9
+/// captures (4 of them training) as "corner order of the 180°-symmetric board could not
+/// be resolved", although the simulated corners are in order, so it solves over 1330
+/// training corners where the reference uses all 1470 and the two optima cannot be
+/// compared. The test fails on that count before any numbers are compared.
 #[test]
-#[ignore = "armcal's ba disagrees with the reference on UR5e (parallel-axis rows with beta); see the comment"]
+#[ignore = "armcal skips 9 UR5e captures (corner order not resolved); see the comment"]
 fn ba_matches_the_reference_on_ur5e() {
     compare_with_reference("ur5e_seed2");
 }

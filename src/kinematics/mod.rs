@@ -16,13 +16,18 @@
 //! rotation or translation, whose derivative is a spatial twist `(omega, v)` in the
 //! base frame (`dT T^-1 = [omega]x, v`), so a point `p` fixed after that element moves
 //! by `dp = omega x p + v`.
+//!
+//! Model files may also give each link's mass and centre of mass ([`LinkInertial`]);
+//! [`gravity`] turns them into static joint torques and compliance deflections.
 
 mod fk;
+pub mod gravity;
 mod ik;
 mod model;
 
 pub use fk::{ChainJacobian, Twist, fk, fk_all, fk_with_jacobians};
 pub use ik::{IkError, IkOptions, solve_ik};
 pub use model::{
-    JointLimit, KinematicsError, Mdh, MdhRow, NominalTable, ParamKind, RobotModel, builtin_models,
+    JointLimit, KinematicsError, LinkInertial, Mdh, MdhRow, NominalTable, ParamKind, RobotModel,
+    builtin_models,
 };

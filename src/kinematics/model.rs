@@ -1,4 +1,5 @@
-//! Robot models as data: MDH tables and joint limits read from `config/robots/*.toml`.
+//! Robot models as data: MDH tables, joint limits and (optionally) link masses and
+//! centres of mass, read from `config/robots/*.toml`.
 
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -39,6 +40,14 @@ pub enum KinematicsError {
         joint: usize,
         /// The value.
         value: f64,
+    },
+    /// Link inertials that do not match the chain (one per joint row).
+    #[error("{actual} link inertials for a chain of {expected} joints: give one per joint")]
+    InertialCount {
+        /// Joints of the chain.
+        expected: usize,
+        /// Inertials supplied.
+        actual: usize,
     },
 }
 
@@ -190,7 +199,18 @@ pub struct JointLimit {
     pub max_acceleration: f64,
 }
 
-/// A robot model: nominal MDH table, joint limits and a home configuration.
+/// Mass properties of one link (the body that joint `i` moves, up to joint `i + 1`):
+/// what static joint torques under gravity need ([`crate::kinematics::gravity`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LinkInertial {
+    /// Mass, kg.
+    pub mass_kg: f64,
+    /// Centre of mass in the link's own MDH frame (frame `i`, on joint `i`'s axis), m.
+    pub com_m: [f64; 3],
+}
+
+/// A robot model: nominal MDH table, joint limits, a home configuration and, where the
+/// model file gives them, the links' masses and centres of mass.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RobotModel {
     /// Short name (`panda`, `ur5e`).
@@ -203,6 +223,8 @@ pub struct RobotModel {
     pub limits: Vec<JointLimit>,
     /// A comfortable configuration: first IK seed, simulator home.
     pub home: Vec<f64>,
+    /// One per joint row when the model file gives `mass` and `com` (all rows or none).
+    pub inertials: Option<Vec<LinkInertial>>,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -218,6 +240,12 @@ struct JointFile {
     upper: f64,
     max_velocity: f64,
     max_acceleration: f64,
+    /// Link mass, kg.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    mass: Option<f64>,
+    /// Link centre of mass in the row's MDH frame, m.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    com: Option<[f64; 3]>,
 }
 
 /// A joint row's `beta`: `true`/`false` says whether the tilt is a parameter (at 0 rad);
@@ -345,6 +373,7 @@ impl RobotModel {
         let mut rows = Vec::new();
         let mut has_beta = Vec::new();
         let mut limits = Vec::new();
+        let mut inertials = Vec::new();
         for (i, j) in f.joints.iter().enumerate() {
             for (what, v) in [
                 ("a", j.a),
@@ -393,7 +422,38 @@ impl RobotModel {
                 max_velocity: j.max_velocity,
                 max_acceleration: j.max_acceleration,
             });
+            match (j.mass, j.com) {
+                (Some(mass_kg), Some(com_m)) => {
+                    if !(mass_kg.is_finite() && mass_kg >= 0.0) {
+                        return Err(bad(format!(
+                            "joint {} mass {mass_kg} kg must be finite and >= 0",
+                            i + 1
+                        )));
+                    }
+                    if !com_m.iter().all(|v| v.is_finite()) {
+                        return Err(bad(format!("joint {} com is not finite", i + 1)));
+                    }
+                    inertials.push(LinkInertial { mass_kg, com_m });
+                }
+                (None, None) => {}
+                _ => {
+                    return Err(bad(format!(
+                        "joint {}: give mass and com together (kg; m in the row's frame)",
+                        i + 1
+                    )));
+                }
+            }
         }
+        let inertials = match inertials.len() {
+            0 => None,
+            k if k == limits.len() => Some(inertials),
+            k => {
+                return Err(bad(format!(
+                    "{k} of {} joint rows give mass and com: give them on every row or none",
+                    limits.len()
+                )));
+            }
+        };
         let fl = &f.flange;
         if ![fl.a, fl.alpha, fl.d, fl.theta]
             .iter()
@@ -428,13 +488,15 @@ impl RobotModel {
             nominal: Mdh { rows, has_beta },
             limits,
             home,
+            inertials,
         })
     }
 
     /// The model as a model file (`config/robots/*.toml` layout) that
     /// [`RobotModel::from_toml`] reads back equal, with `beta` written on every joint
     /// row: the tilt in radians where it is a parameter and non-zero, else `true` or
-    /// `false`. `header` goes first as `#` comment lines.
+    /// `false`; `mass` and `com` on every row where the model has link inertials.
+    /// `header` goes first as `#` comment lines.
     pub fn to_toml(&self, header: &str) -> Result<String, KinematicsError> {
         let rows = &self.nominal.rows;
         let (Some(flange), true) = (rows.last(), rows.len() == self.limits.len() + 1) else {
@@ -447,11 +509,20 @@ impl RobotModel {
                 ),
             });
         };
+        if let Some(m) = &self.inertials
+            && m.len() != self.limits.len()
+        {
+            return Err(KinematicsError::InertialCount {
+                expected: self.limits.len(),
+                actual: m.len(),
+            });
+        }
         let joints = rows
             .iter()
             .zip(&self.limits)
             .zip(&self.nominal.has_beta)
-            .map(|((r, l), &free)| JointFile {
+            .enumerate()
+            .map(|(i, ((r, l), &free))| JointFile {
                 a: r.a,
                 alpha: r.alpha,
                 d: r.d,
@@ -465,6 +536,8 @@ impl RobotModel {
                 upper: l.upper,
                 max_velocity: l.max_velocity,
                 max_acceleration: l.max_acceleration,
+                mass: self.inertials.as_ref().map(|m| m[i].mass_kg),
+                com: self.inertials.as_ref().map(|m| m[i].com_m),
             })
             .collect();
         let file = ModelFile {
@@ -502,7 +575,7 @@ impl RobotModel {
 
     /// This model with its nominal rows replaced by `table`'s (same structure: one row
     /// per joint then the flange, finite values, `beta` non-zero only on rows where the
-    /// model has it). Limits, home and name stay the model's.
+    /// model has it). Limits, home, name and link inertials stay the model's.
     pub fn with_nominal(mut self, table: &NominalTable) -> Result<Self, KinematicsError> {
         let bad = |reason: String| KinematicsError::BadModel {
             path: format!("{} with nominal table from {}", self.name, table.source),
@@ -717,6 +790,106 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("flange has a value that is not finite"), "{e}");
+    }
+
+    /// UR publishes each link's centre of mass in its standard-DH frame; the model files
+    /// hold them converted into the rows' MDH frames. Both must put every centre of mass
+    /// at the same place in the base frame, at any joint values.
+    #[test]
+    fn ur_centres_of_mass_convert_exactly_from_standard_dh() {
+        use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+        use rand::{Rng, SeedableRng};
+        use std::f64::consts::FRAC_PI_2;
+        // UR's "DH parameters for calculations of kinematics and dynamics" table:
+        // standard DH (a, d, alpha) per joint, then mass and centre of mass per link.
+        type Table = [([f64; 3], f64, [f64; 3]); 6];
+        let ur5e: Table = [
+            ([0.0, 0.1625, FRAC_PI_2], 3.761, [0.0, -0.02561, 0.00193]),
+            ([-0.425, 0.0, 0.0], 8.058, [0.2125, 0.0, 0.11336]),
+            ([-0.3922, 0.0, 0.0], 2.846, [0.15, 0.0, 0.0265]),
+            ([0.0, 0.1333, FRAC_PI_2], 1.37, [0.0, -0.0018, 0.01634]),
+            ([0.0, 0.0997, -FRAC_PI_2], 1.3, [0.0, 0.0018, 0.01634]),
+            ([0.0, 0.0996, 0.0], 0.365, [0.0, 0.0, -0.001159]),
+        ];
+        let ur10e: Table = [
+            ([0.0, 0.1807, FRAC_PI_2], 7.369, [0.021, 0.0, 0.027]),
+            ([-0.6127, 0.0, 0.0], 13.051, [0.38, 0.0, 0.158]),
+            ([-0.57155, 0.0, 0.0], 3.989, [0.24, 0.0, 0.068]),
+            ([0.0, 0.17415, FRAC_PI_2], 2.1, [0.0, 0.007, 0.018]),
+            ([0.0, 0.11985, -FRAC_PI_2], 1.98, [0.0, 0.007, 0.018]),
+            ([0.0, 0.11655, 0.0], 0.615, [0.0, 0.0, -0.026]),
+        ];
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        for (name, table) in [("ur5e", ur5e), ("ur10e", ur10e)] {
+            let m = RobotModel::load(name).unwrap();
+            let links = m.inertials.clone().unwrap();
+            for (i, (_, mass, _)) in table.iter().enumerate() {
+                assert_eq!(links[i].mass_kg, *mass, "{name} link {}", i + 1);
+            }
+            for _ in 0..50 {
+                let q: Vec<f64> = (0..6).map(|_| rng.random_range(-3.0..3.0)).collect();
+                let frames = crate::kinematics::fk_all(&m.nominal, &q).unwrap();
+                // Standard DH: T_{i-1,i} = RotZ(q_i) TransZ(d_i) TransX(a_i) RotX(alpha_i).
+                let mut t = Isometry3::identity();
+                for (i, ([a, d, alpha], _, com)) in table.iter().enumerate() {
+                    t =
+                        t * Isometry3::from_parts(
+                            Translation3::identity(),
+                            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), q[i]),
+                        ) * Isometry3::translation(*a, 0.0, *d)
+                            * Isometry3::from_parts(
+                                Translation3::identity(),
+                                UnitQuaternion::from_axis_angle(&Vector3::x_axis(), *alpha),
+                            );
+                    let want = t * Point3::from(*com);
+                    let c = links[i].com_m;
+                    let got = frames[i] * Point3::from(c);
+                    assert!(
+                        (want - got).norm() < 1e-12,
+                        "{name} link {} at {q:?}: UR {want} vs model {got}",
+                        i + 1
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn inertials_are_optional_but_all_or_none() {
+        let text = BUILTIN[0].1;
+        let bare: String = text
+            .lines()
+            .filter(|l| !l.starts_with("mass =") && !l.starts_with("com ="))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        let m = RobotModel::from_toml(&bare, "bare.toml").unwrap();
+        assert_eq!(m.inertials, None);
+        assert_eq!(m.nominal, RobotModel::load("panda").unwrap().nominal);
+        let back = RobotModel::from_toml(&m.to_toml("").unwrap(), "copy.toml").unwrap();
+        assert_eq!(back, m);
+        // One row without its mass: named, and so is a mass without a centre of mass.
+        let partial = text.replacen("mass = 4.970684\n", "", 1);
+        let e = RobotModel::from_toml(&partial, "p.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("joint 1: give mass and com together"), "{e}");
+        let one = bare.replacen(
+            "max_acceleration = 15.0\n",
+            "max_acceleration = 15.0\nmass = 1.0\ncom = [0.0, 0.0, 0.0]\n",
+            1,
+        );
+        let e = RobotModel::from_toml(&one, "p.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("1 of 7 joint rows give mass and com"), "{e}");
+        let negative = text.replacen("mass = 4.970684", "mass = -4.9", 1);
+        let e = RobotModel::from_toml(&negative, "p.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("joint 1 mass -4.9 kg"), "{e}");
+        let panda = RobotModel::load("panda").unwrap();
+        assert_eq!(panda.inertials.as_ref().map(Vec::len), Some(7));
+        assert_eq!(panda.inertials.unwrap()[6].mass_kg, 0.735522);
     }
 
     #[test]

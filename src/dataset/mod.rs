@@ -4,7 +4,17 @@
 //! A dataset directory holds `dataset.json` plus the images it names (relative paths
 //! inside the directory). Extensions beyond DESIGN's example, all optional:
 //! per capture `"corners"` (pre-detected or simulated corners in OpenCV order, pixels)
-//! which solvers use instead of detecting; `"flange_pose"` instead of `"joints"`.
+//! which solvers use instead of detecting; `"flange_pose"` instead of `"joints"`;
+//! at the top level `"payload": {"mass_kg": m, "com_m": [x, y, z]}`, what the arm
+//! carries on its flange (tool, camera, mount) as its owner declares it: mass in kg and
+//! centre of mass in the flange frame in metres, for models of joint compliance under
+//! gravity ([`crate::kinematics::gravity`]).
+//!
+//! `truth.json` may also hold, from a simulated cell with a real arm's error sources,
+//! `"arm_errors"` (every source and its values, as the simulator records them) and
+//! `"captures"`: per capture its `"id"`, the true flange pose at the exposure
+//! `"t_base_ee"` (row-major 4x4, metres) that the reported joints do not quite give,
+//! the true link-side `"joints"` (radians) and the links' `"temperature_rise_k"`.
 //! Writers produce a directory atomically: everything goes to a hidden sibling
 //! directory that is renamed into place only when complete.
 
@@ -12,6 +22,7 @@ mod problem;
 
 pub use crate::calib::Split;
 use crate::camera_model::Intrinsics;
+use crate::kinematics::gravity::Payload;
 use crate::kinematics::{KinematicsError, MdhRow, NominalTable, RobotModel};
 pub use crate::target::{BoardSpec, ImageSize, MAX_BOARD_SIDE};
 use serde::{Deserialize, Serialize};
@@ -65,6 +76,9 @@ pub struct Dataset {
     /// them and report offsets against them. Absent: the model's own table.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub nominal: Option<NominalTable>,
+    /// What the flange carries, as declared (see the module docs); absent: unknown.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub payload: Option<Payload>,
     /// Captures in order.
     pub captures: Vec<Capture>,
 }
@@ -87,6 +101,28 @@ pub struct Truth {
     /// Laser tracker ground truth, where simulated.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tracker: Option<TrackerTruth>,
+    /// The arm's error sources and their values, as the simulator records them
+    /// (`sim::ImperfectArm` with a per-source summary); absent for an ideal arm.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arm_errors: Option<serde_json::Value>,
+    /// Per capture, the true state at the exposure; empty for an ideal arm, whose true
+    /// flange pose is the true kinematics of the reported joints.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub captures: Vec<CaptureTruth>,
+}
+
+/// The truth of one capture of an imperfect simulated arm.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CaptureTruth {
+    /// The capture's id in `dataset.json`.
+    pub id: String,
+    /// True `t_base_ee` at the exposure, row-major, metres.
+    pub t_base_ee: [[f64; 4]; 4],
+    /// True link-side joint angles at the exposure, radians.
+    pub joints: Vec<f64>,
+    /// Temperature rise of the links at the exposure, K.
+    #[serde(default)]
+    pub temperature_rise_k: f64,
 }
 
 /// Where the simulated laser tracker and its marker were.
@@ -218,6 +254,9 @@ impl Dataset {
         }
         if self.captures.is_empty() {
             return Err("no captures".into());
+        }
+        if let Some(p) = &self.payload {
+            p.validate()?;
         }
         let mut ids = HashSet::new();
         for c in &self.captures {
@@ -414,6 +453,7 @@ mod tests {
                 height: 1080,
             },
             nominal: None,
+            payload: None,
             captures: vec![Capture {
                 id: "p0-000".into(),
                 placement: 0,
@@ -491,6 +531,44 @@ mod tests {
         d.captures[0].placement = MAX_PLACEMENTS - 1;
         assert!(d.validate().is_ok());
         assert_eq!(d.placements(), MAX_PLACEMENTS);
+    }
+
+    #[test]
+    fn payload_is_optional_and_checked() {
+        let v = serde_json::to_value(sample()).unwrap();
+        assert!(v.get("payload").is_none(), "absent, not null");
+        let mut d = sample();
+        d.payload = Some(Payload {
+            mass_kg: 0.8,
+            com_m: [0.0, 0.01, 0.03],
+        });
+        let json = serde_json::to_string(&d).unwrap();
+        assert!(json.contains(r#""payload":{"mass_kg":0.8,"com_m":[0.0,0.01,0.03]}"#));
+        assert_eq!(Dataset::from_json_str(&json, "x").unwrap(), d);
+        d.payload = Some(Payload {
+            mass_kg: -0.8,
+            com_m: [0.0; 3],
+        });
+        assert!(d.validate().unwrap_err().contains("payload mass"));
+    }
+
+    #[test]
+    fn truth_without_arm_errors_reads_and_writes_as_before() {
+        let truth = Truth {
+            robot: "panda".into(),
+            mdh: RobotModel::load("panda").unwrap().nominal.rows,
+            hand_eye: crate::geometry::pose_to_rows(&crate::geometry::Pose::identity()),
+            intrinsics: Intrinsics::pinhole(1000.0, 1000.0, 960.0, 540.0),
+            boards: vec![],
+            board: sample().board,
+            tracker: None,
+            arm_errors: None,
+            captures: vec![],
+        };
+        let v = serde_json::to_value(&truth).unwrap();
+        assert!(v.get("arm_errors").is_none() && v.get("captures").is_none());
+        let back: Truth = serde_json::from_value(v).unwrap();
+        assert_eq!(back, truth);
     }
 
     #[test]

@@ -22,6 +22,14 @@
 //!   kinematics would report; here it is computed from the world's TRUE kinematics
 //!   ([`World::true_mdh`](crate::sim::World)), i.e. it is the ground truth that no real
 //!   controller gives you. Calibration code must not treat it as a measurement.
+//! * **A real arm.** With [`SimOptions::imperfections`] (ideal by default) the arm
+//!   carries the error sources of [`ArmImperfections`]: [`Robot::joint_state`] reports
+//!   quantised, noisy encoder readings, the arm keeps a small decaying motion after each
+//!   arrival (so a frame exposed after the joint reading sees a slightly different pose),
+//!   and the true flange pose ([`Robot::flange_pose`], the camera's view) adds the lost
+//!   motion of each joint's last approach, the compliance under gravity and the thermal
+//!   growth of the links over simulated time. The arm's draws (true masses, payload,
+//!   lost motion) come from [`SimOptions::seed`].
 //! * **Camera.** [`Camera::grab`] exposes a frame after the call starts, at the arm's
 //!   true pose at that moment, and delivers it [`SimOptions::camera_latency`] later. It
 //!   renders the nearest board whose inner corners all project inside the image with
@@ -59,8 +67,12 @@ use super::robot::{
     SafetyState, check_target,
 };
 use crate::geometry::{Pose, pose_to_rows};
-use crate::kinematics::fk;
-use crate::sim::{RenderOptions, World, WorldError, WorldOptions, render_board, render_depth};
+use crate::kinematics::{KinematicsError, fk};
+use crate::sim::{
+    ArmImperfections, ImperfectArm, RenderOptions, World, WorldError, WorldOptions, render_board,
+    render_depth,
+};
+use rand_distr::{Distribution, Normal};
 
 /// Longest single wall-clock wait of a blocked call, so stop() and faults are noticed.
 const MAX_WAIT: Duration = Duration::from_millis(20);
@@ -91,6 +103,8 @@ pub struct SimOptions {
     pub seed: u64,
     /// Initial joints; None = the robot model's home configuration.
     pub initial_joints: Option<Vec<f64>>,
+    /// Error sources of a real arm ([`ArmImperfections::ideal`]: an exact arm).
+    pub imperfections: ArmImperfections,
 }
 
 impl Default for SimOptions {
@@ -108,6 +122,7 @@ impl Default for SimOptions {
             render: RenderOptions::default(),
             seed: 0,
             initial_joints: None,
+            imperfections: ArmImperfections::ideal(),
         }
     }
 }
@@ -167,6 +182,9 @@ pub enum SimCellError {
     /// The world could not be built.
     #[error("simulated world: {0}")]
     World(#[from] WorldError),
+    /// The arm's error sources do not fit its model.
+    #[error("simulated arm: {0}")]
+    Arm(#[from] KinematicsError),
 }
 
 /// Faults the simulated cell can be given (see [`SimFaults`]).
@@ -423,6 +441,12 @@ struct State {
     camera_timeout: bool,
     corrupt_frames: u32,
     last_error: Option<String>,
+    /// Per joint, the direction of its last move (+1 / -1): the side of its lost motion.
+    approach: Vec<f64>,
+    /// Per joint, the direction of the last move (0: did not move) and when it arrived
+    /// (simulated s): the residual motion after it.
+    travel: Vec<f64>,
+    arrived: Option<f64>,
 }
 
 impl State {
@@ -441,8 +465,12 @@ impl State {
             self.q = self.sample_now().0;
             self.motion = None;
         }
+        self.arrived = None;
     }
 }
+
+/// Stream of the arm's draws and encoder noise, apart from the renderer's.
+const ARM_STREAM: u64 = 0xa3e1_5eed_0000_0011;
 
 struct CamState {
     rng: ChaCha8Rng,
@@ -452,6 +480,7 @@ struct CamState {
 struct Shared {
     world: World,
     opts: SimOptions,
+    arm: ImperfectArm,
     limits: JointLimits,
     state: Mutex<State>,
     cond: Condvar,
@@ -492,6 +521,51 @@ impl Shared {
             .unwrap_or_else(|p| p.into_inner().0)
     }
 
+    /// Encoder-side joints and velocities now: the profile, plus the residual motion
+    /// after the last arrival of an imperfect arm.
+    fn sample(&self, st: &State) -> (Vec<f64>, Vec<f64>) {
+        let (mut q, qd) = st.sample_now();
+        if let (Some(t0), None) = (st.arrived, &st.motion) {
+            let r = self.arm.residual(st.clock.now() - t0, &st.travel);
+            q.iter_mut().zip(r).for_each(|(q, r)| *q += r);
+        }
+        (q, qd)
+    }
+
+    /// The true flange pose for encoder-side joints `q` at simulated time `t`: the true
+    /// kinematics, plus the arm's lost motion, compliance and thermal growth.
+    fn true_flange(&self, q: &[f64], approach: &[f64], t: f64) -> Result<Pose, KinematicsError> {
+        if self.arm.is_ideal() {
+            return fk(&self.world.true_mdh, q);
+        }
+        let mdh = self.arm.thermal_mdh(&self.world.true_mdh, t);
+        let held: Vec<f64> = q
+            .iter()
+            .zip(self.arm.lost_motion(approach))
+            .map(|(a, b)| a + b)
+            .collect();
+        let link: Vec<f64> = held
+            .iter()
+            .zip(self.arm.deflection(&mdh, &held)?)
+            .map(|(a, b)| a + b)
+            .collect();
+        fk(&mdh, &link)
+    }
+
+    /// The controller's reading of encoder positions `q` at stream sample `stamp`: the
+    /// noise is a function of the sample, so two reads of one sample agree.
+    fn reported(&self, q: &[f64], stamp: f64) -> Vec<f64> {
+        if self.opts.imperfections.encoder.is_none() {
+            return q.to_vec();
+        }
+        let k = (stamp / self.period()).round() as u64;
+        let mut rng = ChaCha8Rng::seed_from_u64(
+            self.opts.seed ^ ARM_STREAM ^ k.wrapping_mul(0x9e37_79b9_7f4a_7c15),
+        );
+        let n = Normal::new(0.0, 1.0).expect("unit normal");
+        self.arm.read(q, &mut || n.sample(&mut rng))
+    }
+
     fn disconnected() -> RobotError {
         RobotError::Disconnected {
             what: "simulated controller connection dropped (SimFault::Disconnect)".into(),
@@ -506,8 +580,9 @@ impl Shared {
     }
 
     /// A state read: ticks the discrete clock, honours disconnects and stalls.
-    /// Returns the joint state and the true joint positions behind it.
-    fn read(&self) -> Result<(JointState, Vec<f64>), RobotError> {
+    /// Returns the joint state, the true encoder-side joint positions behind it, the
+    /// simulated time and the joints' directions of approach.
+    fn read(&self) -> Result<(JointState, Vec<f64>, f64, Vec<f64>), RobotError> {
         let mut st = self.lock();
         if !st.connected {
             return Err(Self::disconnected());
@@ -519,16 +594,24 @@ impl Shared {
             if now - stall.since >= self.opts.stream_timeout.as_secs_f64() {
                 return Err(self.stall_timeout());
             }
-            return Ok((stall.frozen.clone(), stall.frozen_q.clone()));
+            return Ok((
+                stall.frozen.clone(),
+                stall.frozen_q.clone(),
+                stall.since,
+                st.approach.clone(),
+            ));
         }
-        let (q, qd) = st.sample_now();
+        let (q, qd) = self.sample(&st);
+        let stamp = self.stamp(now);
         Ok((
             JointState {
-                positions: q.clone(),
+                positions: self.reported(&q, stamp),
                 velocities: qd,
-                timestamp: self.stamp(now),
+                timestamp: stamp,
             },
             q,
+            now,
+            st.approach.clone(),
         ))
     }
 
@@ -547,13 +630,14 @@ impl Shared {
             SimFault::StallStream => {
                 if st.stall.is_none() {
                     let now = st.clock.now();
-                    let (q, qd) = st.sample_now();
+                    let (q, qd) = self.sample(st);
+                    let stamp = self.stamp(now);
                     st.stall = Some(Stall {
                         since: now,
                         frozen: JointState {
-                            positions: q.clone(),
+                            positions: self.reported(&q, stamp),
                             velocities: qd,
-                            timestamp: self.stamp(now),
+                            timestamp: stamp,
                         },
                         frozen_q: q,
                     });
@@ -587,6 +671,10 @@ impl SimCell {
     pub fn new(world: World, opts: SimOptions) -> Result<Self, SimCellError> {
         let n = world.model.joints();
         opts.validate(n)?;
+        let arm = opts.imperfections.draw(
+            &world.model,
+            &mut ChaCha8Rng::seed_from_u64(opts.seed ^ ARM_STREAM),
+        )?;
         let limits = JointLimits {
             lower: world.model.limits.iter().map(|l| l.lower).collect(),
             upper: world.model.limits.iter().map(|l| l.upper).collect(),
@@ -620,6 +708,9 @@ impl SimCell {
             camera_timeout: false,
             corrupt_frames: 0,
             last_error: None,
+            approach: vec![1.0; n],
+            travel: vec![0.0; n],
+            arrived: None,
         };
         let camera = CamState {
             rng: ChaCha8Rng::seed_from_u64(opts.seed),
@@ -629,6 +720,7 @@ impl SimCell {
             shared: Arc::new(Shared {
                 world,
                 opts,
+                arm,
                 limits,
                 state: Mutex::new(state),
                 cond: Condvar::new(),
@@ -680,6 +772,11 @@ impl SimCell {
         &self.shared.opts
     }
 
+    /// The arm's drawn error sources (true masses, payload, lost motion).
+    pub fn arm(&self) -> &ImperfectArm {
+        &self.shared.arm
+    }
+
     /// Joint limits of the arm (from the robot model).
     pub fn joint_limits(&self) -> JointLimits {
         self.shared.limits.clone()
@@ -719,16 +816,20 @@ impl Robot for SimRobot {
     }
 
     fn joint_state(&self) -> Result<JointState, RobotError> {
-        self.shared.read().map(|(s, _)| s)
+        self.shared.read().map(|(s, ..)| s)
     }
 
     /// The TRUE flange pose (see the module docs): what a controller would report,
-    /// computed from the world's true kinematics.
+    /// computed from the world's true kinematics and, for an imperfect arm, every error
+    /// source.
     fn flange_pose(&self) -> Result<[[f64; 4]; 4], RobotError> {
-        let (_, q) = self.shared.read()?;
-        let t = fk(&self.shared.world.true_mdh, &q).map_err(|e| RobotError::Protocol {
-            what: format!("simulated forward kinematics: {e}"),
-        })?;
+        let (_, q, now, approach) = self.shared.read()?;
+        let t = self
+            .shared
+            .true_flange(&q, &approach, now)
+            .map_err(|e| RobotError::Protocol {
+                what: format!("simulated forward kinematics: {e}"),
+            })?;
         Ok(pose_to_rows(&t))
     }
 
@@ -765,6 +866,25 @@ impl Robot for SimRobot {
         let (v, a) = joint_rates(&sh.limits, limits);
         let start = st.q.clone();
         let delta: Vec<f64> = target.iter().zip(&start).map(|(t, s)| t - s).collect();
+        st.arrived = None;
+        st.travel = delta
+            .iter()
+            .map(|d| {
+                if *d > 0.0 {
+                    1.0
+                } else if *d < 0.0 {
+                    -1.0
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let travel = st.travel.clone();
+        for (a, t) in st.approach.iter_mut().zip(travel) {
+            if t != 0.0 {
+                *a = t;
+            }
+        }
         let motion = Motion {
             start,
             target: target.to_vec(),
@@ -816,6 +936,7 @@ impl Robot for SimRobot {
             }
             if now >= t_end {
                 st.halt();
+                st.arrived = Some(t_end);
                 let q = st.q.clone();
                 let max_err = q
                     .iter()
@@ -916,15 +1037,17 @@ pub struct BoardInView {
 impl SimCamera {
     /// The board a frame taken at joints `q` shows: the nearest one whose inner corners
     /// all project inside the image (None: the frame shows part of a board or none).
+    /// (Through the true kinematics of `q`, without an imperfect arm's error sources.)
     pub fn board_in_view(&self, q: &[f64]) -> Option<BoardInView> {
-        board_in_view(&self.shared.world, q).map(|(b, _)| b)
+        let t_base_cam = self.shared.world.t_base_cam(q).ok()?;
+        board_in_view(&self.shared.world, &t_base_cam).map(|(b, _)| b)
     }
 
-    fn render(&self, q: &[f64], rng: &mut ChaCha8Rng) -> (Vec<u8>, Option<DepthImage>) {
+    fn render(&self, t_base_cam: &Pose, rng: &mut ChaCha8Rng) -> (Vec<u8>, Option<DepthImage>) {
         let w = &self.shared.world;
         let opts = &self.shared.opts;
         let size = w.image;
-        match board_in_view(w, q).or_else(|| board_in_part(w, q)) {
+        match board_in_view(w, t_base_cam).or_else(|| board_in_part(w, t_base_cam)) {
             Some((_, t_cam_board)) => {
                 let img = render_board(
                     &w.intrinsics,
@@ -967,11 +1090,10 @@ impl SimCamera {
     }
 }
 
-/// Nearest board with at least one inner corner in view at joints `q` (in front of the
-/// camera, projecting inside the image), with its `t_cam_board`: what a camera close to a
-/// board sees when no board is wholly in view.
-fn board_in_part(w: &World, q: &[f64]) -> Option<(BoardInView, Pose)> {
-    let t_base_cam = w.t_base_cam(q).ok()?;
+/// Nearest board with at least one inner corner in view of a camera at `t_base_cam` (in
+/// front of the camera, projecting inside the image), with its `t_cam_board`: what a
+/// camera close to a board sees when no board is wholly in view.
+fn board_in_part(w: &World, t_base_cam: &Pose) -> Option<(BoardInView, Pose)> {
     let (width, height) = (w.image.width as f64, w.image.height as f64);
     let k = &w.intrinsics;
     let mut best: Option<(BoardInView, Pose)> = None;
@@ -1010,9 +1132,8 @@ fn board_in_part(w: &World, q: &[f64]) -> Option<(BoardInView, Pose)> {
     best
 }
 
-/// Nearest board wholly in view at joints `q`, with its `t_cam_board`.
-fn board_in_view(w: &World, q: &[f64]) -> Option<(BoardInView, Pose)> {
-    let t_base_cam = w.t_base_cam(q).ok()?;
+/// Nearest board wholly in view of a camera at `t_base_cam`, with its `t_cam_board`.
+fn board_in_view(w: &World, t_base_cam: &Pose) -> Option<(BoardInView, Pose)> {
     let (width, height) = (w.image.width as f64, w.image.height as f64);
     let s = w.board.square_mm * 1e-3;
     let centre = nalgebra::Point3::new(
@@ -1092,13 +1213,20 @@ impl Camera for SimCamera {
         // Exposure: now, at the arm's true pose.
         let timestamp = SystemTime::now();
         let exposed = st.clock.now();
-        let (q, _) = st.sample_now();
+        let (q, _) = sh.sample(&st);
+        let approach = st.approach.clone();
         let corrupt = st.corrupt_frames > 0;
         if corrupt {
             st.corrupt_frames -= 1;
         }
         drop(st);
-        let (data, depth) = self.render(&q, &mut cam.rng);
+        let t_base_cam = sh
+            .true_flange(&q, &approach, exposed)
+            .map(|t| t * sh.world.t_ee_cam)
+            .map_err(|e| CameraError::BadFrame {
+                reason: format!("simulated camera pose: {e}"),
+            })?;
+        let (data, depth) = self.render(&t_base_cam, &mut cam.rng);
         // Delivery after the latency.
         let delivered = exposed + sh.opts.camera_latency.as_secs_f64();
         let mut st = sh.lock();
@@ -1199,7 +1327,7 @@ impl SimFaults {
     /// The true state of the arm now.
     pub fn arm_state(&self) -> SimArmState {
         let st = self.shared.lock();
-        let (q, qd) = st.sample_now();
+        let (q, qd) = self.shared.sample(&st);
         SimArmState {
             moving: st.motion.is_some(),
             q,
@@ -1546,7 +1674,7 @@ mod tests {
         };
         // At the start pose the camera may look at part of a board (rendered since the
         // close views of the validation move need it); otherwise the frame is empty.
-        let part = board_in_part(c.world(), &home);
+        let part = board_in_part(c.world(), &c.world().t_base_cam(&home).unwrap());
         if part.is_none() {
             assert!(spread(&f.data) > spread(&empty.data) + 80);
         }
@@ -1611,6 +1739,75 @@ mod tests {
         assert!(matches!(cam.grab(), Err(CameraError::Disconnected { .. })));
         // The robot is unaffected by camera faults.
         assert!(c.robot().joint_state().is_ok());
+    }
+
+    #[test]
+    fn an_imperfect_arm_reads_noisy_joints_and_sits_off_its_kinematics() {
+        let model = crate::kinematics::RobotModel::load("panda").unwrap();
+        let c = cell(SimOptions {
+            imperfections: ArmImperfections::realistic(&model),
+            ..SimOptions::instant()
+        });
+        assert!(!c.arm().is_ideal());
+        let r = c.robot();
+        let (q, _) = view(&c);
+        let settled = |r: &SimRobot| {
+            // 0.6 s of state samples at scale 0: the residual motion has decayed.
+            for _ in 0..300 {
+                r.joint_state().unwrap();
+            }
+        };
+        let pose =
+            |r: &SimRobot| crate::geometry::pose_from_rows(&r.flange_pose().unwrap()).unwrap();
+        let mut above = q.clone();
+        above.iter_mut().for_each(|v| *v += 0.01);
+        let mut below = q.clone();
+        below.iter_mut().for_each(|v| *v -= 0.01);
+        r.move_joints(&above, &fast()).unwrap();
+        r.move_joints(&q, &fast()).unwrap();
+        // Right after the arrival the arm still moves a little.
+        let first = r.joint_state().unwrap().positions;
+        let moving = first
+            .iter()
+            .zip(&q)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(moving > 1e-6 && moving < 1e-3, "{moving}");
+        settled(&r);
+        let reported = r.joint_state().unwrap().positions;
+        let off = reported
+            .iter()
+            .zip(&q)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            off > 0.0 && off < 1e-4,
+            "encoder reading {off} rad from the target"
+        );
+        let from_above = pose(&r);
+        let kinematics = fk(&c.world().true_mdh, &reported).unwrap();
+        let d = (from_above.translation.vector - kinematics.translation.vector).norm();
+        assert!(
+            d > 2e-5 && d < 2e-3,
+            "{d} m from the kinematics of the readings"
+        );
+        // The same target approached from below: the gears' lost motion on the other side.
+        r.move_joints(&below, &fast()).unwrap();
+        r.move_joints(&q, &fast()).unwrap();
+        settled(&r);
+        let from_below = pose(&r);
+        let lost = (from_above.translation.vector - from_below.translation.vector).norm();
+        assert!(
+            lost > 5e-6 && lost < 1e-3,
+            "lost motion moves the flange {lost} m"
+        );
+        // The camera sees the true pose: frames of an ideal and an imperfect cell differ.
+        let ideal = cell(SimOptions::instant());
+        ideal.robot().move_joints(&q, &fast()).unwrap();
+        assert_ne!(
+            ideal.camera().grab().unwrap().data,
+            c.camera().grab().unwrap().data
+        );
     }
 
     #[test]

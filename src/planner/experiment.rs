@@ -301,6 +301,7 @@ pub fn observability_curve(opts: &CurveOptions) -> Result<Curve, ExperimentError
                 board: world.board,
                 camera: world.image,
                 nominal: None,
+                payload: None,
                 captures,
             };
             let (problem, _) = Problem::from_dataset(&ds, world.model.clone(), corners);
@@ -350,6 +351,7 @@ pub fn observability_curve(opts: &CurveOptions) -> Result<Curve, ExperimentError
                 board: world.board,
                 camera: world.image,
                 nominal: None,
+                payload: None,
                 captures,
             };
             Problem::from_dataset(&ds, world.model.clone(), corners).0

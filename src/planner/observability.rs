@@ -182,6 +182,7 @@ impl InformationModel {
             board: self.board,
             camera: self.image,
             nominal: None,
+            payload: None,
             captures,
         };
         let (problem, _) = Problem::from_dataset(&ds, self.model.clone(), corners);

@@ -67,6 +67,7 @@ pub(super) fn session_dataset(session: &Session, captures: &[CaptureRecord]) -> 
         board: session.board,
         camera: session.camera,
         nominal: session.nominal.clone(),
+        payload: None,
         captures: captures
             .iter()
             .map(|c| Capture {

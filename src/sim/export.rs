@@ -1,9 +1,11 @@
 //! `armcal sim dataset`: a simulated session written in the dataset format.
 
+use super::imperfect::{ArmImperfections, PoseError, SOURCES};
 use super::render::{DepthModel, RenderOptions, render_board, render_depth};
-use super::world::{World, WorldError, WorldOptions};
+use super::world::{World, WorldError, WorldOptions, project_points};
 use crate::dataset::{
-    Capture, DATASET_FORMAT, Dataset, DatasetError, Split, StagedDir, TrackerTruth, Truth,
+    Capture, CaptureTruth, DATASET_FORMAT, Dataset, DatasetError, Split, StagedDir, TrackerTruth,
+    Truth,
 };
 use crate::geometry::pose_to_rows;
 use rand::SeedableRng;
@@ -31,9 +33,15 @@ pub struct SimDatasetOptions {
     pub tracker_poses: usize,
     /// Image look.
     pub render: RenderOptions,
+    /// Error sources of the arm ([`ArmImperfections::ideal`]: none).
+    pub arm: ArmImperfections,
+    /// Seconds from one capture to the next in the simulated session (its clock drives
+    /// the links' warm-up).
+    pub capture_interval_s: f64,
 }
 
 impl Default for SimDatasetOptions {
+    /// The ideal cell: an exact arm and the renderer's default look.
     fn default() -> Self {
         Self {
             world: WorldOptions::default(),
@@ -44,9 +52,15 @@ impl Default for SimDatasetOptions {
             depth: false,
             tracker_poses: 0,
             render: RenderOptions::default(),
+            arm: ArmImperfections::ideal(),
+            capture_interval_s: 8.0,
         }
     }
 }
+
+/// Stream of the arm's random draws, apart from the world's: an ideal and an imperfect
+/// dataset of one seed share the world and the arm poses.
+const ARM_STREAM: u64 = 0xa3e1_5eed_0000_0007;
 
 /// Errors of dataset simulation.
 #[derive(Debug, thiserror::Error)]
@@ -104,9 +118,26 @@ pub fn write_dataset(
             "--noise-px must be a non-negative number, got {s}"
         )));
     }
+    if !(opts.capture_interval_s >= 0.0 && opts.capture_interval_s.is_finite()) {
+        return Err(SimError::Options(format!(
+            "capture interval {} s must be finite and >= 0",
+            opts.capture_interval_s
+        )));
+    }
     let staged = StagedDir::new(out)?;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let world = World::new(&opts.world, &mut rng)?;
+    let mut arm_rng = ChaCha8Rng::seed_from_u64(opts.seed ^ ARM_STREAM);
+    let arm = opts
+        .arm
+        .draw(&world.model, &mut arm_rng)
+        .map_err(WorldError::from)?;
+    let n = world.model.joints();
+    // The session's arm state: where it was, which way each joint last approached.
+    let mut last_q = world.model.home.clone();
+    let mut approach = vec![1.0; n];
+    let mut truths = Vec::new();
+    let mut sums = vec![(0.0, 0.0); SOURCES.len() + 1];
     let mut captures = Vec::new();
     let per_placement = opts.poses + opts.test_poses;
     let total = per_placement * world.boards.len();
@@ -116,6 +147,35 @@ pub fn write_dataset(
         for k in 0..per_placement {
             let q = world.sample_view(p, prev.as_deref(), &mut rng)?;
             prev = Some(q.clone());
+            let travel: Vec<f64> = q
+                .iter()
+                .zip(&last_q)
+                .map(|(a, b)| {
+                    if a > b {
+                        1.0
+                    } else if a < b {
+                        -1.0
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            for (a, t) in approach.iter_mut().zip(&travel) {
+                if *t != 0.0 {
+                    *a = *t;
+                }
+            }
+            last_q = q.clone();
+            let shot = arm
+                .capture(
+                    &world.true_mdh,
+                    &q,
+                    &travel,
+                    &approach,
+                    done as f64 * opts.capture_interval_s,
+                    &mut arm_rng,
+                )
+                .map_err(WorldError::from)?;
             let split = if k < opts.poses {
                 Split::Train
             } else {
@@ -127,7 +187,7 @@ pub fn write_dataset(
             let mut img_rng = ChaCha8Rng::seed_from_u64(
                 opts.seed ^ (0x9e37_79b9_7f4a_7c15u64.wrapping_mul(done as u64 + 1)),
             );
-            let t_cam_board = world.t_base_cam(&q)?.inverse() * world.boards[p];
+            let t_cam_board = (shot.t_base_ee * world.t_ee_cam).inverse() * world.boards[p];
             let img = render_board(
                 &world.intrinsics,
                 world.image,
@@ -154,7 +214,12 @@ pub fn write_dataset(
             };
             let corners = match opts.corner_noise_px {
                 Some(sigma) => {
-                    let truth = world.project_corners(&q, p)?.unwrap_or_default();
+                    let truth = project_points(
+                        &world.intrinsics,
+                        &t_cam_board,
+                        &world.board.object_points(),
+                    )
+                    .unwrap_or_default();
                     let n =
                         Normal::new(0.0, sigma).map_err(|e| SimError::Options(e.to_string()))?;
                     Some(
@@ -166,11 +231,30 @@ pub fn write_dataset(
                 }
                 None => None,
             };
+            if !arm.is_ideal() {
+                let model = crate::kinematics::fk(&world.true_mdh, &shot.reported)
+                    .map_err(WorldError::from)?;
+                let errors = shot
+                    .by_source
+                    .iter()
+                    .map(|(_, e)| *e)
+                    .chain([PoseError::between(&model, &shot.t_base_ee)]);
+                for (sum, e) in sums.iter_mut().zip(errors) {
+                    sum.0 += e.translation_m.powi(2);
+                    sum.1 += e.rotation_rad.powi(2);
+                }
+                truths.push(CaptureTruth {
+                    id: id.clone(),
+                    t_base_ee: pose_to_rows(&shot.t_base_ee),
+                    joints: shot.link.clone(),
+                    temperature_rise_k: shot.temperature_rise_k,
+                });
+            }
             captures.push(Capture {
                 id,
                 placement: p,
                 split,
-                joints: Some(q),
+                joints: Some(shot.reported),
                 flange_pose: None,
                 image,
                 depth,
@@ -190,12 +274,36 @@ pub fn write_dataset(
     } else {
         None
     };
+    let arm_errors = if arm.is_ideal() {
+        None
+    } else {
+        let count = done.max(1) as f64;
+        let rms = |(t, r): (f64, f64)| {
+            serde_json::json!({
+                "translation_mm": (t / count).sqrt() * 1e3,
+                "rotation_deg": (r / count).sqrt().to_degrees(),
+            })
+        };
+        let mut by_source = serde_json::Map::new();
+        for (name, sum) in SOURCES.iter().zip(&sums) {
+            by_source.insert((*name).into(), rms(*sum));
+        }
+        Some(serde_json::json!({
+            "arm": arm,
+            "capture_interval_s": opts.capture_interval_s,
+            "flange_error_rms": {
+                "by_source": by_source,
+                "total": rms(sums[SOURCES.len()]),
+            },
+        }))
+    };
     let dataset = Dataset {
         format: DATASET_FORMAT.into(),
         robot: world.model.name.clone(),
         board: world.board,
         camera: world.image,
         nominal: None,
+        payload: arm.options.compliance.as_ref().map(|c| c.payload),
         captures,
     };
     let truth = Truth {
@@ -206,6 +314,8 @@ pub fn write_dataset(
         boards: world.boards.iter().map(pose_to_rows).collect(),
         board: world.board,
         tracker,
+        arm_errors,
+        captures: truths,
     };
     staged.write_json("dataset.json", &dataset)?;
     staged.write_json("truth.json", &truth)?;
@@ -244,4 +354,104 @@ fn write_tracker(
         t_tracker_base: pose_to_rows(&sim.t_tracker_base),
         marker_in_ee: [m.x, m.y, m.z],
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::pose_from_rows;
+    use crate::kinematics::RobotModel;
+    use crate::target::ImageSize;
+
+    fn small(arm: ArmImperfections) -> SimDatasetOptions {
+        SimDatasetOptions {
+            world: WorldOptions {
+                placements: 2,
+                image: ImageSize {
+                    width: 320,
+                    height: 240,
+                },
+                image_margin: 5.0,
+                ..WorldOptions::default()
+            },
+            seed: 4,
+            poses: 2,
+            test_poses: 1,
+            corner_noise_px: Some(0.0),
+            arm,
+            ..SimDatasetOptions::default()
+        }
+    }
+
+    #[test]
+    fn a_real_arm_records_its_true_poses_and_sources_beside_the_reported_joints() {
+        let dir = tempfile::tempdir().unwrap();
+        let model = RobotModel::load("panda").unwrap();
+        let (world, real) = write_dataset(
+            &dir.path().join("real"),
+            &small(ArmImperfections::realistic(&model)),
+            &|_, _| {},
+        )
+        .unwrap();
+        let (_, ideal) = write_dataset(
+            &dir.path().join("ideal"),
+            &small(ArmImperfections::ideal()),
+            &|_, _| {},
+        )
+        .unwrap();
+        assert_eq!(ideal.payload, None);
+        assert_eq!(real.payload, Some(crate::sim::sim_payload()));
+        let truth = Truth::load(&dir.path().join("real")).unwrap().unwrap();
+        assert_eq!(truth.captures.len(), real.captures.len());
+        let errors = truth.arm_errors.as_ref().unwrap();
+        for source in SOURCES {
+            let mm = errors["flange_error_rms"]["by_source"][source]["translation_mm"]
+                .as_f64()
+                .unwrap();
+            assert!(mm > 0.0 && mm < 2.0, "{source}: {mm} mm");
+        }
+        assert!(errors["arm"]["true_inertials"].is_array());
+        let ideal_truth = Truth::load(&dir.path().join("ideal")).unwrap().unwrap();
+        assert!(ideal_truth.arm_errors.is_none() && ideal_truth.captures.is_empty());
+        for ((r, i), t) in real
+            .captures
+            .iter()
+            .zip(&ideal.captures)
+            .zip(&truth.captures)
+        {
+            assert_eq!(r.id, t.id);
+            let (qr, qi) = (r.joints.as_ref().unwrap(), i.joints.as_ref().unwrap());
+            // The same world and poses: the readings differ by the arm's errors only.
+            let d = qr
+                .iter()
+                .zip(qi)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            assert!(d > 0.0 && d < 1e-3, "{}: {d} rad", r.id);
+            // The true pose is the true kinematics of the link joints, not of the
+            // readings, and the corners are its projections.
+            let t_base_ee = pose_from_rows(&t.t_base_ee).unwrap();
+            let kin = crate::kinematics::fk(&world.true_mdh, qr).unwrap();
+            let off = (t_base_ee.translation.vector - kin.translation.vector).norm();
+            assert!(off > 1e-6 && off < 3e-3, "{}: {off} m", r.id);
+            let t_cam_board = (t_base_ee * world.t_ee_cam).inverse() * world.boards[r.placement];
+            let px = project_points(
+                &world.intrinsics,
+                &t_cam_board,
+                &world.board.object_points(),
+            )
+            .unwrap();
+            // (To rounding: the pose went through its 4x4 rows.)
+            for (a, b) in r.corners.as_ref().unwrap().iter().zip(&px) {
+                assert!((a[0] - b[0]).abs() < 1e-6 && (a[1] - b[1]).abs() < 1e-6);
+            }
+        }
+        // The links warm up over the session.
+        let rise: Vec<f64> = truth
+            .captures
+            .iter()
+            .map(|c| c.temperature_rise_k)
+            .collect();
+        assert!(rise.windows(2).all(|w| w[1] > w[0]) && rise[0] < 0.01);
+    }
 }

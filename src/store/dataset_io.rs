@@ -227,6 +227,7 @@ impl Store {
                 board: s.board,
                 camera: s.camera,
                 nominal: s.nominal.clone(),
+                payload: None,
                 captures: out,
             };
             ds.validate().map_err(|reason| {

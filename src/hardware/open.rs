@@ -38,6 +38,9 @@ pub struct SimSpec {
 }
 
 /// Which robot to open.
+// The simulated cell's options make the `Sim` variant large; a spec is built once per
+// cell opened, so boxing it would buy nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum RobotSpec {
     /// The simulated arm, on a simulated cell of its own (or shared with a simulated

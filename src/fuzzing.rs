@@ -2,7 +2,7 @@
 //!
 //! Each takes arbitrary bytes, runs them through a parser or the detector the way the
 //! daemon does, and panics only when an invariant of that code is broken (a panic inside
-//! the library is a finding too). `tests/fuzz_regression.rs` replays the committed corpora
+//! the library is a finding too). `tests/calib/fuzz_regression.rs` replays the committed corpora
 //! and crash reproducers through the same functions on stable Rust, so CI needs no
 //! nightly toolchain. See RELIABILITY.md, "Fuzzing".
 
@@ -145,8 +145,16 @@ pub fn config(data: &[u8]) {
     let Ok(cfg) = ArmcalConfig::from_toml_str(text, "fuzz.toml") else {
         return;
     };
-    let _ = (cfg.ur_config(), cfg.sim_options(), cfg.world_options());
+    let _ = (
+        cfg.robot.ur_config(),
+        cfg.sim_options(),
+        cfg.world_options(),
+    );
     let _ = cfg.robot.motion_limits();
+    // A configuration that loaded describes hardware the daemon can try to open.
+    assert!(cfg.robot_spec().is_ok(), "robot spec of a valid config");
+    assert!(cfg.camera_spec().is_ok(), "camera spec of a valid config");
+    assert!(cfg.nominal_spec().is_ok(), "nominal spec of a valid config");
     let again = cfg
         .clone()
         .with_env_overrides([("ARMCAL__SIM__SEED".to_string(), "7".to_string())]);

@@ -301,6 +301,7 @@ pub fn observability_curve(opts: &CurveOptions) -> Result<Curve, ExperimentError
                 board: world.board,
                 camera: world.image,
                 nominal: None,
+                payload: None,
                 captures,
             };
             let (problem, _) = Problem::from_dataset(&ds, world.model.clone(), corners);
@@ -350,6 +351,7 @@ pub fn observability_curve(opts: &CurveOptions) -> Result<Curve, ExperimentError
                 board: world.board,
                 camera: world.image,
                 nominal: None,
+                payload: None,
                 captures,
             };
             Problem::from_dataset(&ds, world.model.clone(), corners).0
@@ -444,14 +446,5 @@ mod tests {
                 ..
             })
         ));
-    }
-
-    /// Small version of the curve (a few seconds in release, slow in debug).
-    #[test]
-    #[ignore = "slow: cargo test --release -- --ignored observability_curve_prints"]
-    fn observability_curve_prints() {
-        let c = observability_curve(&CurveOptions::default()).unwrap();
-        println!("{}", format_curve(&c));
-        println!("{}", serde_json::to_string(&c).unwrap());
     }
 }

@@ -26,8 +26,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 .iter()
                 .map(|l| rng.random_range(l.lower..l.upper))
                 .collect();
-            if let Some(Contact::SelfCollision { a, b, .. }) = chk.check(&fk_all(&m.nominal, &q)?)
-            {
+            if let Some(Contact::SelfCollision { a, b, .. }) = chk.check(&fk_all(&m.nominal, &q)?) {
                 *pairs.entry(format!("{a}-{b}")).or_insert(0) += 1;
             }
         }

@@ -10,7 +10,10 @@
 //!
 //! Point-in-camera error: the point 0.5 m in front of the camera at capture i,
 //! expressed in the camera frame at capture j through the true and through the
-//! evaluated model; gauge-free, so it measures what a calibration predicts.
+//! evaluated model; gauge-free, so it measures what a calibration predicts. Where the
+//! truth knows a capture's true flange pose (a simulated arm with error sources that no
+//! kinematics explains), the truth's camera sits there rather than at its kinematics of
+//! the reported joints ([`truth_metrics_at`]).
 
 use super::pnp::{PnpOptions, solve_pnp};
 use super::problem::Problem;
@@ -318,10 +321,28 @@ const PROBE_DEPTH_M: f64 = 0.5;
 
 /// True errors of a model against the truth, over the test captures.
 pub fn truth_metrics(problem: &Problem, model: &CameraArm, truth: &CameraArm) -> TruthMetrics {
+    truth_metrics_at(problem, model, truth, &[])
+}
+
+/// [`truth_metrics`] with the true `t_base_ee` of observation `o` at
+/// `true_t_base_ee[o]` where known; other observations (and all past the slice's end)
+/// take the truth's kinematics of their joints.
+pub fn truth_metrics_at(
+    problem: &Problem,
+    model: &CameraArm,
+    truth: &CameraArm,
+    true_t_base_ee: &[Option<Pose>],
+) -> TruthMetrics {
     let test = problem.test();
     let cams: Vec<(Pose, Pose)> = test
         .iter()
-        .map(|&o| (model.t_base_cam(problem, o), truth.t_base_cam(problem, o)))
+        .map(|&o| {
+            let tru = match true_t_base_ee.get(o).copied().flatten() {
+                Some(ee) => ee * truth.t_ee_cam,
+                None => truth.t_base_cam(problem, o),
+            };
+            (model.t_base_cam(problem, o), tru)
+        })
         .collect();
     let probe = Point3::new(0.0, 0.0, PROBE_DEPTH_M);
     let mut all = Vec::new();

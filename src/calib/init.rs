@@ -2,6 +2,8 @@
 //! a consistent corner order per placement for 180°-symmetric boards, hand-eye by a
 //! closed form on nominal kinematics, and one board pose per placement.
 
+use super::camera_only::calibrate_camera_only;
+use super::lm::LmOptions;
 use super::pnp::{PnpOptions, solve_pnp, zhang_intrinsics};
 use super::problem::{Problem, Skipped};
 use super::state::State;
@@ -246,6 +248,47 @@ fn retain(problem: &mut Problem, keep: &[bool]) {
         i += 1;
         k
     });
+}
+
+/// The images-only stage: OpenCV's calibrateCamera objective over the training views
+/// ([`calibrate_camera_only`]), so that the starting intrinsics owe nothing to the
+/// robot's poses (which would otherwise pull them towards whatever the arm's errors
+/// need). Refines `state`'s intrinsics and image poses (the test views' by PnP under
+/// the refined intrinsics); leaves them as they are if the refinement fails.
+pub fn refine_intrinsics_from_images(problem: &Problem, state: &mut State) {
+    let train = problem.train();
+    let views: Vec<Vec<[f64; 2]>> = train
+        .iter()
+        .map(|&o| problem.observations[o].corners.clone())
+        .collect();
+    let refined = calibrate_camera_only(
+        &problem.object_points,
+        &views,
+        state.intrinsics,
+        train.iter().map(|&o| state.image_poses[o]).collect(),
+        &[false; 9],
+        &LmOptions::default(),
+    );
+    let finite = refined.intrinsics.to_array().iter().all(|v| v.is_finite());
+    if !(finite && refined.intrinsics.fx > 0.0 && refined.intrinsics.fy > 0.0) {
+        return;
+    }
+    for (&o, p) in train.iter().zip(&refined.poses) {
+        state.image_poses[o] = *p;
+    }
+    for (o, ob) in problem.observations.iter().enumerate() {
+        if ob.split != super::problem::Split::Train
+            && let Ok(r) = solve_pnp(
+                &refined.intrinsics,
+                &problem.object_points,
+                &ob.corners,
+                &PnpOptions::default(),
+            )
+        {
+            state.image_poses[o] = r.pose;
+        }
+    }
+    state.intrinsics = refined.intrinsics;
 }
 
 #[cfg(test)]

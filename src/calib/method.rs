@@ -111,6 +111,10 @@ pub struct SolveOptions {
     pub robot_noise: RobotNoise,
     /// Corner noise to weigh the pose-error prior with before it is estimated, px.
     pub pixel_sigma_px: f64,
+    /// Prior standard deviations of the intrinsics around `nominal_intrinsics`
+    /// ([`crate::camera_model::INTRINSIC_NAMES`] order; px, then unitless), for known
+    /// intrinsics that may still move a little (`ba`, `hand-eye`); `None`: no prior.
+    pub intrinsics_prior: Option<[f64; 9]>,
 }
 
 impl Default for SolveOptions {
@@ -128,6 +132,7 @@ impl Default for SolveOptions {
             kinematics: None,
             robot_noise: RobotNoise::estimate(),
             pixel_sigma_px: 0.3,
+            intrinsics_prior: None,
         }
     }
 }
@@ -205,4 +210,6 @@ pub struct Solution {
     pub noise: Option<NoiseLevels>,
     /// Whether the robot's noise levels were estimated from the data.
     pub noise_estimated: bool,
+    /// Whether the data agree with the model (methods that have one).
+    pub model_check: Option<super::model_check::ModelCheck>,
 }

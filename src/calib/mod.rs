@@ -6,12 +6,15 @@
 //! `t_base_board` per placement the robust sum of squared pixel residuals
 //! `x_obs − π(K, dist, (fk(q; θ) t_ee_cam)⁻¹ t_base_board X)`.
 
+mod camera_only;
 mod covariance;
 mod evaluate;
 mod identify;
 mod init;
 mod lm;
 mod method;
+mod model_check;
+mod noise;
 mod output;
 mod paper;
 mod pnp;
@@ -22,15 +25,19 @@ mod state;
 mod tracker;
 mod uncertainty;
 
+pub use camera_only::{CameraOnly, calibrate_camera_only};
 pub use covariance::{Correlation, Covariance};
 pub use evaluate::{
     CameraArm, HandEyeError, ImageErrors, KinematicsError, LiftedCorners, PaperMetric,
     PaperMetricDetail, Stats, TruthMetrics, paper_metric, paper_metric_detail, truth_metrics,
+    truth_metrics_at,
 };
 pub use identify::{Unidentifiable, find_unidentifiable, find_unidentifiable_named};
 pub use init::{InitError, initialize, mean_pose};
 pub use lm::{Linearization, LmOptions, LmReport, minimize};
 pub use method::{Method, Outlier, Solution, SolveError, SolveOptions, Timings};
+pub use model_check::{HeldOutFit, ModelCheck, PoseOutlier, Verdict, chi2_sf, held_out_fit};
+pub use noise::{VarianceComponents, variance_components};
 pub use output::{
     CALIBRATION_FORMAT, Calibration, CalibrationError, FixedParam, NoiseReport, ResidualSummary,
 };
@@ -40,8 +47,7 @@ pub use pnp::{
     PnpError, PnpOptions, PnpResult, homography, reprojection_errors, solve_pnp, zhang_intrinsics,
 };
 pub use pose_error::{
-    NoiseLevels, RobotNoise, RobotSigma, VarianceComponents, error_pose, perturbed_pose,
-    prior_weight, variance_components,
+    NoiseLevels, RobotNoise, RobotSigma, error_pose, perturbed_pose, prior_weight,
 };
 pub use problem::{
     DepthImage, Evaluation, Loss, ObsSchur, Observation, Problem, Residuals, Skipped, Split,

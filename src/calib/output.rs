@@ -75,6 +75,10 @@ pub struct Calibration {
     /// Noise levels of the solve (methods that model them; older files have none).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub noise: Option<NoiseReport>,
+    /// Whether the data agreed with the model: verdict, reasons, held-out fit and the
+    /// captures whose robot pose stood out (older files have none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model_check: Option<super::model_check::ModelCheck>,
     /// armcal version that wrote it.
     #[serde(default)]
     pub armcal_version: String,
@@ -251,6 +255,7 @@ impl Calibration {
                 robot_deg: n.robot.map(|r| r.deg()),
                 estimated: sol.noise_estimated,
             }),
+            model_check: sol.model_check.clone(),
             armcal_version: env!("CARGO_PKG_VERSION").into(),
             report,
         }

@@ -719,6 +719,7 @@ pub fn solve_paper(
         correlations,
         noise: None,
         noise_estimated: false,
+        model_check: None,
     })
 }
 

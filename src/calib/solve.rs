@@ -4,11 +4,16 @@
 
 use super::covariance::Covariance;
 use super::identify::{Unidentifiable, find_unidentifiable};
-use super::init::{InitError, initialize};
+use super::init::{InitError, initialize, refine_intrinsics_from_images};
 use super::lm::minimize;
 use super::method::{Method, Outlier, Solution, SolveError, SolveOptions, Timings};
-use super::pose_error::{NoiseLevels, RobotNoise, RobotSigma, prior_weight, variance_components};
-use super::problem::{Loss, Problem, ba_evaluate, ba_evaluate_with};
+use super::model_check::{
+    ModelCheck, POSE_DROP_P, POSE_FLAG_P, PoseOutlier, chi2_sf, held_out_fit, pose_statistics,
+    verdict,
+};
+use super::noise::variance_components;
+use super::pose_error::{NoiseLevels, RobotNoise, RobotSigma, prior_weight};
+use super::problem::{Loss, Problem, Skipped, ba_evaluate, ba_evaluate_with};
 use super::state::{Blocks, Layout, State};
 use nalgebra::Vector6;
 use std::cell::RefCell;
@@ -82,12 +87,21 @@ pub fn solve(
         return Ok(sol);
     }
     let t0 = Instant::now();
-    let (mut state, skipped) = initialize(
+    let (mut state, mut skipped) = initialize(
         &mut problem,
         opts.nominal_intrinsics,
         opts.nominal_hand_eye,
         opts.kinematics.as_ref(),
     )?;
+    // With pose errors modelled, the starting intrinsics come from the images alone, so
+    // that the robot's pose errors do not pull them before those errors are estimated.
+    // (Exact-pose solves keep their start, and with it the golden optimum.)
+    if opts.robot_noise.models_pose_error()
+        && opts.nominal_intrinsics.is_none()
+        && !problem.train().is_empty()
+    {
+        refine_intrinsics_from_images(&problem, &mut state);
+    }
     let init_ms = t0.elapsed().as_secs_f64() * 1e3;
     let t1 = Instant::now();
     let train = problem.train();
@@ -123,6 +137,7 @@ pub fn solve(
             correlations: vec![],
             noise: None,
             noise_estimated: false,
+            model_check: None,
         });
     }
     let blocks = Blocks {
@@ -182,6 +197,9 @@ pub fn solve(
         state.pose_errors = vec![Vector6::zeros(); problem.observations.len()];
     }
     let prior = |n: &NoiseLevels| n.robot.map(|r| prior_weight(&r, n.pixel_px));
+    let intrinsics_prior = IntrinsicsPrior {
+        prior: opts.intrinsics_prior.zip(opts.nominal_intrinsics),
+    };
     // Rounds of optimisation, outlier rejection, identifiability and (when estimated)
     // noise levels: three with exact poses, more while the noise estimate moves.
     let max_rounds = if matches!(opts.robot_noise, RobotNoise::Estimate { .. }) {
@@ -191,132 +209,197 @@ pub fn solve(
     };
     let mut report;
     let mut outliers = Vec::new();
-    let mut round = 0;
-    let (lin, res, eval_s) = loop {
-        let w = prior(&noise);
-        // The eliminated pose-error blocks of the last linearisation: `apply` turns a
-        // global step into each capture's pose-error step with them.
-        let schur = RefCell::new(Vec::new());
-        let lin = |s: &State| {
-            let e = ba_evaluate_with(
+    let mut pose_outliers: Vec<PoseOutlier> = Vec::new();
+    let mut train = train;
+    // The whole solve, again after leaving out a capture whose robot pose is off far
+    // beyond the others (see `model_check`).
+    let (res, eval_s, covariance) = 'solve: loop {
+        let mut round = 0;
+        let (lin, res, eval_s) = loop {
+            let w = prior(&noise);
+            // The eliminated pose-error blocks of the last linearisation: `apply` turns a
+            // global step into each capture's pose-error step with them.
+            let schur = RefCell::new(Vec::new());
+            let lin = |s: &State| {
+                let mut e = ba_evaluate_with(
+                    &problem,
+                    &train,
+                    s,
+                    &layout,
+                    opts.loss,
+                    &mask,
+                    true,
+                    w.as_ref(),
+                );
+                *schur.borrow_mut() = e.schur;
+                intrinsics_prior.add(&mut e.lin, s, &layout, noise.pixel_px);
+                e.lin
+            };
+            let cost = |s: &State| {
+                ba_evaluate_with(
+                    &problem,
+                    &train,
+                    s,
+                    &layout,
+                    opts.loss,
+                    &mask,
+                    false,
+                    w.as_ref(),
+                )
+                .lin
+                .cost
+                    + intrinsics_prior.cost(s, noise.pixel_px)
+            };
+            let apply = |s: &State, d: &nalgebra::DVector<f64>| {
+                let mut next = layout.apply(s, d);
+                for b in schur.borrow().iter() {
+                    next.pose_errors[b.observation] += b.step(d);
+                }
+                next
+            };
+            let (s, rep) = minimize(state.clone(), &lin, &cost, &apply, &opts.lm, progress);
+            if !rep.final_cost.is_finite() || !s.intrinsics.to_array().iter().all(|v| v.is_finite())
+            {
+                return Err(SolveError::Diverged(format!("cost {}", rep.final_cost)));
+            }
+            state = s;
+            report = rep;
+            // Unweighted normal equations and residuals at the solution: the outlier test,
+            // the identifiability re-check, the noise estimate and, if none of them
+            // changes anything, the covariance.
+            let mut eval_s = ba_evaluate_with(
                 &problem,
                 &train,
-                s,
+                &state,
                 &layout,
-                opts.loss,
+                Loss::None,
                 &mask,
                 true,
                 w.as_ref(),
             );
-            *schur.borrow_mut() = e.schur;
-            e.lin
-        };
-        let cost = |s: &State| {
-            ba_evaluate_with(
-                &problem,
-                &train,
-                s,
-                &layout,
-                opts.loss,
-                &mask,
-                false,
-                w.as_ref(),
-            )
-            .lin
-            .cost
-        };
-        let apply = |s: &State, d: &nalgebra::DVector<f64>| {
-            let mut next = layout.apply(s, d);
-            for b in schur.borrow().iter() {
-                next.pose_errors[b.observation] += b.step(d);
+            intrinsics_prior.add(&mut eval_s.lin, &state, &layout, noise.pixel_px);
+            if round + 1 == max_rounds {
+                break (eval_s.lin.clone(), eval_s.residuals.clone(), eval_s);
             }
-            next
-        };
-        let (s, rep) = minimize(state.clone(), &lin, &cost, &apply, &opts.lm, progress);
-        if !rep.final_cost.is_finite() || !s.intrinsics.to_array().iter().all(|v| v.is_finite()) {
-            return Err(SolveError::Diverged(format!("cost {}", rep.final_cost)));
-        }
-        state = s;
-        report = rep;
-        // Unweighted normal equations and residuals at the solution: the outlier test,
-        // the identifiability re-check, the noise estimate and, if none of them
-        // changes anything, the covariance.
-        let eval_s = ba_evaluate_with(
-            &problem,
-            &train,
-            &state,
-            &layout,
-            Loss::None,
-            &mask,
-            true,
-            w.as_ref(),
-        );
-        if round + 1 == max_rounds {
-            break (eval_s.lin.clone(), eval_s.residuals.clone(), eval_s);
-        }
-        round += 1;
-        let mut noise_moved = false;
-        if let (RobotNoise::Estimate { floor }, Some(w)) = (opts.robot_noise, w.as_ref()) {
-            let (sq, coords) = pixel_sums(&eval_s.residuals);
-            if let Some(vc) = variance_components(
-                &eval_s.lin.jtj,
-                &eval_s.schur,
-                w,
-                &state.pose_errors,
-                sq,
-                coords,
-            ) {
-                let next = with_floor(vc.levels, floor);
-                noise_moved = relative_change(&noise, &next) > NOISE_TOLERANCE;
-                noise = next;
+            round += 1;
+            let mut noise_moved = false;
+            if let (RobotNoise::Estimate { floor }, Some(w)) = (opts.robot_noise, w.as_ref()) {
+                let (sq, coords) = pixel_sums(&eval_s.residuals);
+                if let Some(vc) = variance_components(
+                    &eval_s.lin.jtj,
+                    &eval_s.schur,
+                    w,
+                    &state.pose_errors,
+                    sq,
+                    coords,
+                ) {
+                    let next = with_floor(vc.levels, floor);
+                    noise_moved = relative_change(&noise, &next) > NOISE_TOLERANCE;
+                    noise = next;
+                }
             }
-        }
-        // Outliers: residuals beyond k robust sigmas.
-        let res = &eval_s.residuals;
-        let mut norms: Vec<f64> = res.iter().flatten().flatten().map(|r| r.norm()).collect();
-        norms.sort_by(f64::total_cmp);
-        let median = norms.get(norms.len() / 2).copied().unwrap_or(0.0);
-        // The median of a 2D Gaussian residual's norm is 1.1774 σ (Rayleigh).
-        let threshold = (opts.outlier_sigma * median / 1.1774).max(opts.outlier_min_px);
-        let mut changed = false;
-        for &o in &train {
-            for (k, r) in res[o].iter().enumerate() {
-                if let Some(r) = r
-                    && r.norm() > threshold
-                {
-                    mask[o][k] = false;
-                    changed = true;
-                    outliers.push(Outlier {
-                        capture: problem.observations[o].id.clone(),
-                        corner: k,
-                        residual_px: r.norm(),
+            // Outliers: residuals beyond k robust sigmas.
+            let res = &eval_s.residuals;
+            let mut norms: Vec<f64> = res.iter().flatten().flatten().map(|r| r.norm()).collect();
+            norms.sort_by(f64::total_cmp);
+            let median = norms.get(norms.len() / 2).copied().unwrap_or(0.0);
+            // The median of a 2D Gaussian residual's norm is 1.1774 σ (Rayleigh).
+            let threshold = (opts.outlier_sigma * median / 1.1774).max(opts.outlier_min_px);
+            let mut changed = false;
+            for &o in &train {
+                for (k, r) in res[o].iter().enumerate() {
+                    if let Some(r) = r
+                        && r.norm() > threshold
+                    {
+                        mask[o][k] = false;
+                        changed = true;
+                        outliers.push(Outlier {
+                            capture: problem.observations[o].id.clone(),
+                            corner: k,
+                            residual_px: r.norm(),
+                        });
+                    }
+                }
+            }
+            let newly_unidentifiable = if changed {
+                // The mask changed: identifiability is judged on the corners that remain.
+                let (lin_m, _) =
+                    ba_evaluate(&problem, &train, &state, &layout, Loss::None, &mask, true);
+                fix_unidentifiable(&mut layout, &lin_m.jtj, &mut unidentifiable)
+            } else {
+                fix_unidentifiable(&mut layout, &eval_s.lin.jtj, &mut unidentifiable)
+            };
+            if !changed && !newly_unidentifiable && !noise_moved {
+                break (eval_s.lin.clone(), eval_s.residuals.clone(), eval_s);
+            }
+        };
+        // With pose errors the residual sum of the variance factor includes the prior's
+        // part: E[Σ|r|² + Σ ξᵀPξ] = σ_px² (2 corners − free globals).
+        let m = res.iter().flatten().flatten().count() * 2;
+        let sq: f64 = res
+            .iter()
+            .flatten()
+            .flatten()
+            .map(|r| r.norm_squared())
+            .sum::<f64>()
+            + 2.0 * eval_s.prior_cost;
+        let covariance = Covariance::new(&lin.jtj, sq, m);
+        if let (true, Some(cov), Some(r)) = (pose_errors, &covariance, noise.robot)
+            && pose_outliers.len() < MAX_POSE_DROPS
+        {
+            let stats = pose_statistics(&state.pose_errors, &eval_s.schur, cov, &r, noise.pixel_px);
+            let tested = stats.len() as f64;
+            if let Some(&(o, t, mm, deg)) = stats.iter().max_by(|a, b| a.1.total_cmp(&b.1)) {
+                let p = (chi2_sf(t, 6.0) * tested).min(1.0);
+                let placement = problem.observations[o].placement;
+                let left_in_placement = train
+                    .iter()
+                    .filter(|&&i| problem.observations[i].placement == placement)
+                    .count();
+                if p < POSE_DROP_P && left_in_placement > 2 {
+                    let id = problem.observations[o].id.clone();
+                    skipped.push(Skipped {
+                    id: id.clone(),
+                    reason: format!(
+                        "its robot pose is off by {mm:.2} mm / {deg:.3}° where the others are off by about {:.2} mm / {:.3}° (p = {p:.1e}): a frame taken while the arm still moved, or a wrong joint reading",
+                        r.mm(),
+                        r.deg()
+                    ),
+                });
+                    pose_outliers.push(PoseOutlier {
+                        capture: id,
+                        mm,
+                        deg,
+                        statistic: t,
+                        p_value: p,
+                        left_out: true,
                     });
+                    remove_observation(&mut problem, &mut state, &mut mask, o);
+                    train = problem.train();
+                    continue 'solve;
                 }
             }
         }
-        let newly_unidentifiable = if changed {
-            // The mask changed: identifiability is judged on the corners that remain.
-            let (lin_m, _) =
-                ba_evaluate(&problem, &train, &state, &layout, Loss::None, &mask, true);
-            fix_unidentifiable(&mut layout, &lin_m.jtj, &mut unidentifiable)
-        } else {
-            fix_unidentifiable(&mut layout, &eval_s.lin.jtj, &mut unidentifiable)
-        };
-        if !changed && !newly_unidentifiable && !noise_moved {
-            break (eval_s.lin.clone(), eval_s.residuals.clone(), eval_s);
-        }
+        break 'solve (res, eval_s, covariance);
     };
-    // With pose errors the residual sum of the variance factor includes the prior's
-    // part: E[Σ|r|² + Σ ξᵀPξ] = σ_px² (2 corners − free globals).
-    let m = res.iter().flatten().flatten().count() * 2;
-    let sq: f64 = res
-        .iter()
-        .flatten()
-        .flatten()
-        .map(|r| r.norm_squared())
-        .sum::<f64>()
-        + 2.0 * eval_s.prior_cost;
-    let covariance = Covariance::new(&lin.jtj, sq, m);
+    // Captures whose pose stands out without being left out.
+    if let (true, Some(cov), Some(r)) = (pose_errors, &covariance, noise.robot) {
+        let stats = pose_statistics(&state.pose_errors, &eval_s.schur, cov, &r, noise.pixel_px);
+        let tested = stats.len() as f64;
+        for (o, t, mm, deg) in stats {
+            let p = (chi2_sf(t, 6.0) * tested).min(1.0);
+            if p < POSE_FLAG_P {
+                pose_outliers.push(PoseOutlier {
+                    capture: problem.observations[o].id.clone(),
+                    mm,
+                    deg,
+                    statistic: t,
+                    p_value: p,
+                    left_out: false,
+                });
+            }
+        }
+    }
     let correlations = covariance
         .as_ref()
         .map(|c| c.strongest(&layout, 5))
@@ -326,7 +409,8 @@ pub fn solve(
     if let Some(c) = &covariance {
         noise.pixel_px = c.sigma2.sqrt();
     }
-    Ok(Solution {
+    let train_captures = train.len();
+    let mut sol = Solution {
         method,
         state,
         layout,
@@ -340,12 +424,89 @@ pub fn solve(
         lm: Some(report),
         timings: Timings {
             init_ms,
-            solve_ms: t1.elapsed().as_secs_f64() * 1e3,
+            solve_ms: 0.0,
         },
         correlations,
         noise: Some(noise),
         noise_estimated: matches!(opts.robot_noise, RobotNoise::Estimate { .. }),
-    })
+        model_check: None,
+    };
+    let held_out = held_out_fit(
+        &sol.problem,
+        &sol.state,
+        &sol.layout,
+        sol.covariance.as_ref(),
+        sol.noise,
+    );
+    let (v, reasons) = verdict(
+        held_out.as_ref(),
+        &pose_outliers,
+        sol.noise.as_ref(),
+        train_captures,
+    );
+    sol.model_check = Some(ModelCheck {
+        verdict: v,
+        reasons,
+        held_out,
+        pose_outliers,
+    });
+    sol.timings.solve_ms = t1.elapsed().as_secs_f64() * 1e3;
+    Ok(sol)
+}
+
+/// A Gaussian prior on the intrinsics (known intrinsics that may still move), as
+/// pseudo-observations in the pixel-unit cost: `½ σ_px² Σ ((k − k₀)/σ_k)²`.
+struct IntrinsicsPrior {
+    prior: Option<([f64; 9], crate::camera_model::Intrinsics)>,
+}
+
+impl IntrinsicsPrior {
+    fn terms(&self, s: &State, pixel_px: f64) -> Vec<(usize, f64, f64)> {
+        let Some((sigma, k0)) = &self.prior else {
+            return Vec::new();
+        };
+        let (k, k0) = (s.intrinsics.to_array(), k0.to_array());
+        (0..9)
+            .map(|i| (i, (pixel_px / sigma[i]).powi(2), k[i] - k0[i]))
+            .collect()
+    }
+    fn cost(&self, s: &State, pixel_px: f64) -> f64 {
+        self.terms(s, pixel_px)
+            .iter()
+            .map(|(_, w, d)| 0.5 * w * d * d)
+            .sum()
+    }
+    fn add(&self, lin: &mut super::lm::Linearization, s: &State, layout: &Layout, pixel_px: f64) {
+        for (i, w, d) in self.terms(s, pixel_px) {
+            lin.cost += 0.5 * w * d * d;
+            if let Some(c) = layout.intr_cols[i]
+                && c < lin.jtr.len()
+            {
+                lin.jtj[(c, c)] += w;
+                lin.jtr[c] += w * d;
+            }
+        }
+    }
+}
+
+/// Most captures a solve leaves out for their robot pose.
+const MAX_POSE_DROPS: usize = 3;
+
+/// Removes observation `o` from the problem and every per-observation vector.
+fn remove_observation(
+    problem: &mut Problem,
+    state: &mut State,
+    mask: &mut Vec<Vec<bool>>,
+    o: usize,
+) {
+    problem.observations.remove(o);
+    mask.remove(o);
+    if o < state.pose_errors.len() {
+        state.pose_errors.remove(o);
+    }
+    if o < state.image_poses.len() {
+        state.image_poses.remove(o);
+    }
 }
 
 /// Most rounds of a solve that estimates the noise levels (each a warm-started

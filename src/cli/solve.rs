@@ -41,6 +41,16 @@ pub struct SolveArgs {
     /// `MM,DEG` (known standard deviations of the flange's translation and rotation).
     #[arg(long, default_value = "estimate")]
     robot_sigma: String,
+    /// Known intrinsics to start from instead of estimating them from the images: an
+    /// armcal calibration.json, a ROS camera_info YAML or an OpenCV FileStorage YAML.
+    /// They stay free unless --fix 'intrinsics.*' holds them or --intrinsics-prior
+    /// ties them.
+    #[arg(long)]
+    intrinsics: Option<PathBuf>,
+    /// Standard deviations of a prior on the --intrinsics values: nine numbers in the
+    /// order fx,fy,cx,cy,k1,k2,p1,p2,k3 (px for the first four).
+    #[arg(long, value_delimiter = ',', requires = "intrinsics")]
+    intrinsics_prior: Option<Vec<f64>>,
     /// Print the calibration as JSON on stdout.
     #[arg(long)]
     json: bool,
@@ -83,12 +93,36 @@ pub fn run(a: SolveArgs) -> anyhow::Result<()> {
             "--robot-sigma takes estimate, exact or MM,DEG such as 0.3,0.03",
         )
     })?;
+    let known_intrinsics = match &a.intrinsics {
+        None => None,
+        Some(path) => Some(read_intrinsics(path)?),
+    };
+    let intrinsics_prior = match &a.intrinsics_prior {
+        None => None,
+        Some(v) => {
+            let sigma: [f64; 9] = v.as_slice().try_into().map_err(|_| {
+                hint(
+                    anyhow::anyhow!("--intrinsics-prior has {} values, it takes 9", v.len()),
+                    "give fx,fy,cx,cy,k1,k2,p1,p2,k3 standard deviations, e.g. 5,5,5,5,0.05,0.05,0.001,0.001,0.05",
+                )
+            })?;
+            if !sigma.iter().all(|s| s.is_finite() && *s > 0.0) {
+                return Err(hint(
+                    anyhow::anyhow!("--intrinsics-prior values must be positive"),
+                    "to hold an intrinsic exactly, use --fix intrinsics.NAME instead",
+                ));
+            }
+            Some(sigma)
+        }
+    };
     let loaded = load_problem(&a.dataset, method == Method::Rgbd)?;
     let opts = SolveOptions {
         loss,
         fix: a.fix.clone(),
         free: a.free.clone(),
         robot_noise,
+        nominal_intrinsics: known_intrinsics,
+        intrinsics_prior,
         ..Default::default()
     };
     let bar = if a.json {
@@ -125,6 +159,23 @@ pub fn run(a: SolveArgs) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// Reads known intrinsics from a calibration.json, a ROS camera_info or an OpenCV YAML.
+fn read_intrinsics(path: &std::path::Path) -> anyhow::Result<armcal::camera_model::Intrinsics> {
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        hint(
+            anyhow::anyhow!("cannot read --intrinsics {}: {e}", path.display()),
+            "give the path of a calibration.json, ROS camera_info YAML or OpenCV YAML",
+        )
+    })?;
+    let (k, _) = armcal::export::camera::parse_intrinsics(&text).map_err(|e| {
+        hint(
+            anyhow::anyhow!("--intrinsics {}: {e}", path.display()),
+            "the file must be an armcal calibration.json, a ROS camera_info YAML (plumb_bob) or an OpenCV FileStorage YAML with camera_matrix and 5 distortion_coefficients",
+        )
+    })?;
+    Ok(k)
 }
 
 /// Writes a file via a temporary sibling and a rename, so readers never see half a file.
@@ -224,6 +275,17 @@ fn print_table(sol: &Solution) {
     }
     if let Some(n) = &sol.noise {
         println!("{}", noise_sentence(n, sol.noise_estimated));
+    }
+    if let Some(mc) = &sol.model_check {
+        let word = match mc.verdict {
+            armcal::calib::Verdict::Good => "good",
+            armcal::calib::Verdict::Check => "check",
+            armcal::calib::Verdict::Poor => "poor",
+        };
+        println!("model check: {word}");
+        for r in &mc.reasons {
+            println!("  {r}");
+        }
     }
     for c in &sol.correlations {
         println!("  correlation {} ~ {}: {:+.3}", c.a, c.b, c.rho);

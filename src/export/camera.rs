@@ -363,6 +363,38 @@ pub fn parse_opencv_yaml(text: &str) -> Result<CameraFile, ExportError> {
     })
 }
 
+/// Intrinsics from a file a user has, with its image size where the file gives one:
+/// an armcal `calibration.json`, a ROS `camera_info` YAML (`plumb_bob`), or an OpenCV
+/// FileStorage YAML with `camera_matrix` and 5 `distortion_coefficients` (as OpenCV's
+/// calibration sample and armcal's `opencv` export write it; other keys are ignored).
+pub fn parse_intrinsics(text: &str) -> Result<(Intrinsics, Option<ImageSize>), ExportError> {
+    let trimmed = text.trim_start();
+    if trimmed.starts_with('{') {
+        let cal = super::parse_json(text)?;
+        cal.intrinsics.validate()?;
+        return Ok((cal.intrinsics, None));
+    }
+    if trimmed.starts_with("%YAML:1.0") || trimmed.starts_with("%YAML 1.0") {
+        const F: &str = "OpenCV YAML";
+        let f = Fields {
+            map: simple_yaml(trimmed, F)?,
+            format: F,
+        };
+        let k = f.matrix("camera_matrix", 3, 3)?;
+        let d = f
+            .matrix("distortion_coefficients", 5, 1)
+            .or_else(|_| f.matrix("distortion_coefficients", 1, 5))?;
+        let line = f.get("camera_matrix.data")?.1;
+        let image = match (f.uint("image_width"), f.uint("image_height")) {
+            (Ok(width), Ok(height)) => Some(ImageSize { width, height }),
+            _ => None,
+        };
+        return Ok((intrinsics_from(&f, &k, &d, line)?, image));
+    }
+    let cam = parse_ros_camera_info(text)?;
+    Ok((cam.intrinsics, Some(cam.image)))
+}
+
 /// Largest pixel difference between projecting `points` (camera frame, metres, in
 /// front of the camera) with `a` and with `b`.
 pub fn max_projection_difference_px(
@@ -470,5 +502,39 @@ mod tests {
             .unwrap()
             .replace("plumb_bob", "equidistant");
         assert!(parse_ros_camera_info(&ros).is_err());
+    }
+
+    #[test]
+    fn intrinsics_files_of_every_kind_read_back() {
+        let (_, cal) = perturbed("panda", 3, 0.01);
+        let image = ImageSize {
+            width: 1920,
+            height: 1080,
+        };
+        let from_ros = parse_intrinsics(&ros_camera_info(&cal, image).unwrap()).unwrap();
+        let from_cv = parse_intrinsics(&opencv_yaml(&cal, image).unwrap()).unwrap();
+        let from_json = parse_intrinsics(&serde_json::to_string(&cal).unwrap()).unwrap();
+        for (got, size) in [from_ros, from_cv, from_json] {
+            let (a, b) = (got.to_array(), cal.intrinsics.to_array());
+            for i in 0..9 {
+                assert!(
+                    (a[i] - b[i]).abs() <= 1e-9 * (1.0 + b[i].abs()),
+                    "{i}: {a:?} vs {b:?}"
+                );
+            }
+            assert!(size.is_none() || size == Some(image));
+        }
+        // OpenCV's own sample writes the coefficients as a 1x5 row and no T_ee_cam.
+        let sample = "%YAML:1.0\nimage_width: 640\nimage_height: 480\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ 536.07, 0., 342.37, 0., 536.02, 235.54, 0., 0., 1. ]\ndistortion_coefficients: !!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: d\n   data: [ -0.265, -0.0467, 0.00183, -0.000315, 0.252 ]\n";
+        let (k, size) = parse_intrinsics(sample).unwrap();
+        assert_eq!(
+            size,
+            Some(ImageSize {
+                width: 640,
+                height: 480
+            })
+        );
+        assert!((k.fx - 536.07).abs() < 1e-12 && (k.k3 - 0.252).abs() < 1e-12);
+        assert!(parse_intrinsics("camera_name: x\n").is_err());
     }
 }

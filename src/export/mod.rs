@@ -337,6 +337,7 @@ pub(crate) mod testing {
                 outliers: 0,
             },
             noise: None,
+            model_check: None,
             armcal_version: "test".into(),
             report: serde_json::Value::Null,
         };

@@ -44,8 +44,8 @@ pub mod conformance;
 pub mod decode;
 #[cfg(feature = "franka")]
 pub mod franka;
-pub mod open;
 pub mod mock;
+pub mod open;
 pub mod realsense;
 pub mod replay;
 pub mod robot;

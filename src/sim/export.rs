@@ -1,6 +1,6 @@
 //! `armcal sim dataset`: a simulated session written in the dataset format.
 
-use super::imperfect::{ArmImperfections, PoseError, SOURCES};
+use super::imperfect::{ArmImperfections, ArmSession, PoseError, SOURCES};
 use super::render::{DepthModel, RenderOptions, render_board, render_depth};
 use super::world::{World, WorldError, WorldOptions, project_points};
 use crate::dataset::{
@@ -132,10 +132,7 @@ pub fn write_dataset(
         .arm
         .draw(&world.model, &mut arm_rng)
         .map_err(WorldError::from)?;
-    let n = world.model.joints();
-    // The session's arm state: where it was, which way each joint last approached.
-    let mut last_q = world.model.home.clone();
-    let mut approach = vec![1.0; n];
+    let mut session = ArmSession::new(&arm, &world.model.home);
     let mut truths = Vec::new();
     let mut sums = vec![(0.0, 0.0); SOURCES.len() + 1];
     let mut captures = Vec::new();
@@ -147,31 +144,10 @@ pub fn write_dataset(
         for k in 0..per_placement {
             let q = world.sample_view(p, prev.as_deref(), &mut rng)?;
             prev = Some(q.clone());
-            let travel: Vec<f64> = q
-                .iter()
-                .zip(&last_q)
-                .map(|(a, b)| {
-                    if a > b {
-                        1.0
-                    } else if a < b {
-                        -1.0
-                    } else {
-                        0.0
-                    }
-                })
-                .collect();
-            for (a, t) in approach.iter_mut().zip(&travel) {
-                if *t != 0.0 {
-                    *a = *t;
-                }
-            }
-            last_q = q.clone();
-            let shot = arm
+            let shot = session
                 .capture(
                     &world.true_mdh,
                     &q,
-                    &travel,
-                    &approach,
                     done as f64 * opts.capture_interval_s,
                     &mut arm_rng,
                 )

@@ -574,6 +574,60 @@ impl ImperfectArm {
     }
 }
 
+/// One arm through a session: where it was and which way each joint last approached
+/// (lost motion depends on the direction of approach), so that consecutive captures
+/// carry the history a real arm would.
+#[derive(Debug, Clone)]
+pub struct ArmSession<'a> {
+    arm: &'a ImperfectArm,
+    last_q: Vec<f64>,
+    approach: Vec<f64>,
+}
+
+impl<'a> ArmSession<'a> {
+    /// A session of `arm` starting at joints `home` (rad), every joint last approached
+    /// in the positive direction.
+    pub fn new(arm: &'a ImperfectArm, home: &[f64]) -> Self {
+        ArmSession {
+            arm,
+            last_q: home.to_vec(),
+            approach: vec![1.0; home.len()],
+        }
+    }
+
+    /// Moves to `q_target` (rad) and captures `t` seconds into the session
+    /// ([`ImperfectArm::capture`]).
+    pub fn capture(
+        &mut self,
+        true_mdh: &Mdh,
+        q_target: &[f64],
+        t: f64,
+        rng: &mut impl Rng,
+    ) -> Result<CaptureSim, KinematicsError> {
+        let travel: Vec<f64> = q_target
+            .iter()
+            .zip(&self.last_q)
+            .map(|(a, b)| {
+                if a > b {
+                    1.0
+                } else if a < b {
+                    -1.0
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        for (a, t) in self.approach.iter_mut().zip(&travel) {
+            if *t != 0.0 {
+                *a = *t;
+            }
+        }
+        self.last_q = q_target.to_vec();
+        self.arm
+            .capture(true_mdh, q_target, &travel, &self.approach, t, rng)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -17,7 +17,7 @@ mod world;
 
 pub use export::{SimDatasetOptions, write_dataset};
 pub use imperfect::{
-    ArmImperfections, CaptureSim, ComplianceOptions, EncoderOptions, HARMONIC_DRIVE_14,
+    ArmImperfections, ArmSession, CaptureSim, ComplianceOptions, EncoderOptions, HARMONIC_DRIVE_14,
     HARMONIC_DRIVE_17, HARMONIC_DRIVE_20, HARMONIC_DRIVE_25, HARMONIC_DRIVE_32, ImperfectArm,
     LostMotionOptions, PoseError, SOURCES, SettlingOptions, StiffnessCurve, ThermalOptions,
     sim_payload,

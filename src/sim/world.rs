@@ -238,12 +238,14 @@ impl World {
         q: &[f64],
         placement: usize,
     ) -> Result<Option<Vec<[f64; 2]>>, WorldError> {
-        let t_cam_board = self.t_base_cam(q)?.inverse() * self.boards[placement];
-        Ok(project_points(
-            &self.intrinsics,
-            &t_cam_board,
-            &self.board.object_points(),
-        ))
+        Ok(self.project_corners_at(&fk(&self.true_mdh, q)?, placement))
+    }
+
+    /// True pixel positions of the board's corners with the flange at `t_base_ee`
+    /// (OpenCV order), or `None` if a corner is behind the camera.
+    pub fn project_corners_at(&self, t_base_ee: &Pose, placement: usize) -> Option<Vec<[f64; 2]>> {
+        let t_cam_board = (t_base_ee * self.t_ee_cam).inverse() * self.boards[placement];
+        project_points(&self.intrinsics, &t_cam_board, &self.board.object_points())
     }
 
     /// Samples a reachable joint configuration that sees the whole board of

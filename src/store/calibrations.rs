@@ -481,6 +481,7 @@ pub(crate) mod tests {
                 outliers: 0,
             },
             noise: None,
+            model_check: None,
             armcal_version: "0.1.0".into(),
             report: serde_json::json!({}),
         }

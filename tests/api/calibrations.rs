@@ -54,6 +54,7 @@ fn calibration(robot: &str, seed: u64, scale: f64) -> (RobotModel, Calibration) 
             outliers: 0,
         },
         noise: None,
+        model_check: None,
         armcal_version: "test".into(),
         report: Value::Null,
     };
@@ -253,7 +254,9 @@ async fn diff_rollback_and_roles() {
     let u = insert(&srv, &other).await;
 
     srv.token = Some(viewer.clone());
-    let r = srv.get_reply(&format!("/calibrations/diff?a={a}&b={a}")).await;
+    let r = srv
+        .get_reply(&format!("/calibrations/diff?a={a}&b={a}"))
+        .await;
     assert_eq!(r.status, 200, "{}", r.text);
     let d = r.json();
     assert_eq!(d["summary"]["prediction_drift"]["max_mm"], 0.0, "{d}");
@@ -289,9 +292,13 @@ async fn diff_rollback_and_roles() {
         .json();
     assert_eq!(again["summary"]["prediction_drift"], *drift);
 
-    let r = srv.get_reply(&format!("/calibrations/diff?a={a}&b={u}")).await;
+    let r = srv
+        .get_reply(&format!("/calibrations/diff?a={a}&b={u}"))
+        .await;
     r.assert_error(422, "invalid_request");
-    let r = srv.get_reply(&format!("/calibrations/diff?a={a}&b=999")).await;
+    let r = srv
+        .get_reply(&format!("/calibrations/diff?a={a}&b=999"))
+        .await;
     r.assert_error(404, "not_found");
     let r = srv.get_reply(&format!("/calibrations/diff?a={a}")).await;
     r.assert_error(400, "invalid_query");

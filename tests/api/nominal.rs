@@ -3,12 +3,12 @@
 //! controller's KinematicsInfo), solves start from them and report them, and exported
 //! datasets carry them.
 
+use crate::common::{Server, options};
 use armcal::config::{ArmcalConfig, NominalSource, RobotKind};
 use armcal::dataset::Dataset;
 use armcal::hardware::ur::nominal::nominal_model;
 use armcal::kinematics::{NominalTable, ParamKind, RobotModel};
 use armcal::store::SessionId;
-use crate::common::{Server, options};
 use serde_json::Value;
 
 /// Small factory-like deltas on every entry (UR's `[mounting]` section: metres, radians).

@@ -121,7 +121,9 @@ async fn schedules_crud_validation_and_roles() {
     assert_eq!((s, &one["name"]), (200, &json!("nightly")));
     let (s, v) = srv.get("/schedules/999").await;
     assert_error(s, &v, 404, "not_found");
-    let (s, v) = srv.put(&format!("/schedules/{id}"), json!({"enabled": false})).await;
+    let (s, v) = srv
+        .put(&format!("/schedules/{id}"), json!({"enabled": false}))
+        .await;
     assert_error(s, &v, 403, "forbidden");
     let (s, v) = srv.delete(&format!("/schedules/{id}")).await;
     assert_error(s, &v, 403, "forbidden");
@@ -129,10 +131,12 @@ async fn schedules_crud_validation_and_roles() {
     assert_error(s, &v, 403, "forbidden");
 
     srv.token = Some(admin.clone());
-    let (s, changed) = srv.put(&format!("/schedules/{id}"),
-        json!({"enabled": false, "cron": "*/5 * * * *", "method": "hand-eye", "test_poses": 3}),
-    )
-    .await;
+    let (s, changed) = srv
+        .put(
+            &format!("/schedules/{id}"),
+            json!({"enabled": false, "cron": "*/5 * * * *", "method": "hand-eye", "test_poses": 3}),
+        )
+        .await;
     assert_eq!(s, 200, "{changed}");
     assert_eq!(
         (
@@ -149,16 +153,20 @@ async fn schedules_crud_validation_and_roles() {
         )
     );
     assert!(changed["next_run_at_ms"].is_null(), "disabled: {changed}");
-    let (s, v) = srv.put(&format!("/schedules/{id}"), json!({"cron": "x"})).await;
+    let (s, v) = srv
+        .put(&format!("/schedules/{id}"), json!({"cron": "x"}))
+        .await;
     assert_error(s, &v, 422, "invalid_cron");
     let (s, other) = srv
         .post("/schedules", json!({"name": "other", "cron": "@hourly"}))
         .await;
     assert_eq!(s, 201, "{other}");
-    let (s, v) = srv.put(&format!("/schedules/{}", other["id"]),
-        json!({"name": "nightly"}),
-    )
-    .await;
+    let (s, v) = srv
+        .put(
+            &format!("/schedules/{}", other["id"]),
+            json!({"name": "nightly"}),
+        )
+        .await;
     assert_error(s, &v, 409, "conflict");
     let (s, v) = srv.put("/schedules/999", json!({"enabled": true})).await;
     assert_error(s, &v, 404, "not_found");
@@ -380,7 +388,9 @@ async fn a_cron_run_compares_with_the_active_calibration_and_retries_its_webhook
     let (first, body) = (first.json, second.json);
     eprintln!("webhook delivered after {:?}", t0.elapsed());
     // Stop further firings.
-    let (s, v) = srv.put(&format!("/schedules/{id}"), json!({"enabled": false})).await;
+    let (s, v) = srv
+        .put(&format!("/schedules/{id}"), json!({"enabled": false}))
+        .await;
     assert_eq!(s, 200, "{v}");
     assert_eq!((first_status, second_status), (500, 200));
     assert_eq!(first, body, "the retry sends the same result");

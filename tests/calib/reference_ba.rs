@@ -11,13 +11,16 @@
 //! - the two calibrated models (not the truth) carry a point 0.5 m in front of the camera
 //!   between every ordered pair of test captures to within 1 µm on average.
 //!
+//! The same checks, plus every training capture's pose error, hold for `ba` with a pose
+//! error per capture under a fixed prior against the reference's `ba-eiv.json`.
+//!
 //! The objective is plain least squares, so the solve uses `Loss::None` (`armcal solve
 //! --loss none`); the default Huber loss at 1 px is the same function as long as no
 //! residual exceeds 1 px, which at 0.2 px noise holds, and the test asserts it with the
 //! outlier count. Nothing here runs Python: the reference results are committed files
 //! (`tests/data/README.md` says how they were made).
 
-use armcal::calib::{Loss, Method, Problem, SolveOptions, Split, solve};
+use armcal::calib::{Loss, Method, Problem, RobotNoise, RobotSigma, SolveOptions, Split, solve};
 use armcal::dataset::Dataset;
 use armcal::geometry::{Pose, pose_from_rows};
 use armcal::kinematics::{Mdh, MdhRow, fk};
@@ -28,6 +31,10 @@ use std::path::PathBuf;
 const COST_RELATIVE: f64 = 1e-6;
 const INTRINSICS_RELATIVE: f64 = 1e-4;
 const POINT_IN_CAMERA_MEAN_M: f64 = 1e-6;
+/// Largest difference of a per-capture pose error from the reference's, mm and degrees
+/// (the errors themselves are ~0.03 mm and ~0.01°).
+const POSE_ERROR_MM: f64 = 1e-3;
+const POSE_ERROR_DEG: f64 = 1e-4;
 const INTRINSIC_NAMES: [&str; 9] = ["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"];
 
 fn case_dir(case: &str) -> PathBuf {
@@ -50,15 +57,34 @@ fn test_cameras(ds: &Dataset, mdh: &Mdh, t_ee_cam: &Pose) -> Vec<Pose> {
         .collect()
 }
 
-fn compare_with_reference(case: &str) {
+/// The reference's `ba` (exact robot poses) or `ba-eiv` (a pose error per training
+/// capture with the prior the reference was run with, `--sigma-px 0.2 --robot-sigma
+/// 0.3,0.03`: armcal's pixel-unit cost is σ_px² times the reference's objective, so the
+/// pixel parts and the optima are the same).
+#[derive(Clone, Copy, PartialEq)]
+enum Objective {
+    Ba,
+    BaEiv,
+}
+
+fn compare_with_reference(case: &str, objective: Objective) {
     let dir = case_dir(case);
     let (ds, _) = Dataset::load(&dir).expect("dataset");
     let model = ds.model().expect("robot model");
     let corners = ds.captures.iter().map(|c| c.corners.clone()).collect();
     let (problem, skipped) = Problem::from_dataset(&ds, model.clone(), corners);
     assert!(skipped.is_empty(), "{case}: skipped {skipped:?}");
+    let (file, robot_noise) = match objective {
+        Objective::Ba => ("ba.json", RobotNoise::Exact),
+        Objective::BaEiv => (
+            "ba-eiv.json",
+            RobotNoise::Fixed(RobotSigma::from_mm_deg(0.3, 0.03)),
+        ),
+    };
     let options = SolveOptions {
         loss: Loss::None,
+        robot_noise,
+        pixel_sigma_px: 0.2,
         ..SolveOptions::default()
     };
     let sol = solve(problem, Method::Ba, &options, &mut |_, _| {}).expect("ba");
@@ -67,8 +93,15 @@ fn compare_with_reference(case: &str) {
         "{case}: outliers {:?}",
         sol.outliers
     );
-    let reference = read_json(dir.join("ba.json"));
-    assert_eq!(reference["method"], "ba");
+    let reference = read_json(dir.join(file));
+    assert_eq!(
+        reference["method"],
+        if objective == Objective::Ba {
+            "ba"
+        } else {
+            "ba-eiv"
+        }
+    );
 
     // Cost: rms_px is per axis over the training corners, so Σ|r|² = rms² · 2 · corners.
     let corners: usize = sol
@@ -139,6 +172,37 @@ fn compare_with_reference(case: &str) {
         mean * 1e6,
         max * 1e6
     );
+    // The per-capture pose errors (ρ in mm, φ in degrees) of the eiv objective.
+    if objective == Objective::BaEiv {
+        let errors = reference["pose_errors"].as_array().expect("pose_errors");
+        assert_eq!(
+            errors.len(),
+            corners / ds.board.cols / ds.board.rows,
+            "{case}"
+        );
+        let (mut worst_mm, mut worst_deg) = (0.0f64, 0.0f64);
+        for e in errors {
+            let id = e["id"].as_str().expect("id");
+            let o = sol
+                .problem
+                .observations
+                .iter()
+                .position(|o| o.id == id)
+                .unwrap_or_else(|| panic!("{case}: no capture {id}"));
+            let xi = sol.state.pose_errors[o];
+            for k in 0..3 {
+                let rho: f64 = e["rho_mm"][k].as_f64().expect("rho_mm");
+                let phi: f64 = e["phi_deg"][k].as_f64().expect("phi_deg");
+                worst_mm = worst_mm.max((xi[k] * 1e3 - rho).abs());
+                worst_deg = worst_deg.max((xi[k + 3].to_degrees() - phi).abs());
+            }
+        }
+        assert!(
+            worst_mm < POSE_ERROR_MM && worst_deg < POSE_ERROR_DEG,
+            "{case}: pose errors differ by up to {worst_mm:.2e} mm, {worst_deg:.2e} deg"
+        );
+        eprintln!("{case}: pose errors within {worst_mm:.1e} mm, {worst_deg:.1e} deg");
+    }
     eprintln!(
         "{case}: cost {cost:.9} vs {want:.9} px² ({:.1e}), fx {} vs {}, point-in-camera mean {:.2e} m, max {:.2e} m",
         (cost - want).abs() / want,
@@ -151,7 +215,12 @@ fn compare_with_reference(case: &str) {
 
 #[test]
 fn ba_matches_the_reference_on_panda() {
-    compare_with_reference("panda_seed1");
+    compare_with_reference("panda_seed1", Objective::Ba);
+}
+
+#[test]
+fn ba_with_pose_errors_matches_the_reference_on_panda() {
+    compare_with_reference("panda_seed1", Objective::BaEiv);
 }
 
 /// Ignored (run with `--ignored`): on this UR5e session armcal's solver leaves out 9
@@ -162,5 +231,5 @@ fn ba_matches_the_reference_on_panda() {
 #[test]
 #[ignore = "armcal skips 9 UR5e captures (corner order not resolved); see the comment"]
 fn ba_matches_the_reference_on_ur5e() {
-    compare_with_reference("ur5e_seed2");
+    compare_with_reference("ur5e_seed2", Objective::Ba);
 }

@@ -140,7 +140,13 @@ impl Daemon {
     pub fn terminate(mut self, within: Duration) -> (String, String) {
         let _ = Command::new("kill").arg(self.id().to_string()).status();
         let deadline = Instant::now() + within;
-        while self.child.0.try_wait().expect("wait for armcal serve").is_none() {
+        while self
+            .child
+            .0
+            .try_wait()
+            .expect("wait for armcal serve")
+            .is_none()
+        {
             assert!(Instant::now() < deadline, "serve did not stop on SIGTERM");
             std::thread::sleep(Duration::from_millis(50));
         }

@@ -21,8 +21,7 @@ fn tokens_are_printed_once_and_stored_only_hashed() {
     )
     .unwrap();
     let config = config.to_str().expect("a UTF-8 path");
-    let daemon =
-        Daemon::start_capturing_stderr(&["--listen", "127.0.0.1:0", "--config", config]);
+    let daemon = Daemon::start_capturing_stderr(&["--listen", "127.0.0.1:0", "--config", config]);
     let base = daemon.api();
     // The token line comes before the address line, which `start` waited for.
     let token = daemon

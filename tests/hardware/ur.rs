@@ -229,7 +229,9 @@ fn protective_stop_mid_move_is_typed_and_arm_stopped() {
     assert_eq!(fake.arm_state().safety_mode, safety_mode::NORMAL);
     // The driver learns it from the stream.
     assert!(eventually(PATIENCE, || {
-        robot.status().is_ok_and(|s| s.safety == SafetyState::Normal)
+        robot
+            .status()
+            .is_ok_and(|s| s.safety == SafetyState::Normal)
     }));
     robot.move_joints(&Q0, &fast()).unwrap();
 }
@@ -337,7 +339,10 @@ fn reads_do_not_wait_for_another_calls_reconnect() {
     // Waiting for the link would take the rest of the move's 2.8 s of back-off; 208 us
     // measured, so 1 s only fails if they wait.
     assert!(worst < Duration::from_secs(1), "{worst:?}");
-    assert!(!mover.is_finished(), "the samples fell inside the reconnect");
+    assert!(
+        !mover.is_finished(),
+        "the samples fell inside the reconnect"
+    );
     let err = mover.join().expect("mover").unwrap_err();
     assert!(err.to_string().contains("4 reconnect attempts"), "{err}");
     assert!(

@@ -253,9 +253,7 @@ fn receive_interface_reports_a_protective_stop() {
 
     fake.clear_faults();
     assert!(
-        wait_for(PATIENCE, || rtde.safety().unwrap()
-            == SafetyState::Normal)
-        .is_some(),
+        wait_for(PATIENCE, || rtde.safety().unwrap() == SafetyState::Normal).is_some(),
         "safety mode did not return to normal"
     );
 }

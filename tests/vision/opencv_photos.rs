@@ -1,7 +1,7 @@
 //! Real photos: OpenCV's `samples/data/left*.jpg` (9x6 inner corners) and negatives.
 
-use armcal::vision::{BoardSize, DetectOptions, decode_image, detect_chessboard_dynamic};
 use crate::common::vision::dist;
+use armcal::vision::{BoardSize, DetectOptions, decode_image, detect_chessboard_dynamic};
 
 const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data");
 const BOARD: BoardSize = BoardSize { cols: 9, rows: 6 };

@@ -1,11 +1,11 @@
 //! Synthetic renders with exact truth: accuracy, order, completeness, board-size checks.
 
+use crate::common::vision::render::{self, Scene};
+use crate::common::vision::{gray, rms};
 use armcal::vision::{
     BoardSize, DetectOptions, SubpixOptions, detect_chessboard, detect_chessboard_dynamic,
     refine_corners_subpixel,
 };
-use crate::common::vision::render::{self, Scene};
-use crate::common::vision::{gray, rms};
 
 /// OpenCV 5.1 on the same renders, measured offline (findChessboardCorners with
 /// ADAPTIVE_THRESH + NORMALIZE_IMAGE, then cornerSubPix 30 iterations, eps 1e-3): the better

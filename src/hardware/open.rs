@@ -38,6 +38,9 @@ pub struct SimSpec {
 }
 
 /// Which robot to open.
+// A spec is built once per open and moved into it, never kept in bulk: the simulated
+// cell's options outweigh the others, and boxing them would only burden every caller.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum RobotSpec {
     /// The simulated arm, on a simulated cell of its own (or shared with a simulated

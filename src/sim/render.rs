@@ -6,9 +6,11 @@
 //! corners fall in one square takes that square's albedo, any other pixel is
 //! supersampled on an N x N grid inside its footprint (bilinear in the exact corner
 //! coordinates; over one pixel the projective map is linear to about 1e-4 px).
-//! Then: smooth uneven lighting and vignetting, Gaussian optical blur, Gaussian
-//! sensor noise, 8-bit quantisation. Pixel centres sit at integer coordinates, so a
-//! rendered inner corner lies exactly where the camera model projects it.
+//! Then: smooth uneven lighting and vignetting, Gaussian optical blur, sensor noise
+//! (Gaussian read noise plus signal-dependent shot noise, optionally spatially
+//! correlated as a colour camera's demosaicing and denoising leave it), 8-bit
+//! quantisation. Pixel centres sit at integer coordinates, so a rendered inner corner
+//! lies exactly where the camera model projects it.
 
 use crate::camera_model::Intrinsics;
 use crate::geometry::Pose;
@@ -20,7 +22,7 @@ use rand_distr::{Distribution, Normal};
 use rayon::prelude::*;
 
 /// Look of a rendered image.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RenderOptions {
     /// Supersampling grid per edge pixel (N x N samples).
     pub supersample: usize,
@@ -40,6 +42,12 @@ pub struct RenderOptions {
     pub light_gradient: f64,
     /// White margin around the squares, in squares.
     pub margin_squares: f64,
+    /// Shot noise: the noise variance grows by this many grey levels² per grey level of
+    /// signal (0 = none).
+    pub shot_noise: f64,
+    /// Spatial correlation of the noise: standard deviation, pixels, of the Gaussian the
+    /// noise field is smoothed with before it is scaled back to its level (0 = white).
+    pub noise_correlation_px: f64,
 }
 
 impl Default for RenderOptions {
@@ -54,6 +62,27 @@ impl Default for RenderOptions {
             vignetting: 0.3,
             light_gradient: 0.25,
             margin_squares: 1.0,
+            shot_noise: 0.0,
+            noise_correlation_px: 0.0,
+        }
+    }
+}
+
+impl RenderOptions {
+    /// The look of a RealSense D435 colour frame at 1920x1080 converted to grey, whose
+    /// detected chessboard corners err by about 0.1-0.3 px RMS (not the 0.01 px of the
+    /// default renders). The lens and the Bayer demosaicing soften edges (blur 1.4 px);
+    /// the noise is the OV2740 sensor's read and shot noise after the ISP's demosaicing
+    /// and denoising, which leave it correlated over about a pixel: white read noise of
+    /// 3 grey levels and 0.06 levels² per level of signal (about 4 levels RMS on a
+    /// mid-grey, a typical small-pixel CMOS at indoor light).
+    pub fn d435() -> Self {
+        Self {
+            blur_sigma: 1.4,
+            noise_sigma: 3.0,
+            shot_noise: 0.06,
+            noise_correlation_px: 1.0,
+            ..Self::default()
         }
     }
 }
@@ -218,9 +247,20 @@ pub fn render_board(
     } else {
         radiance
     };
+    let mut img: GrayImage = ImageBuffer::new(size.width, size.height);
+    if opts.shot_noise > 0.0 || opts.noise_correlation_px > 0.0 {
+        let field = noise_field(w, h, opts.noise_correlation_px, rng);
+        for (i, p) in img.pixels_mut().enumerate() {
+            let signal = blurred[i] as f64;
+            let sigma =
+                (opts.noise_sigma.max(0.0).powi(2) + opts.shot_noise * signal.max(0.0)).sqrt();
+            let v = signal + sigma * field[i] as f64;
+            *p = Luma([v.round().clamp(0.0, 255.0) as u8]);
+        }
+        return img;
+    }
     let noise = Normal::new(0.0, opts.noise_sigma.max(0.0))
         .unwrap_or_else(|_| Normal::new(0.0, 0.0).expect("zero sigma"));
-    let mut img: GrayImage = ImageBuffer::new(size.width, size.height);
     for (i, p) in img.pixels_mut().enumerate() {
         let v = blurred[i] as f64
             + if opts.noise_sigma > 0.0 {
@@ -231,6 +271,26 @@ pub fn render_board(
         *p = Luma([v.round().clamp(0.0, 255.0) as u8]);
     }
     img
+}
+
+/// A unit-variance noise field: white Gaussian noise smoothed by a Gaussian of `sigma`
+/// pixels (none for 0) and scaled back to unit variance.
+fn noise_field(w: usize, h: usize, sigma: f64, rng: &mut impl Rng) -> Vec<f32> {
+    let n = Normal::new(0.0f32, 1.0).expect("unit normal");
+    let white: Vec<f32> = (0..w * h).map(|_| n.sample(rng)).collect();
+    if !(sigma > 0.0) {
+        return white;
+    }
+    let smooth = gaussian_blur(&white, w, h, sigma);
+    // The separable kernel k leaves variance (Σ k_i²)² of unit white noise.
+    let radius = (3.0 * sigma).ceil() as i64;
+    let k: Vec<f64> = (-radius..=radius)
+        .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp())
+        .collect();
+    let sum: f64 = k.iter().sum();
+    let sq: f64 = k.iter().map(|v| (v / sum).powi(2)).sum();
+    let scale = (1.0 / sq) as f32;
+    smooth.into_iter().map(|v| v * scale).collect()
 }
 
 /// Separable Gaussian blur with clamped borders.
@@ -394,6 +454,74 @@ mod tests {
         assert!((at(199, 159) - at(200, 159)).abs() > 150);
         // Top-left square of corner 0 is black.
         assert!(at(190, 150) < 40);
+    }
+
+    #[test]
+    fn correlated_noise_has_its_level_and_the_ideal_look_is_unchanged() {
+        let field = noise_field(
+            400,
+            300,
+            1.0,
+            &mut rand_chacha::ChaCha8Rng::seed_from_u64(1),
+        );
+        let n = field.len() as f64;
+        let var = field.iter().map(|v| (*v as f64).powi(2)).sum::<f64>() / n;
+        assert!((var - 1.0).abs() < 0.05, "variance {var}");
+        // Neighbours correlate (white noise would give about 0).
+        let corr = field
+            .windows(2)
+            .map(|p| p[0] as f64 * p[1] as f64)
+            .sum::<f64>()
+            / n;
+        assert!(corr > 0.5, "neighbour correlation {corr}");
+        // A D435 frame is noisier than the default look.
+        let k = Intrinsics::pinhole(300.0, 300.0, 79.5, 59.5);
+        let board = BoardSpec {
+            cols: 4,
+            rows: 3,
+            square_mm: 30.0,
+        };
+        let t = Isometry3::from_parts(
+            Translation3::new(-0.05, -0.03, 0.5),
+            UnitQuaternion::identity(),
+        );
+        let size = ImageSize {
+            width: 160,
+            height: 120,
+        };
+        let render = |o: &RenderOptions| {
+            render_board(
+                &k,
+                size,
+                &board,
+                &t,
+                o,
+                &mut rand_chacha::ChaCha8Rng::seed_from_u64(2),
+            )
+        };
+        let clean = render(&RenderOptions {
+            noise_sigma: 0.0,
+            shot_noise: 0.0,
+            noise_correlation_px: 0.0,
+            ..RenderOptions::d435()
+        });
+        let spread = |img: &GrayImage| {
+            let d: Vec<f64> = img
+                .pixels()
+                .zip(clean.pixels())
+                .map(|(a, b)| a[0] as f64 - b[0] as f64)
+                .collect();
+            (d.iter().map(|v| v * v).sum::<f64>() / d.len() as f64).sqrt()
+        };
+        let default_noise = spread(&render(&RenderOptions {
+            blur_sigma: RenderOptions::d435().blur_sigma,
+            ..RenderOptions::default()
+        }));
+        let d435_noise = spread(&render(&RenderOptions::d435()));
+        assert!(
+            d435_noise > 1.4 * default_noise,
+            "{d435_noise} vs {default_noise}"
+        );
     }
 
     #[test]

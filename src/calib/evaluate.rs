@@ -10,7 +10,10 @@
 //!
 //! Point-in-camera error: the point 0.5 m in front of the camera at capture i,
 //! expressed in the camera frame at capture j through the true and through the
-//! evaluated model; gauge-free, so it measures what a calibration predicts.
+//! evaluated model; gauge-free, so it measures what a calibration predicts. Where the
+//! truth knows a capture's true flange pose (a simulated arm with error sources that no
+//! kinematics explains), the truth's camera sits there rather than at its kinematics of
+//! the reported joints ([`truth_metrics_at`]).
 
 use super::pnp::{PnpOptions, solve_pnp};
 use super::problem::Problem;
@@ -318,10 +321,28 @@ const PROBE_DEPTH_M: f64 = 0.5;
 
 /// True errors of a model against the truth, over the test captures.
 pub fn truth_metrics(problem: &Problem, model: &CameraArm, truth: &CameraArm) -> TruthMetrics {
+    truth_metrics_at(problem, model, truth, &[])
+}
+
+/// [`truth_metrics`] with the true `t_base_ee` of observation `o` at
+/// `true_t_base_ee[o]` where known; other observations (and all past the slice's end)
+/// take the truth's kinematics of their joints.
+pub fn truth_metrics_at(
+    problem: &Problem,
+    model: &CameraArm,
+    truth: &CameraArm,
+    true_t_base_ee: &[Option<Pose>],
+) -> TruthMetrics {
     let test = problem.test();
     let cams: Vec<(Pose, Pose)> = test
         .iter()
-        .map(|&o| (model.t_base_cam(problem, o), truth.t_base_cam(problem, o)))
+        .map(|&o| {
+            let tru = match true_t_base_ee.get(o).copied().flatten() {
+                Some(ee) => ee * truth.t_ee_cam,
+                None => truth.t_base_cam(problem, o),
+            };
+            (model.t_base_cam(problem, o), tru)
+        })
         .collect();
     let probe = Point3::new(0.0, 0.0, PROBE_DEPTH_M);
     let mut all = Vec::new();
@@ -378,5 +399,53 @@ pub fn truth_metrics(problem: &Problem, model: &CameraArm, truth: &CameraArm) ->
             max_length_mm: len,
             max_angle_deg: ang,
         },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::experiments::corner_problem;
+    use crate::sim::WorldOptions;
+
+    #[test]
+    fn true_flange_poses_replace_the_truths_kinematics_where_given() {
+        let opts = WorldOptions {
+            placements: 2,
+            ..WorldOptions::default()
+        };
+        let (world, problem) = corner_problem(&opts, 3, 2, 3, 0.0).unwrap();
+        let truth = CameraArm {
+            mdh: world.true_mdh.clone(),
+            t_ee_cam: world.t_ee_cam,
+            intrinsics: world.intrinsics,
+        };
+        // The truth against itself: no error, also with its own poses given explicitly.
+        let own: Vec<Option<Pose>> = problem
+            .observations
+            .iter()
+            .map(|o| fk(&truth.mdh, o.joints.as_ref().unwrap()).ok())
+            .collect();
+        let exact = truth_metrics_at(&problem, &truth, &truth, &own);
+        assert!(exact.point_in_camera_mm.max < 1e-9);
+        assert_eq!(
+            truth_metrics(&problem, &truth, &truth)
+                .point_in_camera_mm
+                .max,
+            truth_metrics_at(&problem, &truth, &truth, &[])
+                .point_in_camera_mm
+                .max
+        );
+        // One test capture whose arm really sat 0.5 mm off: the kinematics of its joints
+        // (the truth's own model) now err against it, by about 0.5 mm at the probe.
+        let o = problem.test()[0];
+        let mut moved = own.clone();
+        moved[o] = moved[o].map(|p| Isometry3::translation(0.0, 0.0, 5e-4) * p);
+        let m = truth_metrics_at(&problem, &truth, &truth, &moved);
+        assert!(
+            m.point_in_camera_mm.max > 0.3 && m.point_in_camera_mm.max < 1.5,
+            "{:?}",
+            m.point_in_camera_mm
+        );
     }
 }

@@ -25,6 +25,7 @@ pub use covariance::{Correlation, Covariance};
 pub use evaluate::{
     CameraArm, HandEyeError, ImageErrors, KinematicsError, LiftedCorners, PaperMetric,
     PaperMetricDetail, Stats, TruthMetrics, paper_metric, paper_metric_detail, truth_metrics,
+    truth_metrics_at,
 };
 pub use identify::{Unidentifiable, find_unidentifiable, find_unidentifiable_named};
 pub use init::{InitError, initialize, mean_pose};

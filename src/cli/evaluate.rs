@@ -3,7 +3,7 @@
 
 use super::common::load_problem;
 use super::hint;
-use armcal::calib::{Calibration, CameraArm, paper_metric, truth_metrics};
+use armcal::calib::{Calibration, CameraArm, paper_metric, truth_metrics_at};
 use armcal::dataset::Truth;
 use armcal::geometry::pose_from_rows;
 use clap::Args;
@@ -65,7 +65,17 @@ pub fn run(a: EvaluateArgs) -> anyhow::Result<()> {
             t_ee_cam: pose_from_rows(&truth.hand_eye)?,
             intrinsics: truth.intrinsics,
         };
-        out["truth"] = serde_json::to_value(truth_metrics(problem, &model, &true_model))?;
+        // An imperfect simulated arm records its true flange poses: the truth's camera
+        // sits there, not at the true kinematics of the reported joints.
+        let mut at = Vec::with_capacity(problem.observations.len());
+        for o in &problem.observations {
+            at.push(match truth.captures.iter().find(|c| c.id == o.id) {
+                Some(c) => Some(pose_from_rows(&c.t_base_ee)?),
+                None => None,
+            });
+        }
+        out["truth"] = serde_json::to_value(truth_metrics_at(problem, &model, &true_model, &at))?;
+        out["truth"]["true_flange_poses"] = at.iter().filter(|p| p.is_some()).count().into();
         out["test_under_true_model"] = serde_json::to_value(paper_metric(problem, &true_model))?;
     }
     if a.json {
@@ -97,6 +107,12 @@ pub fn run(a: EvaluateArgs) -> anyhow::Result<()> {
                 .as_f64()
                 .unwrap_or(f64::NAN)
         );
+        if let Some(n) = t["true_flange_poses"].as_u64().filter(|n| *n > 0) {
+            println!(
+                "  (RMSE {:.3} mm, against the true flange poses of {n} captures)",
+                t["point_in_camera_mm"]["rmse"].as_f64().unwrap_or(f64::NAN)
+            );
+        }
         println!(
             "  hand-eye (gauge-aligned): {:.3} mm, {:.4}°",
             t["hand_eye"]["translation_mm"].as_f64().unwrap_or(f64::NAN),

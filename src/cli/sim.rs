@@ -1,7 +1,11 @@
 //! `armcal sim ...`: simulated datasets with ground truth.
 
 use super::hint;
-use armcal::sim::{SimDatasetOptions, WorldOptions, write_dataset};
+use armcal::dataset::Truth;
+use armcal::kinematics::RobotModel;
+use armcal::sim::{
+    ArmImperfections, RenderOptions, SimDatasetOptions, WorldOptions, write_dataset,
+};
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
@@ -41,6 +45,11 @@ pub struct DatasetArgs {
     /// Simulate this many laser-tracker measurements (tracker.csv).
     #[arg(long, default_value_t = 0)]
     tracker_poses: usize,
+    /// An exact arm and clean images. Without it the arm has a real arm's error sources
+    /// (compliance under gravity, lost motion, encoder noise, residual motion at the
+    /// exposure, thermal growth; truth.json records them) and frames D435-like noise.
+    #[arg(long)]
+    ideal: bool,
     /// Print a JSON summary instead of a progress bar.
     #[arg(long)]
     json: bool,
@@ -59,12 +68,21 @@ fn dataset(a: DatasetArgs) -> anyhow::Result<()> {
             "pass --placements 6 for the paper's setup",
         ));
     }
+    let (arm, render) = if a.ideal {
+        (ArmImperfections::ideal(), RenderOptions::default())
+    } else {
+        let model = RobotModel::load(&a.robot)
+            .map_err(|e| hint(e, "pass --robot panda, ur5e, ur10e or a model file"))?;
+        (ArmImperfections::realistic(&model), RenderOptions::d435())
+    };
     let opts = SimDatasetOptions {
         world: WorldOptions {
             robot: a.robot.clone(),
             placements: a.placements,
             ..Default::default()
         },
+        arm,
+        render,
         seed: a.seed,
         poses: a.poses,
         test_poses: a.test_poses,
@@ -93,10 +111,15 @@ fn dataset(a: DatasetArgs) -> anyhow::Result<()> {
         })?;
     bar.finish_and_clear();
     let secs = started.elapsed().as_secs_f64();
+    // The per-source flange errors the simulator recorded (absent for an ideal arm).
+    let errors = Truth::load(&a.out)?
+        .and_then(|t| t.arm_errors)
+        .and_then(|e| e.get("flange_error_rms").cloned());
     if a.json {
         let v = serde_json::json!({
             "out": a.out, "robot": world.model.name, "captures": ds.captures.len(),
-            "placements": world.boards.len(), "seconds": secs,
+            "placements": world.boards.len(), "seconds": secs, "ideal": a.ideal,
+            "flange_error_rms": errors,
         });
         println!("{v}");
     } else {
@@ -107,6 +130,23 @@ fn dataset(a: DatasetArgs) -> anyhow::Result<()> {
             world.model.name,
             a.out.display()
         );
+        if let Some(e) = errors {
+            let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+            println!(
+                "real arm (--ideal for an exact one): true flange pose vs reported joints {:.3} mm, {:.4}° RMS",
+                f(&e["total"], "translation_mm"),
+                f(&e["total"], "rotation_deg")
+            );
+            if let Some(by) = e["by_source"].as_object() {
+                for (name, v) in by {
+                    println!(
+                        "  {name:12} {:.3} mm, {:.4}°",
+                        f(v, "translation_mm"),
+                        f(v, "rotation_deg")
+                    );
+                }
+            }
+        }
     }
     Ok(())
 }

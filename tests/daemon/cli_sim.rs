@@ -3,8 +3,8 @@
 use crate::common::cli::armcal;
 use std::path::Path;
 
-fn small(out: &Path, seed: &str) -> std::process::Output {
-    armcal(&[
+fn small(out: &Path, seed: &str, ideal: bool) -> std::process::Output {
+    let mut args = vec![
         "sim",
         "dataset",
         "--out",
@@ -23,15 +23,20 @@ fn small(out: &Path, seed: &str) -> std::process::Output {
         "--tracker-poses",
         "5",
         "--json",
-    ])
+    ];
+    if ideal {
+        args.push("--ideal");
+    }
+    armcal(&args)
 }
 
 #[test]
 fn same_seed_same_bytes_and_truth_reproduces_corners() {
     let tmp = tempfile::tempdir().unwrap();
     let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
-    assert!(small(&a, "3").status.success());
-    assert!(small(&b, "3").status.success());
+    // An exact arm: the truth's kinematics of the reported joints is the true pose.
+    assert!(small(&a, "3", true).status.success());
+    assert!(small(&b, "3", true).status.success());
     for rel in [
         "dataset.json",
         "truth.json",
@@ -73,6 +78,65 @@ fn same_seed_same_bytes_and_truth_reproduces_corners() {
     let tracker = std::fs::read_to_string(a.join("tracker.csv")).unwrap();
     assert_eq!(tracker.lines().count(), 6);
     assert!(tracker.starts_with("q1,q2,q3,q4,q5,q6,q7,x_mm,y_mm,z_mm"));
+}
+
+/// The default arm is a real one: same seed, same bytes still; the corners sit where the
+/// true flange poses of truth.json put them, which the reported joints miss.
+#[test]
+fn a_real_arm_by_default_with_its_true_poses_in_the_truth() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    let o = small(&a, "3", false);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let summary: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(summary["ideal"], false);
+    let total = summary["flange_error_rms"]["total"]["translation_mm"]
+        .as_f64()
+        .unwrap();
+    assert!(total > 0.01 && total < 2.0, "flange error {total} mm");
+    assert!(small(&b, "3", false).status.success());
+    for rel in ["dataset.json", "truth.json", "images/p1-002.png"] {
+        assert_eq!(
+            std::fs::read(a.join(rel)).unwrap(),
+            std::fs::read(b.join(rel)).unwrap(),
+            "{rel} differs"
+        );
+    }
+    let (ds, _) = armcal::dataset::Dataset::load(&a).unwrap();
+    assert!(ds.payload.is_some());
+    let truth = armcal::dataset::Truth::load(&a).unwrap().unwrap();
+    let he = armcal::geometry::pose_from_rows(&truth.hand_eye).unwrap();
+    let model = armcal::kinematics::RobotModel::load(&truth.robot).unwrap();
+    let mut mdh = model.nominal.clone();
+    mdh.rows = truth.mdh.clone();
+    for (c, t) in ds.captures.iter().zip(&truth.captures) {
+        assert_eq!(c.id, t.id);
+        let board = armcal::geometry::pose_from_rows(&truth.boards[c.placement]).unwrap();
+        let project = |t_base_ee: armcal::geometry::Pose| -> f64 {
+            let t_cam_board = (t_base_ee * he).inverse() * board;
+            ds.board
+                .object_points()
+                .iter()
+                .zip(c.corners.as_ref().unwrap())
+                .map(|(p, want)| {
+                    let px = truth.intrinsics.project(&(t_cam_board * p).coords).unwrap();
+                    (px.x - want[0]).hypot(px.y - want[1])
+                })
+                .fold(0.0, f64::max)
+        };
+        let at_truth = project(armcal::geometry::pose_from_rows(&t.t_base_ee).unwrap());
+        assert!(
+            at_truth < 1e-6,
+            "{}: {at_truth} px from the true pose",
+            c.id
+        );
+        let at_joints = project(armcal::kinematics::fk(&mdh, c.joints.as_ref().unwrap()).unwrap());
+        assert!(
+            at_joints > 1e-3,
+            "{}: the joints alone explain the corners",
+            c.id
+        );
+    }
 }
 
 #[test]
@@ -182,6 +246,8 @@ fn detector_finds_rendered_corners_and_images_solve_end_to_end() {
         "--noise-px",
         "0",
         "--json",
+        // Clean renders: the detector's own accuracy (D435-like frames err by more).
+        "--ideal",
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let (ds, _) = armcal::dataset::Dataset::load(&d).unwrap();

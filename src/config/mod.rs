@@ -57,7 +57,8 @@ use serde::{Deserialize, Serialize};
 use crate::hardware::open::{CameraSpec, CellSpec, RobotSpec, SimSpec};
 use crate::hardware::sim::SimOptions;
 use crate::hardware::ur::nominal::NominalSpec;
-use crate::sim::WorldOptions;
+use crate::kinematics::RobotModel;
+use crate::sim::{ArmImperfections, RenderOptions, WorldOptions};
 
 /// The whole configuration file.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -257,11 +258,28 @@ impl ArmcalConfig {
         self.server.validate()
     }
 
-    /// Options of the simulated cell this configuration describes.
+    /// Options of the simulated cell this configuration describes: a real arm's error
+    /// sources (with `[robot]`'s payload, if set) and D435-like frames unless
+    /// `sim.ideal`.
     pub fn sim_options(&self) -> SimOptions {
+        let (imperfections, render) = if self.sim.ideal {
+            (ArmImperfections::ideal(), RenderOptions::default())
+        } else {
+            // An unknown model leaves the arm ideal here; validation and opening the
+            // cell report it.
+            let mut arm = RobotModel::load(self.robot.model_name())
+                .map(|m| ArmImperfections::realistic(&m))
+                .unwrap_or_default();
+            if let (Some(c), Some(p)) = (arm.compliance.as_mut(), self.robot.payload()) {
+                c.payload = p;
+            }
+            (arm, RenderOptions::d435())
+        };
         SimOptions {
             time_scale: self.sim.time_scale,
             seed: self.sim.seed,
+            imperfections,
+            render,
             ..SimOptions::default()
         }
     }
@@ -447,6 +465,8 @@ mod tests {
                 model: Some("panda".into()),
                 host: Some("h".into()),
                 calibration_conf: Some("c.conf".into()),
+                payload_kg: Some(1.0),
+                payload_com_m: Some([0.0; 3]),
                 ..Default::default()
             },
             camera: CameraSection {
@@ -541,6 +561,32 @@ mod tests {
             assert!(named, "{text:?}: expected key {key}, got {e:?}");
             assert!(e.to_string().contains(key), "{e}");
         }
+    }
+
+    #[test]
+    fn the_sim_is_a_real_arm_unless_ideal_and_carries_the_payload() {
+        use crate::kinematics::gravity::Payload;
+        let o = parse("").unwrap().sim_options();
+        assert!(!o.imperfections.is_ideal());
+        assert_eq!(o.render, RenderOptions::d435());
+        let c = o.imperfections.compliance.expect("the panda has inertials");
+        assert_eq!(c.payload, crate::sim::sim_payload());
+        let o = parse("[sim]\nideal = true\n").unwrap().sim_options();
+        assert!(o.imperfections.is_ideal());
+        assert_eq!(o.render, RenderOptions::default());
+        let cfg = parse("[robot]\npayload_kg = 1.2\npayload_com_m = [0.0, 0.0, 0.05]\n").unwrap();
+        let c = cfg
+            .sim_options()
+            .imperfections
+            .compliance
+            .expect("inertials");
+        assert_eq!(
+            c.payload,
+            Payload {
+                mass_kg: 1.2,
+                com_m: [0.0, 0.0, 0.05],
+            }
+        );
     }
 
     #[test]

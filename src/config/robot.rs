@@ -10,6 +10,7 @@ use crate::hardware::MotionLimits;
 use crate::hardware::ur::UrConfig;
 use crate::hardware::ur::nominal::NominalKinematics;
 use crate::kinematics::RobotModel;
+use crate::kinematics::gravity::Payload;
 
 /// Which robot driver.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -95,6 +96,12 @@ pub struct RobotSection {
     /// `auto_recover` (Franka): run an automatic error recovery before a move when a
     /// reflex is latched (reported in the robot status and on stderr); default false.
     pub auto_recover: bool,
+    /// `payload_kg`: what the flange carries (tool, camera, mount), kg; unset = unknown
+    /// (the simulated cell then carries its own gripper and camera).
+    pub payload_kg: Option<f64>,
+    /// `payload_com_m`: the payload's centre of mass in the flange frame, m (with
+    /// `payload_kg`; unset = at the flange origin).
+    pub payload_com_m: Option<[f64; 3]>,
 }
 
 impl Default for RobotSection {
@@ -115,6 +122,8 @@ impl Default for RobotSection {
             limit_margin: m.limit_margin,
             realtime: RealtimeSetting::Enforce,
             auto_recover: false,
+            payload_kg: None,
+            payload_com_m: None,
         }
     }
 }
@@ -128,6 +137,14 @@ impl RobotSection {
             (None, RobotKind::Ur) => "ur5e",
             (None, RobotKind::Franka) => "panda",
         }
+    }
+
+    /// The payload `payload_kg` and `payload_com_m` declare, if any.
+    pub fn payload(&self) -> Option<Payload> {
+        self.payload_kg.map(|mass_kg| Payload {
+            mass_kg,
+            com_m: self.payload_com_m.unwrap_or([0.0; 3]),
+        })
     }
 
     /// Motion limits of this section (other fields at [`MotionLimits::default`]).
@@ -213,6 +230,27 @@ impl RobotSection {
         ] {
             if p == 0 {
                 return invalid(key, &p, "must be a TCP port in 1..=65535");
+            }
+        }
+        if let Some(m) = self.payload_kg
+            && !(m.is_finite() && (0.0..=1000.0).contains(&m))
+        {
+            return invalid("robot.payload_kg", &m, "must be 0 to 1000 kg, e.g. 0.8");
+        }
+        if let Some(c) = self.payload_com_m {
+            if self.payload_kg.is_none() {
+                return invalid(
+                    "robot.payload_com_m",
+                    &c,
+                    "needs robot.payload_kg (the payload's mass)",
+                );
+            }
+            if !c.iter().all(|v| v.is_finite() && v.abs() <= 10.0) {
+                return invalid(
+                    "robot.payload_com_m",
+                    &c,
+                    "must be [x, y, z] in metres in the flange frame, each within 10 m",
+                );
             }
         }
         if let Some(m) = &self.model
@@ -417,6 +455,36 @@ mod tests {
         assert!(e.contains("nominal"), "{e}");
         let e = err(&format!("{ur}primary_port = 0\n"));
         assert!(e.contains("robot.primary_port"), "{e}");
+    }
+
+    #[test]
+    fn the_payload_is_optional_and_checked() {
+        assert_eq!(parse("").unwrap().robot.payload(), None);
+        let cfg = parse("[robot]\npayload_kg = 1.2\npayload_com_m = [0.0, 0.0, 0.05]\n").unwrap();
+        assert_eq!(
+            cfg.robot.payload(),
+            Some(Payload {
+                mass_kg: 1.2,
+                com_m: [0.0, 0.0, 0.05],
+            })
+        );
+        let at_flange = parse("[robot]\npayload_kg = 0.5\n").unwrap();
+        assert_eq!(at_flange.robot.payload().map(|p| p.com_m), Some([0.0; 3]));
+        for (text, key) in [
+            ("[robot]\npayload_kg = -1.0\n", "robot.payload_kg"),
+            ("[robot]\npayload_kg = nan\n", "robot.payload_kg"),
+            (
+                "[robot]\npayload_com_m = [0.0, 0.0, 0.1]\n",
+                "robot.payload_com_m",
+            ),
+            (
+                "[robot]\npayload_kg = 1.0\npayload_com_m = [0.0, 0.0, 1e9]\n",
+                "robot.payload_com_m",
+            ),
+        ] {
+            let e = parse(text).unwrap_err();
+            assert!(e.to_string().contains(key), "{text:?}: {e}");
+        }
     }
 
     #[test]

@@ -14,6 +14,10 @@ pub struct SimSection {
     pub time_scale: f64,
     /// `placements`: board placements around the robot.
     pub placements: usize,
+    /// `ideal`: an exact arm and clean frames. Default false: the arm has a real arm's
+    /// error sources (`sim::ArmImperfections::realistic`, with `[robot]`'s payload)
+    /// and frames D435-like noise and blur (`sim::RenderOptions::d435`).
+    pub ideal: bool,
 }
 
 impl Default for SimSection {
@@ -22,6 +26,7 @@ impl Default for SimSection {
             seed: 0,
             time_scale: 1.0,
             placements: 6,
+            ideal: false,
         }
     }
 }

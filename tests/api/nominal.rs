@@ -5,6 +5,7 @@
 
 use armcal::config::{ArmcalConfig, NominalSource, RobotKind};
 use armcal::dataset::Dataset;
+use armcal::hardware::sim::SimOptions;
 use armcal::hardware::ur::nominal::nominal_model;
 use armcal::kinematics::{NominalTable, ParamKind, RobotModel};
 use armcal::store::SessionId;
@@ -62,6 +63,13 @@ async fn a_calibration_conf_is_the_nominal_of_sessions_solves_and_exports() {
 
     let mut opts = options(&dir.path().join("data"));
     opts.config = cfg.clone();
+    // The harness's cell options are the default (Panda) configuration's: take this
+    // one's error sources, which fit the UR5e's six joints.
+    let sim = cfg.sim_options();
+    opts.sim = opts.sim.map(|s| SimOptions {
+        imperfections: sim.imperfections,
+        ..s
+    });
     opts.world = Some(armcal::sim::WorldOptions {
         robot: "ur5e".into(),
         ..opts.world.clone().expect("test world")

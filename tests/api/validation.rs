@@ -17,7 +17,11 @@ fn truth_from_normal(v: &Value) -> f64 {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn validation_move_and_kinematics_under_the_active_calibration() {
     let dir = tempfile::tempdir().unwrap();
-    let srv = Server::start(&dir.path().join("data"), false).await;
+    // An exact arm: the bounds (ba within 0.5 mm of the normal line, the camera's
+    // reading within 0.5 mm of the truth) are the paper's on an ideal cell; the real
+    // arm's compliance alone moves the flange about 1 mm, which no kinematic calibration
+    // removes.
+    let srv = Server::start_with(ideal_options(&dir.path().join("data")), false).await;
 
     // Nothing active yet: the routes say what to do.
     let (s, v) = srv.post("/validations", json!({})).await;

@@ -48,6 +48,20 @@ pub fn options(data: &Path) -> ServiceOptions {
     o
 }
 
+/// [`options`] on an exact arm with clean frames (`[sim] ideal = true`), for tests
+/// whose accuracy bounds only an exact cell meets.
+pub fn ideal_options(data: &Path) -> ServiceOptions {
+    let mut o = options(data);
+    o.config.sim.ideal = true;
+    let ideal = o.config.sim_options();
+    o.sim = o.sim.map(|s| SimOptions {
+        imperfections: ideal.imperfections,
+        render: ideal.render,
+        ..s
+    });
+    o
+}
+
 pub struct Server {
     pub base: String,
     pub addr: std::net::SocketAddr,

@@ -8,7 +8,7 @@ use std::collections::BTreeSet;
 use armcal::calib::{Calibration, Method, SolveOptions, solve};
 use armcal::dataset::{Dataset, ImageSize, Truth};
 use armcal::kinematics::{NominalTable, RobotModel};
-use armcal::sim::{SimDatasetOptions, WorldOptions, write_dataset};
+use armcal::sim::{ArmImperfections, SimDatasetOptions, WorldOptions, write_dataset};
 use serde_json::Value;
 
 /// Every identifier inside a backtick span of the document.
@@ -87,6 +87,8 @@ fn every_key_armcal_writes_is_documented() {
         corner_noise_px: Some(0.1),
         depth: true,
         tracker_poses: 3,
+        // A real arm's error sources: the payload, `arm_errors` and per-capture truths.
+        arm: ArmImperfections::realistic(&RobotModel::load("panda").expect("panda")),
         ..SimDatasetOptions::default()
     };
     write_dataset(&out, &opts, &|_, _| {}).expect("simulated dataset");
@@ -109,6 +111,10 @@ fn every_key_armcal_writes_is_documented() {
 
     let truth = Truth::load(&out).expect("truth").expect("written");
     assert!(truth.tracker.is_some(), "the tracker truth is written");
+    assert!(
+        truth.arm_errors.is_some() && !truth.captures.is_empty() && ds.payload.is_some(),
+        "the imperfect arm's truth is written"
+    );
     let v = serde_json::to_value(&truth).expect("truth JSON");
     missing.extend(undocumented("truth.json", &v, &[], &doc));
 

@@ -401,3 +401,51 @@ pub fn truth_metrics_at(
         },
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::experiments::corner_problem;
+    use crate::sim::WorldOptions;
+
+    #[test]
+    fn true_flange_poses_replace_the_truths_kinematics_where_given() {
+        let opts = WorldOptions {
+            placements: 2,
+            ..WorldOptions::default()
+        };
+        let (world, problem) = corner_problem(&opts, 3, 2, 3, 0.0).unwrap();
+        let truth = CameraArm {
+            mdh: world.true_mdh.clone(),
+            t_ee_cam: world.t_ee_cam,
+            intrinsics: world.intrinsics,
+        };
+        // The truth against itself: no error, also with its own poses given explicitly.
+        let own: Vec<Option<Pose>> = problem
+            .observations
+            .iter()
+            .map(|o| fk(&truth.mdh, o.joints.as_ref().unwrap()).ok())
+            .collect();
+        let exact = truth_metrics_at(&problem, &truth, &truth, &own);
+        assert!(exact.point_in_camera_mm.max < 1e-9);
+        assert_eq!(
+            truth_metrics(&problem, &truth, &truth)
+                .point_in_camera_mm
+                .max,
+            truth_metrics_at(&problem, &truth, &truth, &[])
+                .point_in_camera_mm
+                .max
+        );
+        // One test capture whose arm really sat 0.5 mm off: the kinematics of its joints
+        // (the truth's own model) now err against it, by about 0.5 mm at the probe.
+        let o = problem.test()[0];
+        let mut moved = own.clone();
+        moved[o] = moved[o].map(|p| Isometry3::translation(0.0, 0.0, 5e-4) * p);
+        let m = truth_metrics_at(&problem, &truth, &truth, &moved);
+        assert!(
+            m.point_in_camera_mm.max > 0.3 && m.point_in_camera_mm.max < 1.5,
+            "{:?}",
+            m.point_in_camera_mm
+        );
+    }
+}

@@ -1,7 +1,7 @@
 //! `armcal experiments`: the paper's tables and sensitivity sweeps on a simulated cell,
 //! written as `report.md`, `report.html`, `results.json` and PNG charts in `plots/`.
 
-use armcal::experiments::report::{ExperimentOptions, run_experiments, write_report};
+use armcal::experiments::{ExperimentOptions, Methods, run_experiments, write_report};
 use clap::Args;
 use std::path::PathBuf;
 
@@ -39,13 +39,13 @@ pub fn run(a: ExperimentsArgs) -> anyhow::Result<()> {
     }
     opts.first_seed = a.first_seed;
     let quiet = a.quiet;
-    let results = run_experiments(&opts, &|line| {
+    let results = run_experiments(&opts, &Methods::default(), &|line| {
         if !quiet {
             eprintln!("{line}");
         }
     })?;
     let figures = write_report(&results, &a.out)?;
-    for f in &figures {
+    for f in figures.iter().map(|f| &f.figure) {
         if let Err(why) = &f.png {
             eprintln!("{}: not drawn: {why}", f.file);
         }
@@ -55,7 +55,7 @@ pub fn run(a: ExperimentsArgs) -> anyhow::Result<()> {
         a.out.join("report.md").display(),
         a.out.join("report.html").display(),
         a.out.join("results.json").display(),
-        figures.iter().filter(|f| f.png.is_ok()).count(),
+        figures.iter().filter(|f| f.figure.png.is_ok()).count(),
         figures.len(),
         a.out
             .join(armcal::experiments::figures::PLOTS_DIR)

@@ -5,16 +5,20 @@
 //! views) are of the first seed's session; the sweeps and the solve-time curve are
 //! over their own runs.
 
+use super::document::Figure;
 use super::plots::{
     self, Curve, CurvePoint, ErrorBarChart, ErrorBarPanel, HistogramChart, HistogramPanel,
     ImageSpread, LineChart, PlotError, PointGroup, Scatter3dChart, Scatter3dPanel,
 };
-use super::report::{ExperimentResults, FIGURE_METHODS, Sweep, TIMING_METHODS};
+use super::results::{ExperimentResults, Sweep};
 use crate::calib::{ImageErrors, PaperMetricDetail, Stats};
 use std::path::Path;
 
 /// The directory of the PNGs, relative to the report's directory.
 pub const PLOTS_DIR: &str = "plots";
+
+/// The methods of the per-image error bars, one panel each.
+pub const FIGURE_METHODS: [&str; 3] = ["hand-eye", "paper-full", "ba"];
 
 /// Where a figure goes in the report.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -27,22 +31,14 @@ pub enum FigureSection {
     SolveTime,
 }
 
-/// One figure of the report.
+/// One figure of the report and where it goes. Its PNG is `Err` with the reason when
+/// there was nothing to plot (e.g. every solve it shows failed).
 #[derive(Debug, Clone)]
-pub struct Figure {
-    /// Path relative to the report directory (`plots/NAME.png`, `/`-separated).
-    pub file: String,
-    /// Short title (alt text).
-    pub title: String,
-    /// What it shows, one paragraph.
-    pub caption: String,
+pub struct ReportFigure {
     /// Where it belongs.
     pub section: FigureSection,
-    /// Width and height of the PNG, pixels.
-    pub size: (u32, u32),
-    /// The PNG's bytes, or why it was not drawn (nothing to plot, e.g. every solve it
-    /// shows failed).
-    pub png: Result<Vec<u8>, String>,
+    /// The figure; its file is relative to the report directory (`plots/NAME.png`).
+    pub figure: Figure,
 }
 
 /// Draws `draw` into `DIR/plots/NAME`; a chart with nothing to plot becomes a figure
@@ -55,7 +51,7 @@ fn figure(
     section: FigureSection,
     size: (u32, u32),
     draw: impl FnOnce(&Path) -> Result<(), PlotError>,
-) -> Result<Figure, PlotError> {
+) -> Result<ReportFigure, PlotError> {
     let path = dir.join(PLOTS_DIR).join(name);
     let png = match draw(&path) {
         Ok(()) => Ok(std::fs::read(&path).map_err(|source| PlotError::Write {
@@ -65,13 +61,15 @@ fn figure(
         Err(e @ PlotError::NoData(_)) => Err(e.to_string()),
         Err(e) => return Err(e),
     };
-    Ok(Figure {
-        file: format!("{PLOTS_DIR}/{name}"),
-        title,
-        caption,
+    Ok(ReportFigure {
         section,
-        size,
-        png,
+        figure: Figure {
+            file: format!("{PLOTS_DIR}/{name}"),
+            title,
+            caption,
+            size,
+            png,
+        },
     })
 }
 
@@ -137,12 +135,12 @@ fn corner_groups(d: Option<&PaperMetricDetail>, only: Option<usize>) -> Vec<Poin
 
 fn sweep_chart(sw: &Sweep) -> LineChart {
     LineChart {
-        title: format!("{} (ba)", sw.title),
+        title: format!("{} ({})", sw.title, sw.method),
         x_label: sw.x_label.to_string(),
         y_label: "true point-in-camera error, mm (log)".into(),
         log_y: true,
         curves: vec![Curve {
-            label: "ba: mean ± std over seeds".into(),
+            label: format!("{}: mean ± std over seeds", sw.method),
             points: sw
                 .points
                 .iter()
@@ -166,7 +164,7 @@ fn sweep_chart(sw: &Sweep) -> LineChart {
 
 /// Writes every figure of `r` into `dir/plots/` (created if missing) and returns them
 /// in report order.
-pub fn write_figures(r: &ExperimentResults, dir: &Path) -> Result<Vec<Figure>, PlotError> {
+pub fn write_figures(r: &ExperimentResults, dir: &Path) -> Result<Vec<ReportFigure>, PlotError> {
     let plots_dir = dir.join(PLOTS_DIR);
     std::fs::create_dir_all(&plots_dir).map_err(|source| PlotError::Write {
         path: plots_dir.clone(),
@@ -324,14 +322,15 @@ pub fn write_figures(r: &ExperimentResults, dir: &Path) -> Result<Vec<Figure>, P
         x_label: "training images".into(),
         y_label: "initialisation + solve, s (log)".into(),
         log_y: true,
-        curves: TIMING_METHODS
-            .iter()
+        curves: r
+            .timed_methods()
+            .into_iter()
             .map(|m| Curve {
-                label: m.name().to_string(),
+                label: m.to_string(),
                 points: r
                     .solve_times
                     .iter()
-                    .filter(|t| t.method == m.name())
+                    .filter(|t| t.method == m)
                     .filter_map(|t| Some(CurvePoint::new(t.images as f64, t.time_ms? / 1e3)))
                     .collect(),
             })
@@ -370,7 +369,7 @@ pub fn write_figures(r: &ExperimentResults, dir: &Path) -> Result<Vec<Figure>, P
             dir,
             &format!("sweep_{}.png", sw.name),
             sw.title.to_string(),
-            "ba's true point-in-camera error against the swept value: mean ± std over seeds, log scale; red crosses mark points where a seed failed.".into(),
+            format!("{}'s true point-in-camera error against the swept value: mean ± std over seeds, log scale; red crosses mark points where a seed failed.", sw.method),
             FigureSection::Sweep(sw.name),
             plots::LINE_CHART_SIZE,
             |p| plots::line_chart(p, &chart),

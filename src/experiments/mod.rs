@@ -1,284 +1,33 @@
-//! Simulation experiments: corner-level simulated sessions (no rendering, for speed),
-//! and measurements that compare solvers against the ground truth.
+//! Simulation experiments: the paper's tables (and sensitivity sweeps) reproduced on a
+//! simulated cell, with the paper's numbers beside ours (`armcal experiments`).
+//!
+//! The parts, in the order data flows through them:
+//!
+//! - [`paper`]: the paper's figures, typed once.
+//! - [`cell`]: the simulated cell at the corner level (sessions, depth images, tracker
+//!   measurements, the validation move) and comparisons with the ground truth.
+//! - [`options`]: what to run; [`run`]: the runner, which simulates, solves and
+//!   measures; [`results`]: what it measured, as plain data.
+//! - [`figures`] (drawn by [`plots`]), [`report`] with its prose ([`reading`]): read
+//!   the results and build one [`document::Document`], rendered to Markdown and HTML.
 
-use crate::calib::{
-    CameraArm, Observation, Problem, Solution, predicted_point_in_camera_rms_mm, truth_metrics,
-};
-use crate::dataset::Split;
-use crate::kinematics::fk;
-use crate::sim::{World, WorldError, WorldOptions};
-use crate::validation::{
-    ApproachOffsets, approach_offsets, board_in_camera, camera_measured_offsets, locate_board,
-    plan_approach,
-};
-use nalgebra::{Point3, Vector3};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
-
-/// A simulated session at the corner level: true corners plus Gaussian noise.
-pub fn corner_problem(
-    opts: &WorldOptions,
-    seed: u64,
-    poses: usize,
-    test_poses: usize,
-    noise_px: f64,
-) -> Result<(World, Problem), WorldError> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let world = World::new(opts, &mut rng)?;
-    let noise =
-        Normal::new(0.0, noise_px.max(0.0)).map_err(|e| WorldError::Options(e.to_string()))?;
-    let mut observations = Vec::new();
-    for p in 0..world.boards.len() {
-        let mut prev: Option<Vec<f64>> = None;
-        for k in 0..poses + test_poses {
-            let q = world.sample_view(p, prev.as_deref(), &mut rng)?;
-            prev = Some(q.clone());
-            let truth = world.project_corners(&q, p)?.unwrap_or_default();
-            let corners = truth
-                .iter()
-                .map(|c| [c[0] + noise.sample(&mut rng), c[1] + noise.sample(&mut rng)])
-                .collect();
-            observations.push(Observation {
-                id: format!("p{p}-{k:03}"),
-                placement: p,
-                split: if k < poses { Split::Train } else { Split::Test },
-                joints: Some(q),
-                flange_pose: None,
-                corners,
-                depth: None,
-                reversed: false,
-            });
-        }
-    }
-    let problem = Problem {
-        model: world.model.clone(),
-        board: world.board,
-        image: world.image,
-        observations,
-        placements: world.boards.len(),
-        object_points: world.board.object_points(),
-        tracker: Vec::new(),
-    };
-    Ok((world, problem))
-}
-
-/// The world's true camera-arm model.
-pub fn true_model(world: &World) -> CameraArm {
-    let mut mdh = world.model.nominal.clone();
-    mdh.rows = world.true_mdh.rows.clone();
-    CameraArm {
-        mdh,
-        t_ee_cam: world.t_ee_cam,
-        intrinsics: world.intrinsics,
-    }
-}
-
-/// A solution's camera-arm model.
-pub fn solved_model(sol: &Solution) -> CameraArm {
-    CameraArm {
-        mdh: sol.state.mdh.clone(),
-        t_ee_cam: sol.state.t_ee_cam,
-        intrinsics: sol.state.intrinsics,
-    }
-}
-
-/// Observed RMS of the true point-in-camera error over the test pairs (mm) and the
-/// covariance-predicted RMS over the same pairs (mm).
-pub fn honesty(world: &World, sol: &Solution) -> Option<(f64, f64)> {
-    let tm = truth_metrics(&sol.problem, &solved_model(sol), &true_model(world));
-    let test: Vec<Vec<f64>> = sol
-        .problem
-        .test()
-        .iter()
-        .filter_map(|&o| sol.problem.observations[o].joints.clone())
-        .collect();
-    let predicted = predicted_point_in_camera_rms_mm(sol, &test)?;
-    Some((tm.point_in_camera_mm.rmse, predicted))
-}
-
-/// Tool centre of the simulated cell in the flange frame (Franka Hand's TCP), metres.
-pub const SIM_TOOL_IN_EE: [f64; 3] = [0.0, 0.0, 0.1034];
-
-/// One simulated validation move (paper Fig. 7) at one placement.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct ValidationSample {
-    /// Placement approached.
-    pub placement: usize,
-    /// True offsets of the tool centre at the end pose; `None` if the move failed.
-    pub truth: Option<ApproachOffsets>,
-    /// Offsets as the camera sees them at the end pose, where it sees the whole board.
-    pub camera: Option<ApproachOffsets>,
-    /// Why the move could not be made.
-    pub error: Option<String>,
-}
-
-/// The approach validation move at every placement of a simulated cell, planned with
-/// `cal` and executed on the true kinematics: locate the board from one random view
-/// (corners with Gaussian noise `noise_px`), plan a collision-checked move putting the
-/// tool centre `standoff_m` above its origin along the normal, and measure where the
-/// tool centre really ended up relative to the true board.
-pub fn validation_moves(
-    world: &World,
-    cal: &CameraArm,
-    seed: u64,
-    noise_px: f64,
-    standoff_m: f64,
-) -> Vec<ValidationSample> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7a11_da7e_5c30_0001);
-    let noise = Normal::new(0.0, noise_px.max(0.0)).ok();
-    let tool = Vector3::from(SIM_TOOL_IN_EE);
-    let checker = crate::validation::approach_checker(&world.model, world.table_z);
-    let noisy = |c: Vec<[f64; 2]>, rng: &mut ChaCha8Rng| -> Vec<[f64; 2]> {
-        c.into_iter()
-            .map(|p| match &noise {
-                Some(n) => [p[0] + n.sample(rng), p[1] + n.sample(rng)],
-                None => p,
-            })
-            .collect()
-    };
-    (0..world.boards.len())
-        .map(|p| {
-            let mut sample = ValidationSample {
-                placement: p,
-                truth: None,
-                camera: None,
-                error: None,
-            };
-            let run = (|| -> Result<(Option<ApproachOffsets>, ApproachOffsets), String> {
-                let q0 = world
-                    .sample_view(p, None, &mut rng)
-                    .map_err(|e| e.to_string())?;
-                let corners = world
-                    .project_corners(&q0, p)
-                    .map_err(|e| e.to_string())?
-                    .ok_or("the seed view does not show the board")?;
-                let corners = noisy(corners, &mut rng);
-                let board =
-                    locate_board(cal, &world.board, &q0, &corners).map_err(|e| e.to_string())?;
-                let plan = plan_approach(
-                    &world.model,
-                    cal,
-                    &board,
-                    &q0,
-                    &tool,
-                    standoff_m,
-                    checker.as_ref(),
-                )
-                .map_err(|e| e.to_string())?;
-                let t_base_ee = fk(&world.true_mdh, &plan.joints).map_err(|e| e.to_string())?;
-                let reached = t_base_ee * Point3::from(tool);
-                let truth = approach_offsets(&world.boards[p], standoff_m, &reached.coords);
-                let camera = match world.project_corners(&plan.joints, p) {
-                    Ok(Some(c)) => {
-                        let c = noisy(c, &mut rng);
-                        board_in_camera(cal, &world.board, &c)
-                            .ok()
-                            .map(|t| camera_measured_offsets(cal, &t, &tool, standoff_m))
-                    }
-                    _ => None,
-                };
-                Ok((camera, truth))
-            })();
-            match run {
-                Ok((camera, truth)) => {
-                    sample.truth = Some(truth);
-                    sample.camera = camera;
-                }
-                Err(e) => sample.error = Some(e),
-            }
-            sample
-        })
-        .collect()
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::calib::{Method, SolveOptions, solve};
-
-    /// Recovery of a seeded truth within a few reported σ, and the covariance-predicted
-    /// point-in-camera error agreeing with the observed one (one seed: a loose factor 2
-    /// here; the 20-seed ratio is a benchmark).
-    #[test]
-    fn ba_recovers_truth_within_reported_uncertainty() {
-        let (world, problem) = corner_problem(&WorldOptions::default(), 7, 7, 5, 0.2).unwrap();
-        let sol = solve(
-            problem,
-            Method::Ba,
-            &SolveOptions::default(),
-            &mut |_, _| {},
-        )
-        .unwrap();
-        let (observed, predicted) = honesty(&world, &sol).unwrap();
-        assert!(observed < 3.0, "point-in-camera RMS {observed} mm");
-        assert!(
-            observed / predicted > 0.5 && observed / predicted < 2.0,
-            "observed {observed} predicted {predicted}"
-        );
-        // Intrinsics are gauge-free: each within 4 reported σ.
-        let cov = sol.covariance.as_ref().unwrap();
-        for (k, name) in crate::camera_model::INTRINSIC_NAMES.iter().enumerate() {
-            let c = sol.layout.intr_cols[k].unwrap();
-            let err = sol.state.intrinsics.to_array()[k] - world.intrinsics.to_array()[k];
-            assert!(
-                err.abs() < 4.0 * cov.std(c),
-                "{name}: error {err} vs σ {}",
-                cov.std(c)
-            );
-        }
-        // Hand-eye is far worse with nominal kinematics.
-        let (_, problem) = corner_problem(&WorldOptions::default(), 7, 7, 5, 0.2).unwrap();
-        let he = solve(
-            problem,
-            Method::HandEye,
-            &SolveOptions::default(),
-            &mut |_, _| {},
-        )
-        .unwrap();
-        let he_err = truth_metrics(&he.problem, &solved_model(&he), &true_model(&world))
-            .point_in_camera_mm
-            .mean;
-        let ba_err = truth_metrics(&sol.problem, &solved_model(&sol), &true_model(&world))
-            .point_in_camera_mm
-            .mean;
-        assert!(
-            he_err > 5.0 * ba_err,
-            "hand-eye {he_err} mm vs ba {ba_err} mm"
-        );
-    }
-
-    /// The paper's Fig. 7 in simulation: with the full calibration the tool centre
-    /// lands within 0.5 mm of the board's normal line at every placement; with
-    /// hand-eye calibration on nominal kinematics it misses by millimetres.
-    #[test]
-    fn validation_move_full_calibration_on_the_normal_line() {
-        let (world, problem) = corner_problem(&WorldOptions::default(), 11, 7, 3, 0.2).unwrap();
-        let opts = SolveOptions::default();
-        let ba = solve(problem.clone(), Method::Ba, &opts, &mut |_, _| {}).unwrap();
-        let he = solve(problem, Method::HandEye, &opts, &mut |_, _| {}).unwrap();
-        let worst = |sol: &Solution| {
-            let runs = validation_moves(&world, &solved_model(sol), 11, 0.2, 0.05);
-            // A board near the edge of the reach may have no straight-down approach;
-            // that is reported, not hidden.
-            let done: Vec<ApproachOffsets> = runs.iter().filter_map(|r| r.truth).collect();
-            assert!(done.len() >= 4, "{runs:?}");
-            for t in &done {
-                assert!((t.height_mm - 50.0).abs() < 5.0, "{t:?}");
-            }
-            done.iter().map(|t| t.from_normal_mm).fold(0.0f64, f64::max)
-        };
-        let (ba_worst, he_worst) = (worst(&ba), worst(&he));
-        assert!(
-            ba_worst < 0.5,
-            "ba worst {ba_worst} mm from the normal line"
-        );
-        assert!(
-            he_worst > 2.0 * ba_worst && he_worst > 1.0,
-            "hand-eye {he_worst} mm vs ba {ba_worst} mm"
-        );
-    }
-}
+pub mod cell;
+pub mod document;
 pub mod figures;
+mod fmt;
+pub mod options;
+pub mod paper;
 pub mod plots;
+pub mod reading;
 pub mod report;
+pub mod results;
+pub mod run;
+
+pub use cell::{
+    CellOptions, SIM_TOOL_IN_EE, ValidationSample, corner_problem, honesty, solved_model,
+    true_model, validation_moves,
+};
+pub use options::{ExperimentOptions, MethodConfig, Methods};
+pub use report::write_report;
+pub use results::ExperimentResults;
+pub use run::run_experiments;

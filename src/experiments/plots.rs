@@ -9,6 +9,10 @@
 //! are not positive) are skipped; a chart left with nothing to draw is
 //! [`PlotError::NoData`], and a panel left empty says "no data". Nothing here panics on
 //! its input.
+//!
+//! One file of about 800 lines of code plus tests: the four charts share the frame,
+//! range, tick and font helpers, and splitting them apart would export those helpers
+//! for no other user.
 
 use plotters::coord::Shift;
 use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};

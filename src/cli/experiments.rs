@@ -39,7 +39,7 @@ pub fn run(a: ExperimentsArgs) -> anyhow::Result<()> {
     }
     opts.first_seed = a.first_seed;
     let quiet = a.quiet;
-    let results = run_experiments(&opts, &Methods::default(), &|line| {
+    let results = run_experiments(&opts, &opts.main_cell(), &Methods::default(), &|line| {
         if !quiet {
             eprintln!("{line}");
         }

@@ -348,7 +348,7 @@ pub fn write_figures(r: &ExperimentResults, dir: &Path) -> Result<Vec<ReportFigu
         "Solve time against the number of images".into(),
         format!(
             "Wall-clock of initialisation + solve, one solve at a time, on sessions of the main cell's {} placements with {} training poses per placement (seed {}); red crosses mark failed solves.",
-            r.options.placements,
+            r.cell.world.placements,
             r.options
                 .timing_poses
                 .iter()

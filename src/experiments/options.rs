@@ -212,24 +212,19 @@ impl ExperimentOptions {
         }
     }
 
-    /// Checks the ranges the runner relies on.
+    /// Checks the ranges the runner relies on, [`validate_cell`] of [`Self::main_cell`]
+    /// included.
     pub fn validate(&self) -> Result<(), OptionsError> {
         let bad = |m: String| Err(OptionsError(m));
         if self.seeds == 0 {
             return bad("seeds must be at least 1".into());
         }
-        if self.placements == 0 || self.poses < 2 || self.test_poses < 2 {
-            return bad(format!(
-                "the main cell needs at least 1 placement, 2 training and 2 test poses per placement, got {} placements, {} poses, {} test poses",
-                self.placements, self.poses, self.test_poses
-            ));
-        }
-        if !(self.noise_px.is_finite() && self.noise_px >= 0.0)
-            || self
-                .sweeps
-                .noise_px
-                .iter()
-                .any(|n| !(n.is_finite() && *n >= 0.0))
+        validate_cell(&self.main_cell())?;
+        if self
+            .sweeps
+            .noise_px
+            .iter()
+            .any(|n| !(n.is_finite() && *n >= 0.0))
         {
             return bad("corner noise must be a non-negative number of pixels".into());
         }
@@ -252,4 +247,23 @@ impl ExperimentOptions {
         }
         Ok(())
     }
+}
+
+/// Checks the ranges the runner relies on in the cell it is given: at least one
+/// placement, two training and two test poses per placement, a non-negative corner
+/// noise.
+pub fn validate_cell(cell: &CellOptions) -> Result<(), OptionsError> {
+    let placements = cell.world.placements;
+    if placements == 0 || cell.poses < 2 || cell.test_poses < 2 {
+        return Err(OptionsError(format!(
+            "the main cell needs at least 1 placement, 2 training and 2 test poses per placement, got {placements} placements, {} poses, {} test poses",
+            cell.poses, cell.test_poses
+        )));
+    }
+    if !(cell.noise_px.is_finite() && cell.noise_px >= 0.0) {
+        return Err(OptionsError(
+            "corner noise must be a non-negative number of pixels".into(),
+        ));
+    }
+    Ok(())
 }

@@ -21,11 +21,11 @@ fn compare(a: f64, b: f64) -> &'static str {
 /// A short honest reading of the numbers against the paper's, one paragraph per item.
 pub fn reading(r: &ExperimentResults) -> Vec<String> {
     let agg = |m: &str| r.method(m).map(|m| &m.aggregate).filter(|a| a.ok > 0);
-    let cell = r.options.main_cell();
+    let cell = &r.cell;
     let w = &cell.world;
     let mut out = vec![format!(
         "Scale: our cell is simulated with {} px Gaussian corner noise and no unmodelled errors (no joint compliance, gear backlash, thermal drift, detector bias or board flatness error), so every method's absolute numbers are lower than the paper's real Panda; compare ratios and orderings, not absolute values. The paper's ± is the spread over corners of one dataset; ours is the same spread averaged over {} seeds, with the spread of the per-seed means over seeds in its own column.",
-        r.options.noise_px,
+        cell.noise_px,
         r.seeds.len()
     )];
     if let (Some(he), Some(full), Some(ba)) = (agg("hand-eye"), agg("paper-full"), agg("ba")) {

@@ -376,7 +376,8 @@ fn capitalised(s: &str) -> String {
 /// The report as a document: every table, figure and paragraph, in order.
 pub fn document(r: &ExperimentResults, figures: &[ReportFigure]) -> Document {
     let o = &r.options;
-    let w = o.main_cell().world;
+    let c = &r.cell;
+    let w = &c.world;
     let mut sections: Vec<Section> = tables()
         .iter()
         .map(|spec| Section::new(&spec.title, vec![Block::Table(paper_table(r, spec))]))
@@ -475,11 +476,11 @@ pub fn document(r: &ExperimentResults, figures: &[ReportFigure]) -> Document {
                 w.image.height,
                 w.board.cols,
                 w.board.rows,
-                o.placements,
-                o.poses,
-                o.test_poses,
-                o.noise_px,
-                o.tracker_poses,
+                w.placements,
+                c.poses,
+                c.test_poses,
+                c.noise_px,
+                c.tracker_poses,
                 r.seeds,
                 if o.quick { " (--quick)" } else { "" },
                 r.armcal_version,
@@ -615,7 +616,7 @@ mod tests {
             timing_poses: vec![2, 3],
             ..ExperimentOptions::default()
         };
-        let r = run_experiments(&opts, &Methods::default(), &|_| {}).unwrap();
+        let r = run_experiments(&opts, &opts.main_cell(), &Methods::default(), &|_| {}).unwrap();
         let dir = tempfile::tempdir().unwrap();
         let figures = write_report(&r, dir.path()).unwrap();
         let md = std::fs::read_to_string(dir.path().join("report.md")).unwrap();

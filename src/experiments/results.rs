@@ -2,7 +2,7 @@
 //! ([`super::run`]), read by the figures and the report, serialised into
 //! `results.json` (its `details`).
 
-use super::cell::ValidationSample;
+use super::cell::{CellOptions, ValidationSample};
 use super::options::ExperimentOptions;
 use crate::calib::{PaperMetricDetail, Stats};
 use serde::Serialize;
@@ -337,6 +337,11 @@ pub struct ExperimentResults {
     pub armcal_version: &'static str,
     /// What was run.
     pub options: ExperimentOptions,
+    /// The main cell the methods were solved on, which the sweeps and the solve-time
+    /// sweep vary (not in `results.json`, whose format predates it; for the default
+    /// cell it is `options.main_cell()`).
+    #[serde(skip)]
+    pub cell: CellOptions,
     /// Seeds of the main cell.
     pub seeds: Vec<u64>,
     /// Worker threads available.

@@ -20,7 +20,7 @@
 
 use super::cell::{CellOptions, honesty, solved_model, true_model, validation_moves};
 use super::fmt;
-use super::options::{ExperimentOptions, MethodConfig, Methods, OptionsError};
+use super::options::{ExperimentOptions, MethodConfig, Methods, OptionsError, validate_cell};
 use super::paper;
 use super::results::{
     Aggregate, ExperimentResults, FigureData, HonestyResult, MethodDetail, MethodResult,
@@ -256,11 +256,12 @@ fn sweep_cell(base: &CellOptions, kind: SweepKind, x: f64) -> CellOptions {
     cell
 }
 
-/// The sensitivity sweeps, each varying one thing of the main cell (without depth
-/// images or tracker measurements, which `method` does not use), solved with `method`
-/// for the first `opts.sweep_seeds` seeds, in parallel.
+/// The sensitivity sweeps, each varying one thing of `cell` (without depth images or
+/// tracker measurements, which `method` does not use), solved with `method` for the
+/// first `opts.sweep_seeds` seeds, in parallel.
 fn run_sweeps(
     opts: &ExperimentOptions,
+    cell: &CellOptions,
     method: &MethodConfig,
     progress: &dyn Fn(&str),
 ) -> Vec<Sweep> {
@@ -269,7 +270,7 @@ fn run_sweeps(
         test_poses: opts.sweep_test_poses,
         tracker_poses: 0,
         depth: None,
-        ..opts.main_cell()
+        ..cell.clone()
     };
     let w = &base.world;
     let defs: Vec<(SweepKind, &'static str, &'static str, String, Vec<f64>)> = vec![
@@ -370,34 +371,35 @@ fn run_sweeps(
         .collect()
 }
 
-/// The solve-time sweep: for each of `opts.timing_poses`, a session of the main cell's
-/// placements with that many training poses per placement (first seed), solved by each
-/// of `methods` one at a time.
+/// The solve-time sweep: for each of `opts.timing_poses`, a session of `cell` with that
+/// many training poses per placement (first seed), solved by each of `methods` one at
+/// a time.
 fn run_solve_times(
     opts: &ExperimentOptions,
+    cell: &CellOptions,
     methods: &[MethodConfig],
     progress: &dyn Fn(&str),
 ) -> Vec<SolveTimePoint> {
     let mut out = Vec::new();
     for &poses in &opts.timing_poses {
         // Two test poses per placement: only the solve is timed.
-        let cell = CellOptions {
+        let session = CellOptions {
             poses,
             test_poses: 2,
             tracker_poses: 0,
             depth: None,
-            ..opts.main_cell()
+            ..cell.clone()
         }
         .simulate(opts.first_seed);
         for config in methods {
             let mut point = SolveTimePoint {
                 method: config.name.clone(),
                 poses_per_placement: poses,
-                images: opts.placements * poses,
+                images: cell.world.placements * poses,
                 time_ms: None,
                 error: None,
             };
-            match &cell {
+            match &session {
                 Ok((_, problem)) => {
                     point.images = problem.train().len();
                     match solve_timed(problem.clone(), config) {
@@ -427,27 +429,30 @@ fn run_solve_times(
     out
 }
 
-/// Runs the experiments: the main cell for every seed and configuration of
-/// `methods.main` with the covariance honesty of `methods.honesty`, the sweeps, the
-/// solve-time sweep and the planner's curve. `progress` gets one line per finished
-/// step (it is called on the calling thread).
+/// Runs the experiments on `cell` (the main cell, usually
+/// [`ExperimentOptions::main_cell`]): every seed and configuration of `methods.main`
+/// with the covariance honesty of `methods.honesty`, then the sweeps and the
+/// solve-time sweep, each varying `cell`, and the planner's curve. `progress` gets one
+/// line per finished step (it is called on the calling thread).
 pub fn run_experiments(
     opts: &ExperimentOptions,
+    cell: &CellOptions,
     methods: &Methods,
     progress: &dyn Fn(&str),
 ) -> Result<ExperimentResults, RunError> {
     opts.validate()?;
+    validate_cell(cell)?;
     let t0 = Instant::now();
     let seeds = opts.seed_list();
     let main = run_cell(
-        &opts.main_cell(),
+        cell,
         &seeds,
         &methods.main,
         methods.honesty.as_deref(),
         progress,
     )?;
-    let sweeps = run_sweeps(opts, &methods.sweep, progress);
-    let solve_times = run_solve_times(opts, &methods.timing, progress);
+    let sweeps = run_sweeps(opts, cell, &methods.sweep, progress);
+    let solve_times = run_solve_times(opts, cell, &methods.timing, progress);
     let planner_curve = if opts.planner_trials > 0 {
         progress("planner: observability-driven vs random pose selection");
         let curve_opts = CurveOptions {
@@ -467,6 +472,7 @@ pub fn run_experiments(
     Ok(ExperimentResults {
         armcal_version: env!("CARGO_PKG_VERSION"),
         options: opts.clone(),
+        cell: cell.clone(),
         seeds,
         threads: rayon::current_num_threads(),
         elapsed_s: t0.elapsed().as_secs_f64(),

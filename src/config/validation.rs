@@ -22,7 +22,7 @@ impl Default for ValidationSection {
     fn default() -> Self {
         ValidationSection {
             tool_centre_m: None,
-            standoff_m: 0.05,
+            standoff_m: crate::validation::PAPER_STANDOFF_M,
             pass_mm: 1.0,
         }
     }

@@ -117,8 +117,9 @@ pub const MEDIUM: PaperRow = PaperRow {
 /// Every row of the paper's Tables 1-4, each once.
 pub const ROWS: [PaperRow; 6] = [HAND_EYE, FULL, RGBD, TRACKER, SMALL, MEDIUM];
 
-/// The standoff of the paper's approach validation move (section V.5), metres.
-pub const STANDOFF_M: f64 = 0.05;
+/// The standoff of the paper's approach validation move (section V.5), metres; defined
+/// beside the move itself, whose config default it also is.
+pub const STANDOFF_M: f64 = crate::validation::PAPER_STANDOFF_M;
 /// What the paper's Fig. 7 shows after hand-eye calibration only.
 pub const FIG7_HAND_EYE: &str = "hand-eye only: the gripper centre lands off to one side";
 /// What the paper's Fig. 7 shows after the whole calibration.

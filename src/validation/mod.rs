@@ -22,7 +22,11 @@ use crate::target::{BoardSpec, ImageSize};
 use nalgebra::{Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-/// Largest standoff accepted, metres (the paper uses 0.05).
+/// The paper's approach standoff (its section V.5 and Fig. 7), metres: the default of
+/// `[validation] standoff_m` and the experiments' validation move.
+pub const PAPER_STANDOFF_M: f64 = 0.05;
+
+/// Largest standoff accepted, metres (the paper uses [`PAPER_STANDOFF_M`]).
 pub const MAX_STANDOFF_M: f64 = 0.5;
 
 /// Fewest corners a partial view must show (spanning 2 rows and 2 columns).

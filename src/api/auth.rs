@@ -5,10 +5,10 @@
 //! with the admin role. `EventSource` cannot send headers, so `GET /api/v1/events` also
 //! accepts the token as `?access_token=`.
 
+use super::error::ErrorCode;
 use super::{ApiError, AppState};
 use crate::store::Role;
 use axum::extract::{ConnectInfo, FromRequestParts};
-use axum::http::StatusCode;
 use axum::http::request::Parts;
 use std::collections::HashMap;
 use std::net::{IpAddr, Ipv4Addr, SocketAddr};
@@ -105,9 +105,7 @@ pub async fn authorize(parts: &Parts, state: &AppState, need: Role) -> Result<Ca
     let addr = client_addr(parts);
     if let Some(wait_s) = state.auth_failures.locked(addr) {
         return Err(ApiError::new(
-            StatusCode::TOO_MANY_REQUESTS,
-            "too_many_auth_failures",
-            format!(
+            ErrorCode::TooManyAuthFailures, format!(
                 "{MAX_FAILURES} failed token checks from {addr} within {} s; wait {wait_s} s and use a valid token",
                 FAILURE_WINDOW.as_secs()
             ),
@@ -116,8 +114,7 @@ pub async fn authorize(parts: &Parts, state: &AppState, need: Role) -> Result<Ca
     }
     let Some(secret) = presented_token(parts) else {
         return Err(ApiError::new(
-            StatusCode::UNAUTHORIZED,
-            "unauthorized",
+            ErrorCode::Unauthorized,
             "this route needs a bearer token: send 'Authorization: Bearer <token>' (armcal serve prints an admin token at first start)",
         ));
     };
@@ -129,15 +126,13 @@ pub async fn authorize(parts: &Parts, state: &AppState, need: Role) -> Result<Ca
         .ok_or_else(|| {
             state.auth_failures.fail(addr);
             ApiError::new(
-                StatusCode::UNAUTHORIZED,
-                "unauthorized",
+                ErrorCode::Unauthorized,
                 "the bearer token is unknown or revoked; ask an admin for a valid token",
             )
         })?;
     if rank(token.role) < rank(need) {
         return Err(ApiError::new(
-            StatusCode::FORBIDDEN,
-            "forbidden",
+            ErrorCode::Forbidden,
             format!(
                 "token '{}' has role '{}'; this action needs '{}' or higher",
                 token.name, token.role, need

@@ -1,6 +1,8 @@
-//! Calibration routes beyond list / get / activate: exports in other tools' formats,
-//! the difference between two calibrations, and rollback.
+//! `/api/v1/calibrations`: stored calibrations.
 //!
+//! - `GET /calibrations` (viewer): summaries. `GET /calibrations/{id}` (viewer): one
+//!   with its parameter table and the whole `calibration.json`.
+//! - `POST /calibrations/{id}/activate` (operator): make it the robot's active one.
 //! - `GET /calibrations/{id}/export?format=json|ros|opencv|urdf|ur[&width=&height=]`
 //!   (viewer): the file as an attachment. The camera formats need the image size the
 //!   intrinsics belong to: `width` and `height` if given, else the calibration's
@@ -10,131 +12,169 @@
 //! - `POST /calibrations/rollback` `{"robot"?: name}` (operator): activates the version
 //!   before the active one (default robot: the cell's); audit-logged.
 //!
-//! Calibrations name their robot model; only built-in models are loaded here, so a
-//! stored name can never make the daemon read a file.
+//! The service does the work ([`crate::service::Service::export_calibration`], ...);
+//! only built-in robot models are loaded, so a stored name can never make the daemon
+//! read a file.
 
-use super::auth::{Caller, Operator, Viewer};
-use super::error::ErrorBody;
-use super::routes::{ApiJson, ApiPath, ApiQuery};
+use super::audit::audit;
+use super::auth::{Operator, Viewer};
+use super::error::{ApiResult, ErrorBody};
+use super::extract::{ApiJson, ApiPath, ApiQuery};
 use super::{ApiError, AppState};
-use crate::calib::Calibration;
-use crate::export::{self, DriftOptions, ExportError, ExportFormat};
-use crate::export::{DriftSummary, HandEyeDiff, ParamDiff};
-use crate::kinematics::{RobotModel, builtin_models};
-use crate::service::CalibrationSummary;
-use crate::store::{CalibrationId, CalibrationRecord};
+use crate::export::{DriftOptions, ExportFormat};
+use crate::service::{CalibrationComparison, CalibrationDetail, CalibrationSummary};
+use crate::store::CalibrationId;
 use crate::target::ImageSize;
 use axum::Json;
 use axum::extract::State;
-use axum::http::{StatusCode, header};
+use axum::http::header;
 use axum::response::{IntoResponse, Response};
-use serde::{Deserialize, Serialize};
-use serde_json::{Value, json};
+use serde::Deserialize;
+use serde_json::json;
 use utoipa::ToSchema;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-/// Most drift samples one request may ask for.
-const MAX_DRIFT_SAMPLES: usize = 20_000;
-
 /// The routes, to be merged into `/api/v1`'s router.
 pub(super) fn router() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()
+        .routes(routes!(list_calibrations))
+        .routes(routes!(get_calibration))
+        .routes(routes!(activate_calibration))
         .routes(routes!(diff))
         .routes(routes!(rollback))
         .routes(routes!(export_calibration))
 }
 
-type ApiResult<T> = Result<T, ApiError>;
+/// List calibrations (summaries)
+#[utoipa::path(
+    get,
+    path = "/calibrations",
+    tag = "calibrations",
+    security(("bearer" = ["viewer"])),
+    responses((status = 200, body = Vec<CalibrationSummary>))
+)]
+async fn list_calibrations(
+    _: Viewer,
+    State(st): State<AppState>,
+) -> ApiResult<Json<Vec<CalibrationSummary>>> {
+    Ok(Json(st.service.calibration_summaries().await?))
+}
 
-fn bad_query(message: impl Into<String>) -> ApiError {
-    ApiError::new(StatusCode::BAD_REQUEST, "invalid_query", message)
+/// A calibration with its parameter table
+#[utoipa::path(
+    get,
+    path = "/calibrations/{id}",
+    tag = "calibrations",
+    params(("id" = i64, Path, description = "Calibration id")),
+    security(("bearer" = ["viewer"])),
+    responses(
+        (status = 200, body = CalibrationDetail),
+        (status = 404, description = "No such calibration", body = ErrorBody),
+    )
+)]
+async fn get_calibration(
+    _: Viewer,
+    State(st): State<AppState>,
+    ApiPath(id): ApiPath<i64>,
+) -> ApiResult<Json<CalibrationDetail>> {
+    Ok(Json(
+        st.service.calibration_detail(CalibrationId(id)).await?,
+    ))
+}
+
+/// Make it the robot's active calibration
+#[utoipa::path(
+    post,
+    path = "/calibrations/{id}/activate",
+    tag = "calibrations",
+    params(("id" = i64, Path, description = "Calibration id")),
+    security(("bearer" = ["operator"])),
+    responses(
+        (status = 200, body = CalibrationSummary),
+        (status = 404, description = "No such calibration", body = ErrorBody),
+    )
+)]
+async fn activate_calibration(
+    Operator(caller): Operator,
+    State(st): State<AppState>,
+    ApiPath(id): ApiPath<i64>,
+) -> ApiResult<Json<CalibrationSummary>> {
+    let c = st
+        .service
+        .activate_calibration(CalibrationId(id), &caller.name)
+        .await?;
+    Ok(Json(CalibrationSummary::from(&c)))
 }
 
 fn format_names() -> Vec<&'static str> {
     ExportFormat::ALL.iter().map(|f| f.name()).collect()
 }
 
-impl From<ExportError> for ApiError {
-    fn from(e: ExportError) -> Self {
-        match e {
-            ExportError::NotUr { ref robot } => {
-                let robot = robot.clone();
-                ApiError::new(StatusCode::BAD_REQUEST, "unsupported_format", e.to_string())
-                    .with_detail(json!({"robot": robot, "formats": format_names()}))
-            }
-            ExportError::Options(_) => bad_query(e.to_string()),
-            ExportError::DifferentRobots { .. }
-            | ExportError::Calibration(_)
-            | ExportError::ModelMismatch { .. }
-            | ExportError::Unsupported { .. }
-            | ExportError::Intrinsics(_)
-            | ExportError::HandEye(_) => ApiError::invalid(e.to_string()),
-            ExportError::Kinematics(_) | ExportError::Json(_) | ExportError::Parse { .. } => {
-                ApiError::internal(e)
-            }
-        }
-    }
-}
-
-/// The built-in model a calibration names.
-fn model_for(c: &Calibration) -> ApiResult<RobotModel> {
-    if !builtin_models().contains(&c.robot.as_str()) {
-        return Err(ApiError::invalid(format!(
-            "the calibration's robot model '{}' is not a built-in model ({}); export and compare it offline",
-            c.robot,
-            builtin_models().join(", ")
-        )));
-    }
-    RobotModel::load_with(&c.robot, c.nominal.as_ref()).map_err(ApiError::internal)
-}
-
 #[derive(Deserialize, utoipa::IntoParams)]
 #[serde(deny_unknown_fields)]
 #[into_params(parameter_in = Query)]
 struct ExportQuery {
-    /// `json`, `ros`, `opencv`, `urdf` or `ur` (required).
-    #[param(required = true, schema_with = format_schema)]
+    /// `json`, `ros`, `opencv`, `urdf` or `ur`. Optional for serde, so that a missing
+    /// one is answered with the format names, but required in the document.
+    #[param(required = true, value_type = FormatName, inline)]
     format: Option<String>,
     /// Image width the intrinsics belong to, px (ros, opencv; with `height`).
+    #[param(minimum = 1)]
     width: Option<u32>,
     /// Image height, px (with `width`).
+    #[param(minimum = 1)]
     height: Option<u32>,
 }
 
-/// The `format` parameter's schema: one of the export format names.
-fn format_schema() -> utoipa::openapi::schema::Object {
-    utoipa::openapi::schema::ObjectBuilder::new()
-        .schema_type(utoipa::openapi::schema::Type::String)
-        .enum_values(Some(format_names()))
-        .build()
+/// The schema of `?format=`: one of the export format names ([`ExportFormat::ALL`]).
+/// Never built; utoipa's `schema_with` would drop the parameter's `required`, a value
+/// type keeps it.
+pub(super) struct FormatName;
+
+impl utoipa::PartialSchema for FormatName {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        utoipa::openapi::schema::ObjectBuilder::new()
+            .schema_type(utoipa::openapi::schema::Type::String)
+            .enum_values(Some(format_names()))
+            .into()
+    }
 }
 
-/// Image size for the camera formats (see the module doc).
-async fn image_size(
-    st: &AppState,
-    rec: &CalibrationRecord,
-    q: &ExportQuery,
-) -> ApiResult<ImageSize> {
-    match (q.width, q.height) {
-        (Some(width), Some(height)) if width > 0 && height > 0 => {
-            return Ok(ImageSize { width, height });
-        }
-        (None, None) => {}
-        _ => {
-            return Err(bad_query(
+impl ToSchema for FormatName {}
+
+impl ExportQuery {
+    /// The format, or 400 `invalid_query` with the format names.
+    fn format(&self) -> ApiResult<ExportFormat> {
+        let formats = format_names();
+        let Some(name) = self.format.as_deref() else {
+            return Err(ApiError::bad_query(format!(
+                "missing ?format=; one of {}",
+                formats.join(", ")
+            ))
+            .with_detail(json!({"formats": formats})));
+        };
+        ExportFormat::parse(name).ok_or_else(|| {
+            ApiError::bad_query(format!(
+                "unknown format '{name}'; one of {}",
+                formats.join(", ")
+            ))
+            .with_detail(json!({"formats": formats}))
+        })
+    }
+
+    /// The image size asked for: both `width` and `height`, or neither.
+    fn image_size(&self) -> ApiResult<Option<ImageSize>> {
+        match (self.width, self.height) {
+            (Some(width), Some(height)) if width > 0 && height > 0 => {
+                Ok(Some(ImageSize { width, height }))
+            }
+            (None, None) => Ok(None),
+            _ => Err(ApiError::bad_query(
                 "give both width and height (pixels, positive), or neither to use the session's camera",
-            ));
+            )),
         }
     }
-    if let Some(s) = rec.session {
-        return Ok(st.service.store().get_session(s).await?.camera);
-    }
-    let cam = st.service.cell().await?.camera;
-    Ok(ImageSize {
-        width: cam.width,
-        height: cam.height,
-    })
 }
 
 /// Download in a tool's format
@@ -166,51 +206,21 @@ async fn export_calibration(
     ApiPath(id): ApiPath<i64>,
     ApiQuery(q): ApiQuery<ExportQuery>,
 ) -> ApiResult<Response> {
-    let formats = format_names();
-    let Some(name) = q.format.as_deref() else {
-        return Err(
-            bad_query(format!("missing ?format=; one of {}", formats.join(", ")))
-                .with_detail(json!({"formats": formats})),
-        );
-    };
-    let Some(format) = ExportFormat::parse(name) else {
-        return Err(bad_query(format!(
-            "unknown format '{name}'; one of {}",
-            formats.join(", ")
-        ))
-        .with_detail(json!({"formats": formats})));
-    };
-    let rec = st
+    let format = q.format()?;
+    let image = q.image_size()?;
+    let file = st
         .service
-        .store()
-        .get_calibration(CalibrationId(id))
+        .export_calibration(CalibrationId(id), format, image)
         .await?;
-    let model = model_for(&rec.calibration)?;
-    if format == ExportFormat::Ur && !export::ur::is_ur(&model.name) {
-        return Err(ExportError::NotUr {
-            robot: model.name.clone(),
-        }
-        .into());
-    }
-    let image = match format {
-        ExportFormat::Ros | ExportFormat::OpenCv => image_size(&st, &rec, &q).await?,
-        // Not used by the other formats.
-        _ => ImageSize {
-            width: 1,
-            height: 1,
-        },
-    };
-    let text = export::export(format, &rec.calibration, &model, image)?;
-    let file = format.file_name(&rec.robot, rec.version);
     Ok((
         [
-            (header::CONTENT_TYPE, format.content_type().to_string()),
+            (header::CONTENT_TYPE, file.content_type().to_string()),
             (
                 header::CONTENT_DISPOSITION,
-                format!("attachment; filename=\"{file}\""),
+                format!("attachment; filename=\"{}\"", file.file_name),
             ),
         ],
-        text,
+        file.text,
     )
         .into_response())
 }
@@ -224,61 +234,10 @@ struct DiffQuery {
     /// Second calibration id.
     b: i64,
     /// Drift samples, 1 to 20000 (default 500).
+    #[param(minimum = 1, maximum = 20000)]
     samples: Option<usize>,
     /// Seed of the drift sampler.
     seed: Option<u64>,
-}
-
-/// `b - a` of every parameter.
-#[derive(Serialize, ToSchema)]
-pub(super) struct DiffParameters {
-    /// MDH parameters the model uses.
-    kinematics: Vec<ParamDiff>,
-    /// Change of the hand-eye transform.
-    hand_eye: HandEyeDiff,
-    /// Intrinsics.
-    intrinsics: Vec<ParamDiff>,
-}
-
-/// How the prediction drift was sampled.
-#[derive(Serialize, ToSchema)]
-pub(super) struct DriftSampling {
-    /// Samples drawn.
-    samples: usize,
-    /// Seed of the sampler.
-    seed: u64,
-    /// Depth range of the points in the camera frame, metres.
-    depth_m: [f64; 2],
-    /// Largest tangent of the points' angle off the optical axis.
-    max_tan: f64,
-    /// What a sample is.
-    description: &'static str,
-}
-
-/// The drift and how many parameters changed.
-#[derive(Serialize, ToSchema)]
-pub(super) struct DiffSummary {
-    /// Prediction drift, mm.
-    prediction_drift: DriftSummary,
-    /// Parameters with a non-zero difference.
-    changed_parameters: usize,
-    /// How the drift was sampled.
-    sampling: DriftSampling,
-}
-
-/// `GET /calibrations/diff`.
-#[derive(Serialize, ToSchema)]
-pub(super) struct DiffResponse {
-    /// The first calibration.
-    a: CalibrationSummary,
-    /// The second calibration.
-    b: CalibrationSummary,
-    /// Robot model.
-    robot: String,
-    /// Parameter differences.
-    parameters: DiffParameters,
-    /// Drift summary.
-    summary: DiffSummary,
 }
 
 /// Parameter differences b - a and prediction drift (mm)
@@ -290,7 +249,7 @@ pub(super) struct DiffResponse {
     params(DiffQuery),
     security(("bearer" = ["viewer"])),
     responses(
-        (status = 200, body = DiffResponse),
+        (status = 200, body = CalibrationComparison),
         (status = 400, description = "Missing ids or bad query", body = ErrorBody),
         (status = 404, description = "No such calibration", body = ErrorBody),
         (status = 422, description = "Different robots, or not a built-in model", body = ErrorBody),
@@ -300,54 +259,19 @@ async fn diff(
     _: Viewer,
     State(st): State<AppState>,
     ApiQuery(q): ApiQuery<DiffQuery>,
-) -> ApiResult<Json<DiffResponse>> {
+) -> ApiResult<Json<CalibrationComparison>> {
     let mut opts = DriftOptions::default();
     if let Some(n) = q.samples {
-        if n == 0 || n > MAX_DRIFT_SAMPLES {
-            return Err(bad_query(format!(
-                "samples must be 1..={MAX_DRIFT_SAMPLES}, got {n}"
-            )));
-        }
         opts.samples = n;
     }
     if let Some(seed) = q.seed {
         opts.seed = seed;
     }
-    let store = st.service.store();
-    let a = store.get_calibration(CalibrationId(q.a)).await?;
-    let b = store.get_calibration(CalibrationId(q.b)).await?;
-    let model = model_for(&a.calibration)?;
-    let (ca, cb) = (a.calibration.clone(), b.calibration.clone());
-    let d = tokio::task::spawn_blocking(move || export::diff(&model, &ca, &cb, &opts))
-        .await
-        .map_err(|e| ApiError::internal(format!("diff task: {e}")))??;
-    let changed = d
-        .kinematics
-        .iter()
-        .chain(&d.intrinsics)
-        .filter(|p| p.delta != 0.0)
-        .count();
-    Ok(Json(DiffResponse {
-        a: CalibrationSummary::from(&a),
-        b: CalibrationSummary::from(&b),
-        robot: d.robot,
-        parameters: DiffParameters {
-            kinematics: d.kinematics,
-            hand_eye: d.hand_eye,
-            intrinsics: d.intrinsics,
-        },
-        summary: DiffSummary {
-            prediction_drift: d.drift,
-            changed_parameters: changed,
-            sampling: DriftSampling {
-                samples: opts.samples,
-                seed: opts.seed,
-                depth_m: [opts.min_depth_m, opts.max_depth_m],
-                max_tan: opts.max_tan,
-                description: "per sample: a joint vector uniform within the limits and a point in the camera frame at that depth; drift = distance in mm between the point's base-frame positions under a and b",
-            },
-        },
-    }))
+    Ok(Json(
+        st.service
+            .compare_calibrations(CalibrationId(q.a), CalibrationId(q.b), opts)
+            .await?,
+    ))
 }
 
 /// `POST /calibrations/rollback`.
@@ -357,17 +281,6 @@ pub(super) struct RollbackRequest {
     /// Robot identity (default: the cell's robot).
     #[serde(default)]
     robot: Option<String>,
-}
-
-async fn audit(st: &AppState, caller: &Caller, action: &str, target: String, detail: Value) {
-    if let Err(e) = st
-        .service
-        .store()
-        .audit(&caller.name, action, Some(&target), detail)
-        .await
-    {
-        eprintln!("armcal api: writing the audit log failed: {e}");
-    }
 }
 
 /// Activate the version before the active one
@@ -389,19 +302,17 @@ async fn rollback(
     State(st): State<AppState>,
     ApiJson(req): ApiJson<RollbackRequest>,
 ) -> ApiResult<Json<CalibrationSummary>> {
-    let robot = req
-        .robot
-        .unwrap_or_else(|| st.service.robot_name().to_string());
-    let store = st.service.store();
-    let from = store.active_calibration(&robot).await?.map(|c| c.id);
-    let c = store.rollback_calibration(&robot).await?;
+    let r = st
+        .service
+        .rollback_calibration(req.robot.as_deref())
+        .await?;
     audit(
         &st,
         &caller,
         "calibration.rollback",
-        format!("calibration/{}", c.id),
-        json!({"robot": c.robot, "version": c.version, "from": from}),
+        format!("calibration/{}", r.to.id),
+        json!({"robot": r.to.robot, "version": r.to.version, "from": r.from}),
     )
     .await;
-    Ok(Json(CalibrationSummary::from(&c)))
+    Ok(Json(CalibrationSummary::from(&r.to)))
 }

@@ -3,12 +3,10 @@
 //! 4x4 matrices in metres (`t_base_ee`: the flange in the base frame).
 
 use super::auth::Viewer;
-use super::error::ErrorBody;
-use super::routes::ApiJson;
+use super::error::{ApiResult, ErrorBody};
+use super::extract::ApiJson;
 use super::{ApiError, AppState};
-use crate::calib::CameraArm;
 use crate::geometry::{pose_from_rows, pose_to_rows};
-use crate::kinematics::{IkOptions, RobotModel, fk, solve_ik};
 use crate::store::CalibrationId;
 use axum::Json;
 use axum::extract::State;
@@ -17,51 +15,11 @@ use utoipa::ToSchema;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
+/// The routes, to be merged into `/api/v1`'s router.
 pub(super) fn router() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()
         .routes(routes!(forward))
         .routes(routes!(inverse))
-}
-
-/// The active calibration's model, or a 409 saying how to get one.
-async fn active(st: &AppState) -> Result<(CalibrationId, RobotModel, CameraArm), ApiError> {
-    let robot = st.service.robot_name();
-    let Some(rec) = st.service.store().active_calibration(robot).await? else {
-        return Err(ApiError::new(
-            axum::http::StatusCode::CONFLICT,
-            "no_active_calibration",
-            format!(
-                "robot '{robot}' has no active calibration; solve a session and activate the result first"
-            ),
-        ));
-    };
-    let model = RobotModel::load_with(&rec.calibration.robot, rec.calibration.nominal.as_ref())
-        .map_err(ApiError::internal)?;
-    let cal = rec
-        .calibration
-        .camera_arm(&model.nominal)
-        .map_err(ApiError::internal)?;
-    Ok((rec.id, model, cal))
-}
-
-fn check_joints(model: &RobotModel, q: &[f64], what: &str) -> Result<(), ApiError> {
-    model
-        .check_joints(q)
-        .map_err(|e| ApiError::invalid(format!("{what}: {e}")))?;
-    if let Some((i, (v, l))) = q
-        .iter()
-        .zip(&model.limits)
-        .enumerate()
-        .find(|(_, (v, l))| **v < l.lower || **v > l.upper)
-    {
-        return Err(ApiError::invalid(format!(
-            "{what}: joint {} = {v:.4} rad is outside its limits [{:.4}, {:.4}] rad",
-            i + 1,
-            l.lower,
-            l.upper
-        )));
-    }
-    Ok(())
 }
 
 /// `POST /kinematics/fk`.
@@ -101,15 +59,12 @@ async fn forward(
     _: Viewer,
     State(st): State<AppState>,
     ApiJson(req): ApiJson<FkRequest>,
-) -> Result<Json<FkResponse>, ApiError> {
-    let (id, model, cal) = active(&st).await?;
-    check_joints(&model, &req.joints, "joints")?;
-    let t_base_ee = fk(&cal.mdh, &req.joints).map_err(|e| ApiError::invalid(e.to_string()))?;
-    let t_base_cam = t_base_ee * cal.t_ee_cam;
+) -> ApiResult<Json<FkResponse>> {
+    let k = st.service.forward_kinematics(&req.joints).await?;
     Ok(Json(FkResponse {
-        calibration_id: id,
-        t_base_ee: pose_to_rows(&t_base_ee),
-        t_base_cam: pose_to_rows(&t_base_cam),
+        calibration_id: k.calibration,
+        t_base_ee: pose_to_rows(&k.t_base_ee),
+        t_base_cam: pose_to_rows(&k.t_base_cam),
     }))
 }
 
@@ -155,38 +110,14 @@ async fn inverse(
     _: Viewer,
     State(st): State<AppState>,
     ApiJson(req): ApiJson<IkRequest>,
-) -> Result<Json<IkResponse>, ApiError> {
-    let (id, model, cal) = active(&st).await?;
+) -> ApiResult<Json<IkResponse>> {
     let target =
         pose_from_rows(&req.t_base_ee).map_err(|e| ApiError::invalid(format!("t_base_ee: {e}")))?;
-    let mut seeds = Vec::new();
-    if let Some(s) = &req.seed {
-        check_joints(&model, s, "seed")?;
-        seeds.push(s.clone());
-    }
-    seeds.push(model.home.clone());
-    let opts = IkOptions {
-        position_tolerance: 1e-7,
-        rotation_tolerance: 1e-7,
-        ..IkOptions::default()
-    };
-    let m = model.clone();
-    let mdh = cal.mdh.clone();
-    let q = tokio::task::spawn_blocking(move || solve_ik(&m, &mdh, &target, &seeds, &opts))
-        .await
-        .map_err(ApiError::internal)?
-        .map_err(|e| {
-            ApiError::invalid(format!(
-                "no joint solution for t_base_ee under calibration {id}: {e}"
-            ))
-        })?;
-    let reached = fk(&cal.mdh, &q).map_err(ApiError::internal)?;
-    let dp = (reached.translation.vector - target.translation.vector).norm();
-    let dr = (reached.rotation * target.rotation.inverse()).angle();
+    let k = st.service.inverse_kinematics(target, req.seed).await?;
     Ok(Json(IkResponse {
-        calibration_id: id,
-        joints: q,
-        position_error_mm: dp * 1e3,
-        rotation_error_deg: dr.to_degrees(),
+        calibration_id: k.calibration,
+        joints: k.joints,
+        position_error_mm: k.position_error_m * 1e3,
+        rotation_error_deg: k.rotation_error_rad.to_degrees(),
     }))
 }

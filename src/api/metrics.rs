@@ -13,6 +13,13 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::sync::Mutex;
 use std::time::Instant;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+/// The route, `/metrics` (outside `/api/v1`: where Prometheus looks).
+pub(super) fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new().routes(routes!(metrics))
+}
 
 /// Upper bounds of the latency histogram buckets, seconds.
 const BUCKETS_S: [f64; 10] = [0.001, 0.0025, 0.005, 0.01, 0.02, 0.05, 0.1, 0.25, 1.0, 5.0];
@@ -81,7 +88,7 @@ fn esc(v: &str) -> String {
     security(("bearer" = ["viewer"])),
     responses((status = 200, description = "Prometheus text exposition format 0.0.4", body = String, content_type = "text/plain"))
 )]
-pub(super) async fn metrics(_: Viewer, State(st): State<AppState>) -> Response {
+async fn metrics(_: Viewer, State(st): State<AppState>) -> Response {
     let mut out = String::new();
     match st.service.store().metric_counts().await {
         Ok(c) => {

@@ -6,19 +6,27 @@
 //! [`ApiError`]; roles are checked by the [`auth`] extractors. The OpenAPI document is
 //! generated from the same routers that serve the routes ([`openapi`]).
 
+mod audit;
 pub mod auth;
 mod calibrations;
+mod captures;
+mod cell;
 pub mod error;
+mod events;
+mod extract;
+mod health;
 mod kinematics;
 mod metrics;
 pub mod openapi;
 mod routes;
 mod schedules;
+mod sessions;
+mod solves;
 mod validations;
 mod web;
 mod whoami;
 
-pub use error::ApiError;
+pub use error::{ApiError, ErrorCode};
 
 use crate::service::Service;
 use axum::Router;
@@ -72,14 +80,14 @@ impl AppState {
 fn documented_router() -> OpenApiRouter<AppState> {
     OpenApiRouter::with_openapi(openapi::ApiDoc::openapi())
         .nest("/api/v1", routes::router())
-        .routes(utoipa_axum::routes!(metrics::metrics))
+        .merge(metrics::router())
 }
 
 /// The router: `/api/v1/...`, `/metrics` and the dashboard.
 pub fn app(state: AppState) -> Router {
     let (documented, _) = documented_router().split_for_parts();
     documented
-        .fallback(routes::not_found)
+        .fallback(error::not_found)
         .merge(web::router())
         .layer(axum::middleware::from_fn_with_state(
             state.clone(),

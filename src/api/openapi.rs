@@ -5,7 +5,8 @@
 //! the handlers' `#[utoipa::path]` annotations and the `ToSchema` derives of the very
 //! types the handlers take and return, so a changed request or response type changes
 //! the document with it. Routes are registered through utoipa-axum's `OpenApiRouter`
-//! with `routes!(handler, ...)` ([`super::routes`]), which takes the method and path
+//! with `routes!(handler, ...)` (each resource file's `router()`, assembled by
+//! [`super::routes`]), which takes the method and path
 //! from the annotation: a route under `/api/v1` cannot exist without its documentation.
 //! Roles are checked by the handlers' extractors ([`super::auth`]), so the router needs
 //! no role middleware that utoipa would have to know about.
@@ -23,7 +24,11 @@
 //!    `security` out for a public route.
 //!    A new tag also goes into [`ApiDoc`]'s `tags`; give an `operation_id` when the
 //!    function name is not unique across the API (the tests check both).
-//! 3. Register it with `.routes(routes!(handler))` in its module's router.
+//! 3. Register it with `.routes(routes!(handler))` in its resource file's `router()`
+//!    (a new resource is a new file whose `router()` is merged in [`super::routes`]).
+//!    Handlers call one service method and format its answer; errors are
+//!    [`ApiError`](super::ApiError)s with an [`ErrorCode`] (a new code is a new variant,
+//!    and the `Error` schema lists them all).
 //!
 //! [`Roles`] then writes each operation's least role as the `x-armcal-role` extension
 //! (`none` for public routes; the auth-matrix test and the API docs read it), states it
@@ -31,7 +36,7 @@
 //! check the document against the official OpenAPI 3.1 schema, check that every `$ref`
 //! resolves, and run every route of the document with every role.
 
-use super::error::ErrorBody;
+use super::error::{ErrorBody, ErrorCode};
 use std::sync::LazyLock;
 use utoipa::Modify;
 use utoipa::openapi::security::{Http, HttpAuthScheme, SecurityScheme};
@@ -58,8 +63,14 @@ pub const PUBLIC: &str = "none";
                        `{\"error\", \"message\", \"detail\"}` (the `Error` schema)."
     ),
     modifiers(&Security),
-    // RobotStatus is referenced only from the hand-written robot_status schema.
-    components(schemas(ErrorBody, crate::hardware::RobotStatus)),
+    // RobotStatus is referenced only from the hand-written robot_status schema, and
+    // SessionAction only from a path parameter (utoipa collects neither by itself).
+    components(schemas(
+        ErrorBody,
+        ErrorCode,
+        crate::hardware::RobotStatus,
+        crate::service::SessionAction
+    )),
     tags(
         (name = "meta", description = "Health, this document, the caller, metrics"),
         (name = "cell", description = "Robot, camera and the arm's stop"),
@@ -180,8 +191,9 @@ impl Modify for Roles {
 
 /// Adds the error answers that come from the shared extractors and the store rather
 /// than from a handler, to every operation they apply to (unless it documents them
-/// itself): a JSON body's 413/415/422, a path id's 422, a query's 400, and a write's
-/// 503 (database locked by another program) and 507 (data disk full).
+/// itself): a JSON body's 413/415/422, a path id's 404 (no such record) and 422, a
+/// query's 400, and a write's 409 (the store refuses a constraint violation or a state
+/// change), 503 (database locked by another program) and 507 (data disk full).
 pub struct CommonErrors;
 
 impl Modify for CommonErrors {
@@ -218,13 +230,21 @@ impl Modify for CommonErrors {
                     ]);
                 }
                 if has(ParameterIn::Path) {
-                    add.push(("422", "A path id is not an integer"));
+                    add.extend([
+                        ("404", "No record has this id"),
+                        ("422", "A path id is not an integer"),
+                    ]);
                 }
                 if has(ParameterIn::Query) {
                     add.push(("400", "A query parameter is unknown or out of range"));
                 }
                 if writes {
                     add.extend([
+                        (
+                            "409",
+                            "The change conflicts with what is stored (a name in use, a record \
+                             that others refer to) or with the state it is in",
+                        ),
                         (
                             "503",
                             "The database is locked by another program (`store_busy`): retry",

@@ -13,9 +13,10 @@
 //!
 //! Every mutating call is audit-logged.
 
+use super::audit::audit;
 use super::auth::{Admin, Viewer};
-use super::error::ErrorBody;
-use super::routes::{ApiJson, ApiPath, ApiQuery, audit};
+use super::error::{ApiResult, ErrorBody};
+use super::extract::{ApiJson, ApiPath, ApiQuery};
 use super::{ApiError, AppState};
 use crate::service::{ScheduleChange, ScheduleRequest, ScheduleRunView, ScheduleView};
 use crate::store::{RunTrigger, ScheduleId};
@@ -37,8 +38,6 @@ pub(super) fn router() -> OpenApiRouter<AppState> {
         .routes(routes!(run_now))
         .routes(routes!(runs))
 }
-
-type ApiResult<T> = Result<T, ApiError>;
 
 /// Scheduled re-calibrations with their last run (time, verdict, drift mm)
 #[utoipa::path(
@@ -218,6 +217,7 @@ async fn run_now(
 #[into_params(parameter_in = Query)]
 struct RunsQuery {
     /// Most runs to return, 1 to 500 (default 50).
+    #[param(minimum = 1, maximum = 500)]
     limit: Option<u32>,
 }
 
@@ -243,11 +243,9 @@ async fn runs(
 ) -> ApiResult<Json<Vec<ScheduleRunView>>> {
     let limit = q.limit.unwrap_or(50);
     if limit == 0 || limit > MAX_RUNS {
-        return Err(ApiError::new(
-            StatusCode::BAD_REQUEST,
-            "invalid_query",
-            format!("limit must be in 1..={MAX_RUNS}"),
-        ));
+        return Err(ApiError::bad_query(format!(
+            "limit must be in 1..={MAX_RUNS}"
+        )));
     }
     Ok(Json(st.service.schedule_runs(ScheduleId(id), limit).await?))
 }

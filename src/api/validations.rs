@@ -1,9 +1,10 @@
 //! `/api/v1/validations`: the approach validation move (paper Fig. 7) and its records.
 
+use super::AppState;
+use super::audit::audit;
 use super::auth::{Operator, Viewer};
-use super::error::ErrorBody;
-use super::routes::{ApiJson, ApiPath, ApiQuery, audit};
-use super::{ApiError, AppState};
+use super::error::{ApiResult, ErrorBody};
+use super::extract::{ApiJson, ApiPath, ApiQuery};
 use crate::service::ValidationRequest;
 use crate::store::{CalibrationId, ValidationId};
 use crate::store::{Validation, ValidationStatus};
@@ -15,6 +16,7 @@ use serde_json::{Value, json};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
+/// The routes, to be merged into `/api/v1`'s router.
 pub(super) fn router() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()
         .routes(routes!(create, list))
@@ -68,7 +70,7 @@ async fn create(
     Operator(caller): Operator,
     State(st): State<AppState>,
     ApiJson(req): ApiJson<ValidationRequest>,
-) -> Result<(StatusCode, Json<ValidationView>), ApiError> {
+) -> ApiResult<(StatusCode, Json<ValidationView>)> {
     let v = st.service.run_validation(req.clone(), &caller.name).await?;
     audit(
         &st,
@@ -98,7 +100,7 @@ async fn one(
     _: Viewer,
     State(st): State<AppState>,
     ApiPath(id): ApiPath<i64>,
-) -> Result<Json<ValidationView>, ApiError> {
+) -> ApiResult<Json<ValidationView>> {
     let v = st.service.store().get_validation(ValidationId(id)).await?;
     Ok(Json(view(&v)))
 }
@@ -128,15 +130,10 @@ async fn list(
     _: Viewer,
     State(st): State<AppState>,
     ApiQuery(q): ApiQuery<ListQuery>,
-) -> Result<Json<Vec<ValidationView>>, ApiError> {
-    let store = st.service.store();
-    let calibration = match q.calibration {
-        Some(c) => CalibrationId(c),
-        None => match store.active_calibration(st.service.robot_name()).await? {
-            Some(c) => c.id,
-            None => return Ok(Json(Vec::new())),
-        },
-    };
-    let list = store.list_validations(calibration).await?;
+) -> ApiResult<Json<Vec<ValidationView>>> {
+    let list = st
+        .service
+        .validations_of(q.calibration.map(CalibrationId))
+        .await?;
     Ok(Json(list.iter().map(view).collect()))
 }

@@ -25,6 +25,17 @@ pub enum ServiceError {
         /// Why not now.
         reason: String,
     },
+    /// The robot has no active calibration (what the kinematics routes need).
+    #[error(
+        "robot '{robot}' has no active calibration; solve a session and activate the result first"
+    )]
+    NoActiveCalibration {
+        /// Robot identity.
+        robot: String,
+    },
+    /// An export or a comparison of calibrations failed.
+    #[error(transparent)]
+    Export(#[from] crate::export::ExportError),
     /// A cron expression that does not parse.
     #[error(transparent)]
     Cron(#[from] crate::jobs::cron::CronError),

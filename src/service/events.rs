@@ -146,3 +146,111 @@ impl Events {
         self.0.subscribe()
     }
 }
+impl ServiceEvent {
+    /// Every event kind: (event name, the `type` of its JSON), in declaration order.
+    pub const KINDS: [(&'static str, &'static str); 5] = [
+        ("session", "session"),
+        ("solve", "solve"),
+        ("validation", "validation"),
+        ("robot", "robot_stopped"),
+        ("schedule", "schedule_run"),
+    ];
+
+    /// One event of every kind, in [`ServiceEvent::KINDS`] order, with made-up content
+    /// (for tests and examples of the event stream's documentation).
+    pub fn samples() -> Vec<ServiceEvent> {
+        use crate::store::{
+            RunTrigger, ScheduleId, ScheduleRun, ScheduleRunId, ValidationId, ValidationStatus,
+            Verdict, WebhookStatus,
+        };
+        vec![
+            ServiceEvent::Session(SessionProgress {
+                session: SessionId(1),
+                state: SessionState::Running,
+                captured: 3,
+                total: 10,
+                skipped: vec![SkippedPose {
+                    key: "p0-1".into(),
+                    reason: "no complete board".into(),
+                }],
+                current: Some("p0-3".into()),
+                last_capture: None,
+                message: None,
+                awaiting_placement: None,
+            }),
+            ServiceEvent::Solve(SolveProgress {
+                solve: SolveId(1),
+                status: SolveStatus::Running,
+                iteration: Some(4),
+                cost: Some(12.5),
+                calibration: None,
+                error: None,
+            }),
+            ServiceEvent::Validation(Validation {
+                id: ValidationId(1),
+                calibration: CalibrationId(1),
+                session: None,
+                status: ValidationStatus::Passed,
+                metrics: serde_json::json!({"offset_mm": 0.4, "pass_mm": 1.0}),
+                created_at_ms: 1_700_000_000_000,
+            }),
+            ServiceEvent::RobotStopped {
+                paused_session: Some(SessionId(1)),
+            },
+            ServiceEvent::ScheduleRun(Box::new(ScheduleRunView {
+                format: RUN_FORMAT,
+                robot: "panda".into(),
+                schedule_name: "nightly".into(),
+                run: ScheduleRun {
+                    id: ScheduleRunId(1),
+                    schedule: ScheduleId(1),
+                    trigger: RunTrigger::Cron,
+                    due_at_ms: Some(1_700_000_000_000),
+                    verdict: Some(Verdict::Ok),
+                    reason: Some("drift within limits".into()),
+                    session: Some(SessionId(2)),
+                    solve: Some(SolveId(2)),
+                    calibration: Some(CalibrationId(2)),
+                    compared_with: Some(CalibrationId(1)),
+                    activated: false,
+                    metrics: serde_json::json!({"drift_mean_mm": 0.1}),
+                    webhook_status: WebhookStatus::None,
+                    webhook_attempts: 0,
+                    webhook_error: None,
+                    webhook_at_ms: None,
+                    started_at_ms: 1_700_000_000_000,
+                    finished_at_ms: Some(1_700_000_060_000),
+                },
+            })),
+        ]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Position of a variant in [`ServiceEvent::KINDS`]; exhaustive, so a new variant
+    /// does not compile until it is added here, to the table and to the samples.
+    fn position(e: &ServiceEvent) -> usize {
+        match e {
+            ServiceEvent::Session(_) => 0,
+            ServiceEvent::Solve(_) => 1,
+            ServiceEvent::Validation(_) => 2,
+            ServiceEvent::RobotStopped { .. } => 3,
+            ServiceEvent::ScheduleRun(_) => 4,
+        }
+    }
+
+    /// The table agrees with `kind()` and with the tag serde writes, for every variant.
+    #[test]
+    fn kinds_match_the_names_and_tags() {
+        let samples = ServiceEvent::samples();
+        assert_eq!(samples.len(), ServiceEvent::KINDS.len());
+        for (i, (ev, (name, tag))) in samples.iter().zip(ServiceEvent::KINDS).enumerate() {
+            assert_eq!(position(ev), i, "{ev:?}");
+            assert_eq!(ev.kind(), name);
+            assert_eq!(serde_json::to_value(ev).unwrap()["type"], tag, "{ev:?}");
+        }
+    }
+}

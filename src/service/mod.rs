@@ -21,6 +21,12 @@
 //! | thumbnails | rendered thumbnails | `thumbnails.rs` |
 //! | events, tasks | the broadcast channel; the background tasks | `events.rs`, `tasks.rs` |
 //!
+//! Reads that the API only formats have no owner and no state: `impl Service` blocks
+//! in `calibrations.rs` (the parameter table, exports, comparisons, rollback, a
+//! calibration's validations), `kinematics.rs` (FK and IK under the active
+//! calibration) and `captures.rs` (a capture's stored image) use the store and the
+//! facade's other methods.
+//!
 //! Owners depend on each other one way only: schedules use sessions and solves;
 //! sessions, solves and validations use the cell, events and tasks; nothing uses
 //! schedules but the facade.
@@ -59,9 +65,12 @@
 //! deterministically, so a resumed runner skips the keys already stored and captures
 //! the missing ones at the poses it would have used.
 
+mod calibrations;
+mod captures;
 mod cell;
 pub mod error;
 mod events;
+mod kinematics;
 mod open;
 mod schedules;
 mod sessions;
@@ -74,12 +83,18 @@ mod tests;
 mod thumbnails;
 mod validations;
 
+pub use calibrations::{
+    CalibrationComparison, CalibrationDetail, DiffParameters, DiffSummary, DriftSampling,
+    ExportFile, MAX_DRIFT_SAMPLES, ParameterRow, Rollback, parameter_table,
+};
+pub use captures::CaptureImage;
 pub use cell::{CellParts, encode_and_detect};
 pub use error::ServiceError;
 pub use events::{ScheduleRunView, ServiceEvent, SessionProgress, SkippedPose, SolveProgress};
+pub use kinematics::{ActiveKinematics, ForwardKinematics, IK_TOLERANCE, InverseKinematics};
 pub use open::ServiceOptions;
 pub use schedules::{RunPlan, RunSummary, ScheduleChange, ScheduleRequest, ScheduleView};
-pub use sessions::{SessionPlan, SessionRequest, SessionView};
+pub use sessions::{SessionAction, SessionPlan, SessionRequest, SessionView};
 pub use settings::ServiceSettings;
 pub use thumbnails::{DEFAULT_THUMBNAIL_WIDTH, Png, THUMBNAIL_WIDTHS, render_thumbnail};
 pub use validations::ValidationRequest;
@@ -372,6 +387,20 @@ impl Service {
     /// Aborts a session: stored captures stay; the arm is stopped if it was moving for it.
     pub async fn abort_session(&self, id: SessionId) -> Result<Session, ServiceError> {
         self.parts.sessions.abort(id).await
+    }
+
+    /// Applies `action` to session `id` (one of the four methods above).
+    pub async fn session_action(
+        &self,
+        id: SessionId,
+        action: SessionAction,
+    ) -> Result<Session, ServiceError> {
+        match action {
+            SessionAction::Start => self.start_session(id).await,
+            SessionAction::Pause => self.pause_session(id).await,
+            SessionAction::Resume => self.resume_session(id).await,
+            SessionAction::Abort => self.abort_session(id).await,
+        }
     }
 
     /// The technician placed the board at position `placement` (0-based) of a session

@@ -21,7 +21,7 @@ async fn whole_session_solve_activate_over_http() {
     assert_eq!((s, v["status"].as_str()), (200, Some("ok")));
     let (s, v) = srv.get("/openapi.json").await;
     assert_eq!(s, 200);
-    assert!(v["paths"]["/api/v1/sessions/{id}/start"]["post"].is_object());
+    assert!(v["paths"]["/api/v1/sessions/{id}/{action}"]["post"].is_object());
     let page = reqwest::get(format!("http://{}/", srv.addr)).await.unwrap();
     assert_eq!(page.status(), 200);
     assert!(page.text().await.unwrap().contains("STOP"));
@@ -543,9 +543,14 @@ fn documented_routes(doc: &serde_json::Value) -> Vec<Route> {
 }
 
 /// A request to a documented route with its ids filled in (`{id}` = 1, `{placement}`
-/// = 0), an empty JSON body where the method takes one, and `token` when given.
+/// = 0, `{action}` = pause), an empty JSON body where the method takes one, and `token`
+/// when given.
 fn route_request(srv: &Server, r: &Route, token: Option<&str>) -> reqwest::RequestBuilder {
-    let path = r.path.replace("{id}", "1").replace("{placement}", "0");
+    let path = r
+        .path
+        .replace("{id}", "1")
+        .replace("{placement}", "0")
+        .replace("{action}", "pause");
     let method = reqwest::Method::from_bytes(r.method.to_uppercase().as_bytes()).unwrap();
     let mut req = srv
         .http
@@ -569,7 +574,7 @@ async fn every_documented_route_answers_and_metrics_count_them() {
     let srv = Server::start(&dir.path().join("data"), false).await;
     let (_, doc) = srv.get("/openapi.json").await;
     let routes = documented_routes(&doc);
-    assert_eq!(routes.len(), 39, "operations in the document");
+    assert_eq!(routes.len(), 36, "operations in the document");
     for (method, path) in [
         ("get", "/metrics"),
         ("get", "/api/v1/health"),
@@ -580,6 +585,7 @@ async fn every_documented_route_answers_and_metrics_count_them() {
         ),
         ("get", "/api/v1/captures/{id}/thumbnail"),
         ("post", "/api/v1/solves/{id}/cancel"),
+        ("post", "/api/v1/sessions/{id}/{action}"),
         ("get", "/api/v1/events"),
         ("post", "/api/v1/kinematics/ik"),
         ("delete", "/api/v1/schedules/{id}"),
@@ -627,10 +633,19 @@ async fn every_documented_route_answers_and_metrics_count_them() {
         .unwrap();
     assert_eq!(page.status(), 200);
     let html = page.text().await.unwrap();
+    // The page has no inline script (the security headers forbid it): its module
+    // points Swagger UI at the document.
     assert!(
-        html.contains("/api/v1/openapi.json") && !html.contains("https://"),
+        html.contains("/js/api-docs.js") && !html.contains("https://"),
         "{html}"
     );
+    let module = reqwest::get(format!("http://{}/js/api-docs.js", srv.addr))
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    assert!(module.contains("/api/v1/openapi.json"), "{module}");
     for asset in [
         "/vendor/swagger-ui/swagger-ui-bundle.js",
         "/vendor/swagger-ui/swagger-ui.css",
@@ -1063,4 +1078,117 @@ async fn the_document_is_complete_and_consistent() {
         cal["content"]["application/json"]["schema"]["$ref"],
         "#/components/schemas/CalibrationDetail"
     );
+}
+
+/// Session actions are one typed path parameter: the document lists them (an enum
+/// schema), each is routed, and an unknown one is a 404 `no_route` that lists them,
+/// never a silent abort (the session stays as it was).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn session_actions_are_typed_and_unknown_ones_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(&dir.path().join("data"), false).await;
+    let (_, doc) = srv.get("/openapi.json").await;
+    let actions = json!(["start", "pause", "resume", "abort"]);
+    assert_eq!(
+        doc["components"]["schemas"]["SessionAction"]["enum"],
+        actions
+    );
+    let op = &doc["paths"]["/api/v1/sessions/{id}/{action}"]["post"];
+    let param = op["parameters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "action")
+        .unwrap_or_else(|| panic!("no action parameter: {op}"));
+    assert_eq!(param["in"], "path");
+    assert_eq!(
+        param["schema"]["$ref"],
+        "#/components/schemas/SessionAction"
+    );
+
+    let (s, v) = srv
+        .post(
+            "/sessions",
+            json!({"placements": 1, "poses_per_placement": 2}),
+        )
+        .await;
+    assert_eq!(s, 201, "{v}");
+    let id = v["id"].as_i64().unwrap();
+    for bad in ["frobnicate", "Abort", "stop", "abort%20"] {
+        let (s, v) = srv.post(&format!("/sessions/{id}/{bad}"), json!({})).await;
+        assert_error(s, &v, 404, "no_route");
+        assert_eq!(v["detail"]["actions"], actions, "{bad}: {v}");
+    }
+    let (_, v) = srv.get(&format!("/sessions/{id}")).await;
+    assert_eq!(
+        v["state"], "created",
+        "an unknown action changed nothing: {v}"
+    );
+    // A known action that does not apply is the state machine's 409, with what is allowed.
+    let (s, v) = srv.post(&format!("/sessions/{id}/pause"), json!({})).await;
+    assert_error(s, &v, 409, "invalid_transition");
+    let (s, v) = srv.post(&format!("/sessions/{id}/abort"), json!({})).await;
+    assert_eq!((s, v["state"].as_str()), (200, Some("aborted")), "{v}");
+    srv.stop().await;
+}
+
+/// The constraints the server enforces on query parameters are in the document (the
+/// ranges of `samples`, `limit` and `width`, the required `format` and its names), every
+/// operation with a path id documents its 404 and every write its 409, and a JSON export
+/// is typed as JSON.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_document_states_the_constraints_and_answers() {
+    let doc = served_document().await;
+    let param = |path: &str, name: &str| -> serde_json::Value {
+        doc["paths"][path]["get"]["parameters"]
+            .as_array()
+            .unwrap_or_else(|| panic!("no parameters on {path}"))
+            .iter()
+            .find(|p| p["name"] == name)
+            .unwrap_or_else(|| panic!("no {name} on {path}"))
+            .clone()
+    };
+    let range = |p: &serde_json::Value| {
+        (
+            p["schema"]["minimum"].as_f64(),
+            p["schema"]["maximum"].as_f64(),
+        )
+    };
+    let samples = param("/api/v1/calibrations/diff", "samples");
+    assert_eq!(range(&samples), (Some(1.0), Some(20000.0)), "{samples}");
+    let limit = param("/api/v1/schedules/{id}/runs", "limit");
+    assert_eq!(range(&limit), (Some(1.0), Some(500.0)), "{limit}");
+    let width = param("/api/v1/captures/{id}/thumbnail", "width");
+    assert_eq!(range(&width), (Some(32.0), Some(1920.0)), "{width}");
+    let format = param("/api/v1/calibrations/{id}/export", "format");
+    assert_eq!(format["required"], true, "{format}");
+    assert_eq!(
+        format["schema"]["enum"],
+        json!(["json", "ros", "opencv", "urdf", "ur"]),
+        "{format}"
+    );
+    let export = &doc["paths"]["/api/v1/calibrations/{id}/export"]["get"]["responses"]["200"];
+    assert_eq!(
+        export["content"]["application/json"]["schema"]["type"], "object",
+        "{export}"
+    );
+    for r in documented_routes(&doc) {
+        let op = &doc["paths"][&r.path][&r.method];
+        if r.path.contains('{') {
+            assert!(
+                op["responses"]["404"].is_object(),
+                "{} {}",
+                r.method,
+                r.path
+            );
+        }
+        if r.method != "get" {
+            assert!(
+                op["responses"]["409"].is_object(),
+                "{} {}",
+                r.method,
+                r.path
+            );
+        }
+    }
 }

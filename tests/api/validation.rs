@@ -3,7 +3,8 @@
 //! the board's normal line, nominal kinematics (hand-eye only) clearly farther; FK and
 //! IK under the active calibration; bad inputs are 4xx with a message. At the end pose
 //! the camera sees only part of the board; with `ba` its reading (corners found near the
-//! calibration's prediction) agrees with the truth and the move passes.
+//! calibration's prediction) agrees with the truth and the move passes. The validation
+//! event streamed for a move matches the served document's event schema.
 
 use crate::common::*;
 use serde_json::{Value, json};
@@ -38,6 +39,9 @@ async fn validation_move_and_kinematics_under_the_active_calibration() {
     let ba = srv.solve(session, "ba").await;
     let hand_eye = srv.solve(session, "hand-eye").await;
 
+    let (_, doc) = srv.get("/openapi.json").await;
+    let mut events = open_events(srv.addr).await;
+    let mut checked_event = false;
     let mut results = Vec::new();
     for cal in [ba, hand_eye] {
         let (s, v) = srv
@@ -53,6 +57,16 @@ async fn validation_move_and_kinematics_under_the_active_calibration() {
                 )
                 .await;
             assert_eq!(s, 201, "{v}");
+            if !checked_event {
+                // The validation event streamed for it is what the document says one is.
+                let data = read_event(&mut events, "validation").await;
+                check_event(&doc, "validation", &data).unwrap_or_else(|e| panic!("{e}: {data}"));
+                let streamed: Value = serde_json::from_str(&data).unwrap();
+                assert_eq!(streamed["id"], v["id"], "{data}");
+                // The check has teeth: the same data is not a session event.
+                assert!(check_event(&doc, "session", &data).is_err());
+                checked_event = true;
+            }
             if v["status"] == "error" && v["result"]["truth"].is_null() {
                 // Reported, not hidden: e.g. no straight-down approach in reach.
                 assert!(v["result"]["error"].is_string(), "{v}");

@@ -42,10 +42,7 @@ const LAYERS: &[&[&str]] = &[
 /// Violations that existed when the check was written and are being removed; the
 /// test fails when one of them disappears, so the list only ever shrinks. Each entry
 /// is an edge `from -> to` (top-level modules) or a cycle `cycle: a, b, ...` (files).
-const KNOWN: &[&str] = &[
-    "cycle: api::calibrations, api::kinematics, api::routes, api::schedules, api::validations",
-    "cycle: experiments::figures, experiments::report",
-];
+const KNOWN: &[&str] = &["cycle: experiments::figures, experiments::report"];
 
 /// A module path (`["calib", "solve"]`); the crate root is empty.
 type ModPath = Vec<String>;

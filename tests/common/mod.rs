@@ -207,11 +207,86 @@ impl Reply {
 pub fn assert_error(status: u16, body: &Value, want_status: u16, want_code: &str) {
     assert_eq!(status, want_status, "{body}");
     assert_eq!(body["error"], want_code, "{body}");
+    // Every code is one of the documented enumeration, with its one status.
+    let code = armcal::api::ErrorCode::ALL
+        .into_iter()
+        .find(|c| c.as_str() == want_code)
+        .unwrap_or_else(|| panic!("{want_code} is not an ErrorCode"));
+    assert_eq!(code.status().as_u16(), want_status, "{want_code}");
     assert!(
         body["message"].as_str().is_some_and(|m| !m.is_empty()),
         "{body}"
     );
     assert!(body["detail"].is_object(), "{body}");
+}
+
+/// Reads the raw event stream until an event named `name` is complete; returns its
+/// `data` (axum writes each event as `event: NAME\ndata: JSON\n\n`).
+pub async fn read_event(s: &mut tokio::net::TcpStream, name: &str) -> String {
+    let marker = format!("event: {name}\n");
+    let mut buf = Vec::new();
+    let mut chunk = [0u8; 4096];
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let text = String::from_utf8_lossy(&buf);
+        if let Some(i) = text.find(&marker) {
+            let rest = &text[i + marker.len()..];
+            if let Some(end) = rest.find("\n\n") {
+                let data: Vec<&str> = rest[..end]
+                    .lines()
+                    .filter_map(|l| l.strip_prefix("data:"))
+                    .map(|l| l.strip_prefix(' ').unwrap_or(l))
+                    .collect();
+                return data.join("\n");
+            }
+        }
+        let left = deadline.saturating_duration_since(Instant::now());
+        let n = tokio::time::timeout(left, s.read(&mut chunk))
+            .await
+            .unwrap_or_else(|_| panic!("timed out waiting for a {name} event"))
+            .expect("read");
+        assert!(n > 0, "event stream closed");
+        buf.extend_from_slice(&chunk[..n]);
+    }
+}
+
+/// A validator of `schema` whose `$ref`s resolve in the served document's components.
+fn document_validator(doc: &Value, schema: &Value) -> jsonschema::Validator {
+    let mut root = schema.clone();
+    root["components"] = doc["components"].clone();
+    jsonschema::validator_for(&root).expect("the document's schema compiles")
+}
+
+/// Checks a streamed event against the served document as an SSE client (and
+/// schemathesis) reads it: `{"event", "data"}` against the `text/event-stream` schema
+/// of `GET /events`, then the data, parsed, against the `contentSchema` of the branch
+/// for its name. Errors name what does not match.
+pub fn check_event(doc: &Value, event: &str, data: &str) -> Result<(), String> {
+    let stream = &doc["paths"]["/api/v1/events"]["get"]["responses"]["200"]["content"]["text/event-stream"]
+        ["schema"];
+    let object = serde_json::json!({"event": event, "data": data});
+    document_validator(doc, stream)
+        .validate(&object)
+        .map_err(|e| format!("event object: {e}"))?;
+    let name = stream["$ref"]
+        .as_str()
+        .and_then(|r| r.rsplit('/').next())
+        .expect("the stream schema is a component");
+    let branches = doc["components"]["schemas"][name]["allOf"][1]["oneOf"]
+        .as_array()
+        .expect("one branch per event name");
+    let mine: Vec<&Value> = branches
+        .iter()
+        .filter(|b| b["properties"]["event"]["enum"] == serde_json::json!([event]))
+        .collect();
+    let [branch] = mine[..] else {
+        return Err(format!("{} branches for event {event}", mine.len()));
+    };
+    let content = &branch["properties"]["data"]["contentSchema"];
+    let parsed: Value = serde_json::from_str(data).map_err(|e| format!("data: {e}"))?;
+    document_validator(doc, content)
+        .validate(&parsed)
+        .map_err(|e| format!("data of a {event} event: {e}"))
 }
 
 /// Opens `GET /events` on a raw socket and returns it once the headers are in.

@@ -8,8 +8,11 @@
 //! changes the state itself (a pause for a fault, a failure) writes the reason with the
 //! state in the same store write, and publishes its progress after it.
 
+mod action;
 mod placement;
 mod runner;
+
+pub use action::SessionAction;
 
 use super::cell::{Arm, Cell};
 use super::events::{Events, ServiceEvent, SessionProgress};

@@ -1,0 +1,50 @@
+//! `GET /api/v1/health` (liveness and version) and `GET /api/v1/openapi.json` (the
+//! OpenAPI document, [`super::openapi`]); both public.
+
+use super::AppState;
+use axum::Json;
+use serde::Serialize;
+use utoipa::ToSchema;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+/// The routes, to be merged into `/api/v1`'s router.
+pub(super) fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(health))
+        .routes(routes!(openapi))
+}
+
+/// `GET /health`.
+#[derive(Serialize, ToSchema)]
+pub(super) struct Health {
+    /// Always `ok` when the daemon answers.
+    status: &'static str,
+    /// armcal's version.
+    version: &'static str,
+}
+
+/// Liveness and version
+#[utoipa::path(
+    get,
+    path = "/health",
+    tag = "meta",
+    responses((status = 200, body = Health))
+)]
+async fn health() -> Json<Health> {
+    Json(Health {
+        status: "ok",
+        version: env!("CARGO_PKG_VERSION"),
+    })
+}
+
+/// This document (OpenAPI 3.1)
+#[utoipa::path(
+    get,
+    path = "/openapi.json",
+    tag = "meta",
+    responses((status = 200, description = "The OpenAPI 3.1 document", body = Object))
+)]
+async fn openapi() -> Json<&'static utoipa::openapi::OpenApi> {
+    Json(super::openapi::document())
+}

@@ -21,8 +21,8 @@ use crate::calib::{
     predicted_point_in_camera_rms_mm, truth_metrics,
 };
 use crate::dataset::Split;
-use crate::kinematics::fk;
 use crate::geometry::Pose;
+use crate::kinematics::fk;
 use crate::sim::{ArmImperfections, ArmSession, DepthModel, World, WorldError, WorldOptions};
 use crate::validation::{
     ApproachOffsets, approach_offsets, board_in_camera, camera_measured_offsets, locate_board,

@@ -366,6 +366,8 @@ mod tests {
                 rms_px: 0.2,
                 outliers: 0,
             },
+            noise: None,
+            model_check: None,
             armcal_version: "test".into(),
             report: serde_json::Value::Null,
         };

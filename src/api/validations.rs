@@ -124,6 +124,7 @@ struct ListQuery {
     responses(
         (status = 200, description = "Oldest first; empty without an active calibration", body = Vec<ValidationView>),
         (status = 400, description = "Bad query", body = ErrorBody),
+        (status = 404, description = "No such calibration", body = ErrorBody),
     )
 )]
 async fn list(

@@ -633,19 +633,21 @@ async fn every_documented_route_answers_and_metrics_count_them() {
         .unwrap();
     assert_eq!(page.status(), 200);
     let html = page.text().await.unwrap();
-    // The page has no inline script (the security headers forbid it): its module
-    // points Swagger UI at the document.
     assert!(
         html.contains("/js/api-docs.js") && !html.contains("https://"),
         "{html}"
     );
+    // The page's module (no inline script under the security policy) reads the document.
     let module = reqwest::get(format!("http://{}/js/api-docs.js", srv.addr))
         .await
         .unwrap()
         .text()
         .await
         .unwrap();
-    assert!(module.contains("/api/v1/openapi.json"), "{module}");
+    assert!(
+        module.contains("/api/v1/openapi.json") && !module.contains("https://"),
+        "{module}"
+    );
     for asset in [
         "/vendor/swagger-ui/swagger-ui-bundle.js",
         "/vendor/swagger-ui/swagger-ui.css",

@@ -633,8 +633,6 @@ async fn every_documented_route_answers_and_metrics_count_them() {
         .unwrap();
     assert_eq!(page.status(), 200);
     let html = page.text().await.unwrap();
-    // The page has no inline script (the security headers forbid it): its module
-    // points Swagger UI at the document.
     assert!(
         html.contains("/js/api-docs.js") && !html.contains("https://"),
         "{html}"

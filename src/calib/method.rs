@@ -107,7 +107,8 @@ pub struct SolveOptions {
     pub kinematics: Option<crate::kinematics::Mdh>,
     /// How `ba` and `hand-eye` treat the robot's reported poses: as exact, with a pose
     /// error of known size per capture, or with one whose size (and the pixel noise)
-    /// is estimated from the data (the default).
+    /// is estimated from the data. Exact by default until the estimated model is shown
+    /// to cost nothing on an exact arm (see BENCHMARKS.md, "Robot pose error").
     pub robot_noise: RobotNoise,
     /// Corner noise to weigh the pose-error prior with before it is estimated, px.
     pub pixel_sigma_px: f64,
@@ -130,7 +131,7 @@ impl Default for SolveOptions {
             nominal_intrinsics: None,
             nominal_hand_eye: None,
             kinematics: None,
-            robot_noise: RobotNoise::estimate(),
+            robot_noise: RobotNoise::Exact,
             pixel_sigma_px: 0.3,
             intrinsics_prior: None,
         }

@@ -300,13 +300,12 @@ mod tests {
         let sigma = RobotSigma::from_mm_deg(0.3, 0.03);
         for seed in [1, 2] {
             let (_, problem, _) = session_with_pose_errors(seed, 14, 0.2, sigma);
-            let sol = crate::calib::solve(
-                problem,
-                crate::calib::Method::Ba,
-                &crate::calib::SolveOptions::default(),
-                &mut |_, _| {},
-            )
-            .unwrap();
+            let opts = crate::calib::SolveOptions {
+                robot_noise: RobotNoise::estimate(),
+                ..crate::calib::SolveOptions::default()
+            };
+            let sol = crate::calib::solve(problem, crate::calib::Method::Ba, &opts, &mut |_, _| {})
+                .unwrap();
             let n = sol.noise.unwrap();
             let r = n.robot.unwrap();
             let within = |got: f64, want: f64| (got / want - 1.0).abs() < 0.2;

@@ -39,7 +39,7 @@ pub struct SolveArgs {
     /// The robot's pose error per capture (ba, hand-eye): `estimate` (its size and the
     /// pixel noise are estimated from the data), `exact` (poses taken as exact), or
     /// `MM,DEG` (known standard deviations of the flange's translation and rotation).
-    #[arg(long, default_value = "estimate")]
+    #[arg(long, default_value = "exact")]
     robot_sigma: String,
     /// Known intrinsics to start from instead of estimating them from the images: an
     /// armcal calibration.json, a ROS camera_info YAML or an OpenCV FileStorage YAML.

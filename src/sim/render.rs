@@ -70,12 +70,13 @@ impl Default for RenderOptions {
 
 impl RenderOptions {
     /// The look of a RealSense D435 colour frame at 1920x1080 converted to grey, whose
-    /// detected chessboard corners err by about 0.1-0.3 px RMS (not the 0.01 px of the
-    /// default renders). The lens and the Bayer demosaicing soften edges (blur 1.4 px);
-    /// the noise is the OV2740 sensor's read and shot noise after the ISP's demosaicing
-    /// and denoising, which leave it correlated over about a pixel: white read noise of
-    /// 3 grey levels and 0.06 levels² per level of signal (about 4 levels RMS on a
-    /// mid-grey, a typical small-pixel CMOS at indoor light).
+    /// detected chessboard corners err by about 0.1 px RMS (0.094 px over the 36 views of
+    /// `examples/corner_noise`, 0.07-0.11 px per image; the default renders 0.016 px).
+    /// The lens and the Bayer demosaicing soften edges (blur 1.4 px); the noise is the
+    /// OV2740 sensor's read and shot noise after the ISP's demosaicing and denoising,
+    /// which leave it correlated over about a pixel: white read noise of 3 grey levels
+    /// and 0.06 levels² per level of signal (about 4 levels RMS on a mid-grey, a typical
+    /// small-pixel CMOS at indoor light).
     pub fn d435() -> Self {
         Self {
             blur_sigma: 1.4,

@@ -484,3 +484,79 @@ pub fn run_experiments(
         planner_curve,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::calib::Method;
+    use crate::experiments::options::SweepOptions;
+    use crate::sim::WorldOptions;
+
+    /// The runner solves the cell it is given, not the one the options describe: a
+    /// small cell (2 placements x 3 poses, no depth, no tracker) where the options say
+    /// 6 x 7, in the main runs, the sweeps and the solve-time sweep.
+    #[test]
+    fn runs_the_cell_it_is_given() {
+        let opts = ExperimentOptions {
+            seeds: 1,
+            first_seed: 5,
+            sweep_seeds: 1,
+            sweep_test_poses: 2,
+            sweeps: SweepOptions {
+                noise_px: vec![0.3],
+                kinematic_scale: vec![1.0],
+                placements: vec![2],
+                poses: vec![3],
+            },
+            planner_trials: 0,
+            timing_poses: vec![4],
+            ..ExperimentOptions::default()
+        };
+        let cell = CellOptions {
+            world: WorldOptions {
+                placements: 2,
+                ..WorldOptions::default()
+            },
+            poses: 3,
+            test_poses: 2,
+            noise_px: 0.3,
+            tracker_poses: 0,
+            depth: None,
+        };
+        let ba = MethodConfig::standard(Method::Ba);
+        let methods = Methods {
+            main: vec![MethodConfig::standard(Method::HandEye), ba.clone()],
+            honesty: None,
+            sweep: ba.clone(),
+            timing: vec![ba],
+        };
+        let r = run_experiments(&opts, &cell, &methods, &|_| {}).unwrap();
+        assert_eq!(r.cell.world.placements, 2);
+        assert_eq!(r.methods.len(), 2);
+        for m in &r.methods {
+            let run = &m.runs[0];
+            let metrics = run.metrics.as_ref().unwrap_or_else(|| panic!("{run:?}"));
+            // A solver may set aside a capture it cannot use; the options' cell would
+            // give up to 6 x 7.
+            let n = metrics.train_captures;
+            assert!((2 * 3 - 2..=2 * 3).contains(&n), "{}: {n}", m.method);
+        }
+        // The solve-time sweep varies the poses of the given cell's 2 placements.
+        assert_eq!(r.solve_times.len(), 1);
+        assert_eq!(r.solve_times[0].images, 2 * 4, "{:?}", r.solve_times);
+        // The noise sweep's one point is the given cell at 0.3 px: it solved.
+        let noise = r.sweeps.iter().find(|s| s.name == "noise").unwrap();
+        assert_eq!(noise.points[0].pic_mean_mm.len(), 1, "{:?}", noise.points);
+        // Honesty not asked for: none measured.
+        assert!(r.honesty.per_seed.is_empty() && r.honesty.method.is_empty());
+        // A cell the runner cannot use is refused before anything runs.
+        let bad = CellOptions {
+            poses: 1,
+            ..cell.clone()
+        };
+        assert!(matches!(
+            run_experiments(&opts, &bad, &methods, &|_| {}),
+            Err(RunError::Options(_))
+        ));
+    }
+}

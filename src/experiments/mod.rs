@@ -24,8 +24,8 @@ pub mod results;
 pub mod run;
 
 pub use cell::{
-    CellOptions, SIM_TOOL_IN_EE, ValidationSample, corner_problem, honesty, solved_model,
-    true_model, validation_moves,
+    CellOptions, SIM_TOOL_IN_EE, ValidationSample, corner_problem, honesty,
+    imperfect_corner_problem, solved_model, true_model, validation_moves,
 };
 pub use options::{ExperimentOptions, MethodConfig, Methods};
 pub use report::write_report;

@@ -480,6 +480,8 @@ pub(crate) mod tests {
                 rms_px: rms,
                 outliers: 0,
             },
+            noise: None,
+            model_check: None,
             armcal_version: "0.1.0".into(),
             report: serde_json::json!({}),
         }

@@ -267,69 +267,6 @@ fn simulate_tracker(
         .collect())
 }
 
-/// A corner-level session on an arm with a real arm's error sources: the corners are
-/// projected from each capture's true flange pose at the exposure while the problem
-/// carries the joints the controller reported. Returns the world, the problem and, per
-/// observation, that true `t_base_ee` (for [`crate::calib::truth_metrics_at`]). The world and the
-/// poses are those of [`corner_problem`] with the same seed; the arm's draws come from
-/// a stream of their own.
-pub fn imperfect_corner_problem(
-    opts: &WorldOptions,
-    seed: u64,
-    poses: usize,
-    test_poses: usize,
-    noise_px: f64,
-    arm: &ArmImperfections,
-) -> Result<(World, Problem, Vec<Option<Pose>>), WorldError> {
-    /// Seconds between captures (a move, settling, the exposure).
-    const CAPTURE_INTERVAL_S: f64 = 8.0;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let world = World::new(opts, &mut rng)?;
-    let mut arm_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x1a2b_3c4d_5e6f_7081);
-    let arm = arm.draw(&world.model, &mut arm_rng)?;
-    let mut session = ArmSession::new(&arm, &world.model.home);
-    let noise =
-        Normal::new(0.0, noise_px.max(0.0)).map_err(|e| WorldError::Options(e.to_string()))?;
-    let (mut observations, mut true_poses) = (Vec::new(), Vec::new());
-    for p in 0..world.boards.len() {
-        let mut prev: Option<Vec<f64>> = None;
-        for k in 0..poses + test_poses {
-            let q = world.sample_view(p, prev.as_deref(), &mut rng)?;
-            prev = Some(q.clone());
-            let t = observations.len() as f64 * CAPTURE_INTERVAL_S;
-            let shot = session.capture(&world.true_mdh, &q, t, &mut arm_rng)?;
-            let Some(truth) = world.project_corners_at(&shot.t_base_ee, p) else {
-                continue;
-            };
-            let corners = truth
-                .iter()
-                .map(|c| [c[0] + noise.sample(&mut rng), c[1] + noise.sample(&mut rng)])
-                .collect();
-            observations.push(Observation {
-                id: format!("p{p}-{k:03}"),
-                placement: p,
-                split: if k < poses { Split::Train } else { Split::Test },
-                joints: Some(shot.reported),
-                flange_pose: None,
-                corners,
-                depth: None,
-                reversed: false,
-            });
-            true_poses.push(Some(shot.t_base_ee));
-        }
-    }
-    let problem = Problem {
-        model: world.model.clone(),
-        board: world.board,
-        image: world.image,
-        observations,
-        placements: world.boards.len(),
-        object_points: world.board.object_points(),
-        tracker: Vec::new(),
-    };
-    Ok((world, problem, true_poses))
-}
-
 /// The world's true camera-arm model.
 pub fn true_model(world: &World) -> CameraArm {
     let mut mdh = world.model.nominal.clone();

@@ -12,7 +12,8 @@
 use std::collections::HashMap;
 
 use armcal::calib::{
-    Method, RobotNoise, Solution, SolveOptions, TruthMetrics, solve, truth_metrics_at,
+    Method, RobotNoise, Solution, SolveOptions, TruthMetrics, predicted_point_in_camera_rms_mm,
+    solve, truth_metrics_at,
 };
 use armcal::experiments::{imperfect_corner_problem, solved_model, true_model};
 use armcal::geometry::Pose;
@@ -174,6 +175,42 @@ fn main() {
                 );
             }
         }
+    }
+    println!();
+    println!("## Covariance honesty, imperfect cell (20 seeds, 42 images, pose errors estimated)");
+    println!(
+        "| seeds | predicted RMS mm (mean) | observed RMS mm (mean) | observed / predicted: min | median | max |"
+    );
+    println!("|---|---|---|---|---|---|");
+    let mut ratios = Vec::new();
+    let (mut predicted_sum, mut observed_sum) = (0.0, 0.0);
+    for seed in 1..=20 {
+        let r = run(Method::Ba, RobotNoise::estimate(), true, seed, 6, 7, 10);
+        let test: Vec<Vec<f64>> = r
+            .sol
+            .problem
+            .test()
+            .iter()
+            .filter_map(|&o| r.sol.problem.observations[o].joints.clone())
+            .collect();
+        let Some(predicted) = predicted_point_in_camera_rms_mm(&r.sol, &test) else {
+            continue;
+        };
+        let observed = r.truth.point_in_camera_mm.rmse;
+        predicted_sum += predicted;
+        observed_sum += observed;
+        ratios.push(observed / predicted);
+    }
+    ratios.sort_by(f64::total_cmp);
+    if let (Some(lo), Some(hi)) = (ratios.first(), ratios.last()) {
+        let n = ratios.len() as f64;
+        println!(
+            "| {} | {:.3} | {:.3} | {lo:.2} | {:.2} | {hi:.2} |",
+            ratios.len(),
+            predicted_sum / n,
+            observed_sum / n,
+            ratios[ratios.len() / 2]
+        );
     }
     println!();
     println!("## Solve time, imperfect cell (seed 1), best of runs");

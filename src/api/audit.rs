@@ -20,6 +20,6 @@ pub(super) async fn audit(
         .audit(&caller.name, action, Some(&target), detail)
         .await
     {
-        eprintln!("armcal api: writing the audit log failed: {e}");
+        tracing::error!(error = %e, action, target = %target, "writing the audit log failed");
     }
 }

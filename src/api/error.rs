@@ -232,9 +232,10 @@ impl ApiError {
         .with_detail(json!({"what": what, "id": id.to_string()}))
     }
 
-    /// 500 with a generic message; the cause goes to the log only.
+    /// 500 with a generic message; the cause goes to the log only (an error event,
+    /// inside the request's span).
     pub fn internal(cause: impl std::fmt::Display) -> Self {
-        eprintln!("armcal api: internal error: {cause}");
+        tracing::error!(cause = %cause, "internal error");
         Self::new(
             ErrorCode::Internal,
             "internal error; the daemon log has the details",

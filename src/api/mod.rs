@@ -18,6 +18,7 @@ mod health;
 mod kinematics;
 mod metrics;
 pub mod openapi;
+mod request_span;
 mod routes;
 mod schedules;
 mod sessions;
@@ -95,6 +96,7 @@ pub fn app(state: AppState) -> Router {
         ))
         .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
         .layer(axum::middleware::map_response(web::security_headers))
+        .layer(axum::middleware::from_fn(request_span::trace))
         .with_state(state)
 }
 

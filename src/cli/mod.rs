@@ -8,6 +8,7 @@ mod experiments;
 #[cfg(feature = "franka")]
 mod fake_franka;
 mod fake_ur;
+mod logging;
 mod robot;
 mod serve;
 mod sim;
@@ -20,6 +21,10 @@ use std::process::ExitCode;
 #[derive(Parser)]
 #[command(name = "armcal", version, about, long_about = None)]
 pub struct Cli {
+    /// Log lines on stderr: `human` or `json` (one object per line). Levels come from
+    /// RUST_LOG (default `warn,armcal=info`).
+    #[arg(long, global = true, env = "ARMCAL_LOG_FORMAT", value_enum, default_value_t = logging::LogFormat::Human)]
+    log_format: logging::LogFormat,
     #[command(subcommand)]
     command: Command,
 }
@@ -79,7 +84,7 @@ pub fn hint(error: impl Into<anyhow::Error>, hint: &'static str) -> anyhow::Erro
 /// Runs the CLI.
 pub fn run() -> ExitCode {
     let cli = Cli::parse();
-    let result = match cli.command {
+    let result = logging::init(cli.log_format).and_then(|()| match cli.command {
         Command::Sim(c) => sim::run(c),
         Command::Detect(a) => detect::run(a),
         Command::Experiments(a) => experiments::run(a),
@@ -91,7 +96,7 @@ pub fn run() -> ExitCode {
         Command::FakeFranka(a) => fake_franka::run(a),
         Command::Solve(a) => solve::run(a),
         Command::Evaluate(a) => evaluate::run(a),
-    };
+    });
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

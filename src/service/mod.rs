@@ -238,11 +238,11 @@ impl Service {
         }
         let report = store.recover().await?;
         if !report.is_clean() {
-            eprintln!(
-                "armcal: store recovery removed {} orphan image(s) and {} temp file(s); {} referenced file(s) missing",
-                report.removed_images.len(),
-                report.removed_temp.len(),
-                report.missing.len()
+            tracing::warn!(
+                removed_images = report.removed_images.len(),
+                removed_temp = report.removed_temp.len(),
+                missing = report.missing.len(),
+                "store recovery removed orphan images and temp files; referenced files are missing"
             );
         }
         let ServiceSettings {

@@ -77,7 +77,7 @@ impl Service {
         .map_err(|e| ServiceError::Internal(format!("reading the nominal kinematics: {e}")))?
         .map_err(ServiceError::Cell)?;
         if let Some(n) = &nominal {
-            eprintln!("armcal: nominal kinematics from {}", n.source);
+            tracing::info!(source = %n.source, "nominal kinematics read");
         }
         let mut settings = ServiceSettings::from_config(&opts.config, cell.sim.as_ref())?;
         settings.settle = opts.settle;

@@ -21,6 +21,7 @@ use crate::store::{
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+use tracing::Instrument;
 
 /// Least time between two progress events of one solve.
 const PROGRESS_PERIOD: Duration = Duration::from_millis(100);
@@ -70,7 +71,17 @@ impl Solves {
     /// Runs solve `id` in the background.
     fn spawn(self: &Arc<Self>, id: SolveId) {
         let solves = self.clone();
-        self.tasks.spawn(async move { run(&solves, id).await });
+        // A root span: the solve outlives the request (or restart) that queued it. The
+        // session and method are filled in once the solve's row is read.
+        let span = tracing::info_span!(
+            parent: None,
+            "solve",
+            solve_id = id.0,
+            session_id = tracing::field::Empty,
+            method = tracing::field::Empty,
+        );
+        self.tasks
+            .spawn(async move { run(&solves, id).await }.instrument(span));
     }
 
     /// Queues a solve of a session and runs it in the background.
@@ -154,7 +165,7 @@ impl Solves {
                     }
                     _ => continue,
                 };
-                eprintln!("armcal: running solve {id} after a restart");
+                tracing::info!(solve_id = id.0, "running solve after a restart");
                 self.spawn(id);
             }
         }
@@ -204,12 +215,7 @@ impl Solves {
 /// program (retrying every `data.busy_timeout_ms`, 1-10 s, for up to
 /// [`LOCK_PATIENCE`]) and, once, a full disk by giving up the reserve file; any other
 /// error, or the same one again, is returned.
-async fn persist<T, F, Fut>(
-    solves: &Solves,
-    id: SolveId,
-    what: &str,
-    mut write: F,
-) -> Result<T, StoreError>
+async fn persist<T, F, Fut>(solves: &Solves, what: &str, mut write: F) -> Result<T, StoreError>
 where
     F: FnMut() -> Fut,
     Fut: std::future::Future<Output = Result<T, StoreError>>,
@@ -220,9 +226,11 @@ where
     loop {
         match write().await {
             Err(e) if e.is_busy() && Instant::now() + retry < deadline => {
-                eprintln!(
-                    "armcal: solve {id}: {what}: the database is locked by another program ({e}); retrying in {:.0} s: close the program holding armcal.sqlite",
-                    retry.as_secs_f64()
+                tracing::warn!(
+                    step = what,
+                    error = %e,
+                    retry_s = retry.as_secs_f64(),
+                    "the database is locked by another program; retrying: close the program holding armcal.sqlite"
                 );
                 tokio::time::sleep(retry).await;
             }
@@ -230,8 +238,9 @@ where
                 released = true;
                 let store = solves.store.clone();
                 match blocking(move || store.release_reserve()).await {
-                    Ok(Ok(true)) => eprintln!(
-                        "armcal: solve {id}: {what}: the data disk is full; used its reserve to store the result: free space on the data disk"
+                    Ok(Ok(true)) => tracing::warn!(
+                        step = what,
+                        "the data disk is full; used its reserve to store the result: free space on the data disk"
                     ),
                     _ => return Err(e),
                 }
@@ -274,8 +283,9 @@ pub(super) fn session_dataset(session: &Session, captures: &[CaptureRecord]) -> 
 async fn run(solves: &Solves, id: SolveId) {
     if let Err(e) = run_inner(solves, id).await {
         let message = e.to_string();
+        tracing::warn!(error = %message, "solve failed");
         // A solve cancelled meanwhile stays cancelled (the store refuses the change).
-        let failed = persist(solves, id, "recording the failure", || {
+        let failed = persist(solves, "recording the failure", || {
             solves
                 .store
                 .finish_solve(id, SolveOutcome::Failed(message.clone()))
@@ -297,7 +307,7 @@ async fn run(solves: &Solves, id: SolveId) {
 
 async fn run_inner(solves: &Solves, id: SolveId) -> Result<(), ServiceError> {
     let store = &solves.store;
-    let solve_row = persist(solves, id, "starting", || store.start_solve(id)).await?;
+    let solve_row = persist(solves, "starting", || store.start_solve(id)).await?;
     let progress = |status, iteration, cost| SolveProgress {
         solve: id,
         status,
@@ -307,6 +317,9 @@ async fn run_inner(solves: &Solves, id: SolveId) -> Result<(), ServiceError> {
         error: None,
     };
     solves.publish(progress(SolveStatus::Running, None, None));
+    let span = tracing::Span::current();
+    span.record("session_id", solve_row.session.0);
+    span.record("method", solve_row.method.as_str());
     let session = store.get_session(solve_row.session).await?;
     let captures = store.list_captures(session.id).await?;
     let method =
@@ -325,7 +338,7 @@ async fn run_inner(solves: &Solves, id: SolveId) -> Result<(), ServiceError> {
         session.id,
         method.name()
     );
-    persist(solves, id, "logging", || store.append_solve_log(id, &line)).await?;
+    persist(solves, "logging", || store.append_solve_log(id, &line)).await?;
     let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
     let job = tokio::task::spawn_blocking(move || {
         let corners = ds.captures.iter().map(|c| c.corners.clone()).collect();
@@ -359,7 +372,7 @@ async fn run_inner(solves: &Solves, id: SolveId) -> Result<(), ServiceError> {
         "captures": captures.len(),
         "calibration": calibration,
     });
-    let stored = persist(solves, id, "storing the result", || {
+    let stored = persist(solves, "storing the result", || {
         store.complete_solve(id, &solves.robot_name, result.clone(), calibration.clone())
     })
     .await;
@@ -374,8 +387,9 @@ async fn run_inner(solves: &Solves, id: SolveId) -> Result<(), ServiceError> {
         }
         Err(e) => return Err(e.into()),
     };
+    tracing::info!(calibration_id = cal_id.0, rms_px = rms, "solve done");
     let line = format!("RMS {rms:.3} px; stored calibration {cal_id}");
-    persist(solves, id, "logging", || store.append_solve_log(id, &line)).await?;
+    persist(solves, "logging", || store.append_solve_log(id, &line)).await?;
     solves.publish(SolveProgress {
         solve: id,
         status: SolveStatus::Done,

@@ -31,7 +31,7 @@ pub(super) fn check_space(store: &Store, data: &DataSection) -> Result<(), Store
         }),
         Ok(_) => Ok(()),
         Err(e) => {
-            eprintln!("armcal: cannot read the data disk's free space: {e}");
+            tracing::warn!(error = %e, "cannot read the data disk's free space");
             Ok(())
         }
     }
@@ -47,7 +47,9 @@ pub(super) async fn restore_reserve(store: &Store, data: &DataSection) {
     let (store, bytes, keep) = (store.clone(), data.reserve_mb << 20, data.min_free_mb << 20);
     match blocking(move || store.ensure_reserve(bytes, keep)).await {
         Ok(Ok(_)) => {}
-        Ok(Err(e)) => eprintln!("armcal: could not create the data disk's reserve file: {e}"),
-        Err(e) => eprintln!("armcal: creating the data disk's reserve file: {e}"),
+        Ok(Err(e)) => {
+            tracing::warn!(error = %e, "could not create the data disk's reserve file")
+        }
+        Err(e) => tracing::error!(error = %e, "creating the data disk's reserve file"),
     }
 }

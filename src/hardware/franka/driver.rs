@@ -475,7 +475,11 @@ impl Worker {
                 "automatic error recovery from reflex [{}] before a move",
                 s0.last_motion_errors
             );
-            eprintln!("armcal: franka at {}: {note}", self.cfg.host);
+            tracing::warn!(
+                host = %self.cfg.host,
+                reflex = %s0.last_motion_errors,
+                "automatic error recovery from a reflex before a move"
+            );
             match self.recover() {
                 Ok(Ok(())) => *lock(&self.recovered) = Some(note),
                 Ok(Err(e)) => return (Err(e), true),

@@ -51,6 +51,7 @@ use std::collections::HashSet;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::sync::Notify;
+use tracing::Instrument;
 
 /// Default placements of a schedule's session (fewer if the cell has fewer).
 const DEFAULT_PLACEMENTS: usize = 3;
@@ -279,8 +280,9 @@ impl Schedules {
     /// Starts the scheduler loop ([`scheduler`]) as a background task.
     pub(super) fn start_loop(self: &Arc<Self>) {
         let schedules = self.clone();
+        let span = tracing::info_span!(parent: None, "scheduler");
         self.tasks
-            .spawn(async move { scheduler::run(&schedules).await });
+            .spawn(async move { scheduler::run(&schedules).await }.instrument(span));
     }
 
     /// After a restart: runs left in progress by a stop of the daemon are recorded
@@ -293,8 +295,9 @@ impl Schedules {
             )
             .await?;
         if interrupted > 0 {
-            eprintln!(
-                "armcal: {interrupted} schedule run(s) were interrupted by a stop and are recorded as failed"
+            tracing::warn!(
+                interrupted,
+                "schedule runs were interrupted by a stop and are recorded as failed"
             );
         }
         Ok(())
@@ -514,9 +517,20 @@ impl Schedules {
         let run = self.store.add_schedule_run(id, trigger, due_at_ms).await?;
         let schedules = self.clone();
         let row = run.clone();
-        self.tasks.spawn(async move {
-            schedules.finish_run(s, plan, row, running).await;
-        });
+        // A root span: the run outlives the scheduler pass or request that started it.
+        let span = tracing::info_span!(
+            parent: None,
+            "schedule_run",
+            schedule_id = id.0,
+            run_id = run.id.0,
+            trigger = %trigger,
+        );
+        self.tasks.spawn(
+            async move {
+                schedules.finish_run(s, plan, row, running).await;
+            }
+            .instrument(span),
+        );
         Ok(run)
     }
 }

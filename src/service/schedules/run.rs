@@ -49,10 +49,7 @@ impl Schedules {
         let finished = match store.finish_schedule_run(run.id, &o, webhook).await {
             Ok(r) => r,
             Err(e) => {
-                eprintln!(
-                    "armcal scheduler: run {} of schedule {} could not be stored: {e}",
-                    run.id, s.id
-                );
+                tracing::error!(error = %e, "the outcome of the schedule run could not be stored");
                 return;
             }
         };
@@ -97,9 +94,10 @@ impl Schedules {
         let (status, error) = if delivery.delivered {
             (WebhookStatus::Delivered, None)
         } else {
-            eprintln!(
-                "armcal scheduler: webhook for run {} failed after {} attempt(s)",
-                run.id, delivery.attempts
+            tracing::warn!(
+                attempts = delivery.attempts,
+                error = delivery.errors.last().map(tracing::field::display),
+                "the webhook of the schedule run was not delivered"
             );
             (
                 WebhookStatus::Failed,
@@ -123,9 +121,9 @@ impl Schedules {
             Ok(r) => self.events.send(ServiceEvent::ScheduleRun(Box::new(
                 self.run_view(&s.name, r),
             ))),
-            Err(e) => eprintln!(
-                "armcal scheduler: recording the webhook of run {}: {e}",
-                run.id
+            Err(e) => tracing::error!(
+                error = %e,
+                "recording the webhook delivery of the schedule run failed"
             ),
         }
     }

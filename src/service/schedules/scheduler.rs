@@ -33,9 +33,10 @@ pub(super) async fn run(schedules: &Arc<Schedules>) {
         let sleep = match pass(schedules, &mut reported).await {
             Ok(d) => d,
             Err(e) => {
-                eprintln!(
-                    "armcal scheduler: {e}; retrying in {}s",
-                    MAX_SLEEP.as_secs()
+                tracing::error!(
+                    error = %e,
+                    retry_s = MAX_SLEEP.as_secs(),
+                    "scheduler pass failed; retrying"
                 );
                 MAX_SLEEP
             }
@@ -65,7 +66,11 @@ async fn pass(
             }
             Err(e) => {
                 if reported.insert(s.id) {
-                    eprintln!("armcal scheduler: schedule {} skipped: {e}", s.id);
+                    tracing::warn!(
+                        schedule_id = s.id.0,
+                        error = %e,
+                        "schedule skipped: its cron expression does not parse"
+                    );
                 }
                 continue;
             }
@@ -89,13 +94,18 @@ async fn pass(
         {
             Ok(run) => {
                 if due < now - chrono::Duration::seconds(60) {
-                    eprintln!(
-                        "armcal scheduler: schedule {} ('{}') missed its slot at {due}; run {} catches up once",
-                        s.id, s.name, run.id
+                    tracing::info!(
+                        schedule_id = s.id.0,
+                        schedule = %s.name,
+                        run_id = run.id.0,
+                        missed_slot = %due,
+                        "schedule missed its slot; this run catches up once"
                     );
                 }
             }
-            Err(e) => eprintln!("armcal scheduler: schedule {} could not start: {e}", s.id),
+            Err(e) => {
+                tracing::error!(schedule_id = s.id.0, error = %e, "schedule could not start")
+            }
         }
     }
     Ok(sleep)

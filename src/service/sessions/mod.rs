@@ -29,6 +29,7 @@ use serde::{Deserialize, Serialize};
 use std::collections::{HashMap, HashSet};
 use std::sync::{Arc, Mutex};
 use tokio::sync::watch;
+use tracing::Instrument;
 
 /// Upper bound of train + test poses per placement a session may ask for.
 pub const MAX_POSES_PER_PLACEMENT: usize = 1000;
@@ -402,7 +403,7 @@ impl Sessions {
     pub(super) async fn resume_after_restart(self: &Arc<Self>) -> Result<(), ServiceError> {
         for s in self.store.list_sessions().await? {
             if s.state == SessionState::Running {
-                eprintln!("armcal: resuming session {} after a restart", s.id);
+                tracing::info!(session_id = s.id.0, "resuming session after a restart");
                 let arm = self.cell.take_arm_for_session(s.id)?;
                 self.spawn_runner(s.id, arm);
             }
@@ -426,11 +427,16 @@ impl Sessions {
         let (tx, rx) = watch::channel(0u64);
         lock(&self.runners).insert(id, tx);
         let sessions = self.clone();
-        self.tasks.spawn(async move {
-            runner::run(&sessions, id, rx).await;
-            lock(&sessions.runners).remove(&id);
-            drop(arm);
-        });
+        // A root span: the runner outlives the request (or restart) that started it.
+        let span = tracing::info_span!(parent: None, "session", session_id = id.0);
+        self.tasks.spawn(
+            async move {
+                runner::run(&sessions, id, rx).await;
+                lock(&sessions.runners).remove(&id);
+                drop(arm);
+            }
+            .instrument(span),
+        );
     }
 }
 

@@ -19,6 +19,7 @@ use crate::service::tasks::{blocking, lock};
 use crate::store::{CaptureId, NewCapture, Session, SessionId, SessionState, StoreError};
 use std::collections::{HashMap, HashSet};
 use tokio::sync::watch;
+use tracing::Instrument;
 
 enum Step {
     Stored(CaptureId),
@@ -68,7 +69,11 @@ async fn wait_out_lock(
         "the database is locked by another program ({e}); nothing was lost and the capture is taken again in {:.0} s: close the program holding armcal.sqlite",
         retry.as_secs_f64()
     );
-    eprintln!("armcal: session {id}: {message}");
+    tracing::warn!(
+        error = %e,
+        retry_s = retry.as_secs_f64(),
+        "the database is locked by another program; the capture is taken again: close the program holding armcal.sqlite"
+    );
     publish_with_message(sessions, id, SessionState::Running, message);
     tokio::select! {
         woken = wake.changed() => woken.is_ok(),
@@ -125,7 +130,7 @@ async fn pause_for(
     if let PauseCause::Robot(_) = cause {
         // Stop first, record after. A disconnected robot cannot be told; it halts by itself.
         if let Ok(Err(e)) = sessions.cell.stop().await {
-            eprintln!("armcal: session {id}: stopping the robot: {e}");
+            tracing::error!(error = %e, "stopping the robot failed");
         }
     }
     let (what, remedy) = (cause.what(), cause.remedy());
@@ -139,7 +144,7 @@ async fn pause_for(
     if paused.as_ref().is_err_and(StoreError::is_storage_full)
         && store.release_reserve().unwrap_or(false)
     {
-        eprintln!("armcal: the data disk is full: deleted the reserve file to record the pause");
+        tracing::warn!("the data disk is full: deleted the reserve file to record the pause");
         paused = store
             .set_session_state_with_message(id, SessionState::Paused, &why)
             .await;
@@ -158,7 +163,8 @@ async fn pause_for(
             STORAGE_RETRY.as_secs()
         ),
     };
-    eprintln!("armcal: session {id}: {message}");
+    // The operator's text as stored, with its cause and remedy; the ids are the span's.
+    tracing::warn!(paused = paused.is_ok(), "{message}");
     // On a full disk the audit row may not fit either; the message above is logged.
     let _ = store
         .audit(
@@ -188,7 +194,7 @@ async fn pause_for(
 /// Marks a session failed with the runner's error (stored with the state) and says so.
 async fn fail(sessions: &Sessions, id: SessionId, e: ServiceError) {
     let message = e.to_string();
-    eprintln!("armcal: session {id} failed: {message}");
+    tracing::error!(error = %message, "session failed");
     let store = &sessions.store;
     let state = match store
         .set_session_state_with_message(id, SessionState::Failed, &message)
@@ -366,7 +372,12 @@ async fn run_inner(
         };
         storage::check_space(store, &sessions.settings.data)?;
         let step = match target {
-            Ok(pose) => capture_one(sessions, &session, &pose, placement, split, &key).await?,
+            Ok(pose) => {
+                let span = tracing::info_span!("capture", key = %key, placement, index);
+                capture_one(sessions, &session, &pose, placement, split, &key)
+                    .instrument(span)
+                    .await?
+            }
             Err(reason) => Step::Skipped(reason),
         };
         match step {

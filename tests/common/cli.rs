@@ -52,19 +52,28 @@ pub struct Daemon {
 impl Daemon {
     /// Starts `armcal serve ARGS` with its stderr inherited.
     pub fn start<S: AsRef<OsStr>>(args: &[S]) -> Daemon {
-        Self::spawn(args, false)
+        Self::spawn(args, false, &[])
     }
 
     /// As [`Daemon::start`], with stderr captured too (see [`Daemon::terminate`]).
     pub fn start_capturing_stderr<S: AsRef<OsStr>>(args: &[S]) -> Daemon {
-        Self::spawn(args, true)
+        Self::spawn(args, true, &[])
     }
 
-    fn spawn<S: AsRef<OsStr>>(args: &[S], capture_stderr: bool) -> Daemon {
+    /// As [`Daemon::start_capturing_stderr`], with these environment variables set
+    /// (`RUST_LOG`, ...).
+    pub fn start_with_env<S: AsRef<OsStr>>(args: &[S], env: &[(&str, &str)]) -> Daemon {
+        Self::spawn(args, true, env)
+    }
+
+    fn spawn<S: AsRef<OsStr>>(args: &[S], capture_stderr: bool, env: &[(&str, &str)]) -> Daemon {
         let mut child = Command::new(env!("CARGO_BIN_EXE_armcal"))
             .arg("serve")
             .args(args)
             .env_remove("ARMCAL_CONFIG")
+            // The log format is each test's choice (human unless it passes one).
+            .env_remove("ARMCAL_LOG_FORMAT")
+            .envs(env.iter().copied())
             .stdout(Stdio::piped())
             .stderr(if capture_stderr {
                 Stdio::piped()

@@ -147,12 +147,15 @@ pub enum DatasetError {
         source: std::io::Error,
     },
     /// JSON that does not parse or does not match the schema.
-    #[error("{path}: not a valid armcal dataset: {reason}")]
+    #[error("{path}: not a valid armcal dataset: {source}")]
     Parse {
         /// File.
         path: String,
-        /// Parser message.
-        reason: String,
+        /// The parser's error: its line and column, and whether the text is not JSON
+        /// at all, ends early, or does not fit the schema
+        /// ([`serde_json::Error::classify`]).
+        #[source]
+        source: serde_json::Error,
     },
     /// Content that parses but is wrong.
     #[error("{path}: {reason}")]
@@ -208,9 +211,9 @@ impl Dataset {
     /// system; `origin` names the text in errors (what [`Dataset::load`] does after
     /// reading the file).
     pub fn from_json_str(text: &str, origin: &str) -> Result<Self, DatasetError> {
-        let ds: Dataset = serde_json::from_str(text).map_err(|e| DatasetError::Parse {
+        let ds: Dataset = serde_json::from_str(text).map_err(|source| DatasetError::Parse {
             path: origin.to_string(),
-            reason: e.to_string(),
+            source,
         })?;
         ds.validate().map_err(|reason| DatasetError::Invalid {
             path: origin.to_string(),
@@ -344,9 +347,9 @@ impl Truth {
         let text = std::fs::read_to_string(&file).map_err(io_err(&file))?;
         serde_json::from_str(&text)
             .map(Some)
-            .map_err(|e| DatasetError::Parse {
+            .map_err(|source| DatasetError::Parse {
                 path: file.display().to_string(),
-                reason: e.to_string(),
+                source,
             })
     }
 }
@@ -583,6 +586,18 @@ mod tests {
         // Errors name the origin; schema and validation errors keep their variants.
         let err = Dataset::from_json_str("{", "in.json").unwrap_err();
         assert!(matches!(&err, DatasetError::Parse { path, .. } if path == "in.json"));
+        // The parser's error is the typed source: a caller can tell a cut-off file
+        // (EOF) from a schema mismatch and point at the line.
+        let DatasetError::Parse { source, .. } = &err else {
+            unreachable!()
+        };
+        assert!(source.is_eof(), "{source}");
+        assert_eq!(source.line(), 1);
+        let err = Dataset::from_json_str("{\n \"format\": 3\n}", "in.json").unwrap_err();
+        let source = std::error::Error::source(&err)
+            .and_then(|s| s.downcast_ref::<serde_json::Error>())
+            .expect("a serde_json source");
+        assert!(source.is_data() && source.line() == 2, "{source}");
         let mut bad = sample();
         bad.captures.clear();
         let json = serde_json::to_string(&bad).unwrap();

@@ -81,6 +81,23 @@ pub fn hint(error: impl Into<anyhow::Error>, hint: &'static str) -> anyhow::Erro
     })
 }
 
+/// An error and its causes on one line, `outer: cause: ...`. A cause whose text the
+/// line already holds is left out: the library's errors name their typed source in
+/// their own message (`{path}: {source}`).
+fn one_line(e: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if line.is_empty() {
+            line = text;
+        } else if !line.contains(&text) {
+            line.push_str(": ");
+            line.push_str(&text);
+        }
+    }
+    line.replace('\n', " ")
+}
+
 /// Runs the CLI.
 pub fn run() -> ExitCode {
     let cli = Cli::parse();
@@ -100,13 +117,33 @@ pub fn run() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            let line = format!("{e:#}").replace('\n', " ");
-            eprintln!("error: {line}");
+            eprintln!("error: {}", one_line(&e));
             match e.downcast_ref::<Hinted>() {
                 Some(h) => eprintln!("hint: {}", h.hint),
                 None => eprintln!("hint: run with --help for usage"),
             }
             ExitCode::FAILURE
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn one_line_keeps_context_and_drops_a_repeated_source() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "gone");
+        let e = anyhow::Error::new(armcal::config::ConfigError::Read {
+            path: "a.toml".into(),
+            source: std::sync::Arc::new(io),
+        })
+        .context("loading");
+        assert_eq!(
+            one_line(&e),
+            "loading: cannot read config file a.toml: gone"
+        );
+        let e = anyhow::anyhow!("inner\nline").context("outer");
+        assert_eq!(one_line(&e), "outer: inner line");
     }
 }

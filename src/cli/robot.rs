@@ -88,7 +88,12 @@ fn load(c: &ConfigArg) -> anyhow::Result<ArmcalConfig> {
     ArmcalConfig::load_or_default(c.config.as_deref())
         .and_then(|cfg| cfg.with_env_overrides(std::env::vars()))
         .map_err(|e| {
-            let h = match e {
+            let h = match &e {
+                ConfigError::Read { source, .. }
+                    if source.kind() == std::io::ErrorKind::PermissionDenied =>
+                {
+                    "make the file readable by this user, or pass another with --config"
+                }
                 ConfigError::Read { .. } => {
                     "pass an existing file with --config (or unset ARMCAL_CONFIG)"
                 }

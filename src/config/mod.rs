@@ -83,15 +83,17 @@ pub struct ArmcalConfig {
 }
 
 /// Errors reading or checking a configuration.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, Clone, thiserror::Error)]
 pub enum ConfigError {
     /// The file could not be read.
-    #[error("cannot read config file {path}: {reason}")]
+    #[error("cannot read config file {path}: {source}")]
     Read {
         /// File.
         path: String,
-        /// OS error.
-        reason: String,
+        /// The OS error; its [`kind`](std::io::Error::kind) tells a missing file from
+        /// a refused one. Shared, so the error stays `Clone`.
+        #[source]
+        source: std::sync::Arc<std::io::Error>,
     },
     /// Not valid TOML, an unknown key, or a value of the wrong type.
     #[error("config {origin}, line {line}{}: {message}", .key.as_ref().map(|k| format!(", key {k}")).unwrap_or_default())]
@@ -152,7 +154,7 @@ impl ArmcalConfig {
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
             path: path.display().to_string(),
-            reason: e.to_string(),
+            source: std::sync::Arc::new(e),
         })?;
         let mut cfg = Self::from_toml_str(&text, &path.display().to_string())?;
         if let Some(dir) = path.parent() {
@@ -603,7 +605,10 @@ mod tests {
         assert_eq!(cfg.camera.path, Some(dir.join("shots")));
         assert_eq!(cfg.data.dir, PathBuf::from("/abs"));
         let e = ArmcalConfig::load(&dir.join("missing.toml")).unwrap_err();
-        assert!(matches!(e, ConfigError::Read { .. }), "{e:?}");
+        assert!(
+            matches!(&e, ConfigError::Read { source, .. } if source.kind() == std::io::ErrorKind::NotFound),
+            "{e:?}"
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 

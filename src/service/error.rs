@@ -41,11 +41,37 @@ pub enum ServiceError {
     Cron(#[from] crate::jobs::cron::CronError),
     /// Opening the cell failed.
     #[error("opening the cell: {0}")]
-    Cell(String),
+    Cell(#[source] CellError),
     /// A robot command failed.
     #[error("robot: {0}")]
     Robot(#[from] crate::hardware::RobotError),
     /// Something that should not happen (a task panicked, …).
     #[error("internal error: {0}")]
     Internal(String),
+}
+
+/// Why the cell could not be opened: the cause as its own module's error, so a caller
+/// can tell a configuration to fix from hardware that did not answer.
+#[derive(Debug, thiserror::Error)]
+pub enum CellError {
+    /// The configuration does not describe a cell that can be opened.
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
+    /// The robot or the camera could not be opened.
+    #[error(transparent)]
+    Open(#[from] crate::hardware::open::OpenError),
+    /// The simulated cell could not be built from the world asked for.
+    #[error(transparent)]
+    Sim(#[from] crate::hardware::sim::SimCellError),
+    /// The nominal kinematics (the controller's table, `calibration.conf`) could not
+    /// be read.
+    #[error(transparent)]
+    Nominal(#[from] crate::hardware::ur::nominal::NominalError),
+}
+
+impl ServiceError {
+    /// [`ServiceError::Cell`] of any of [`CellError`]'s causes.
+    pub(crate) fn cell(e: impl Into<CellError>) -> Self {
+        ServiceError::Cell(e.into())
+    }
 }

@@ -89,7 +89,7 @@ pub use calibrations::{
 };
 pub use captures::CaptureImage;
 pub use cell::{CellParts, encode_and_detect};
-pub use error::ServiceError;
+pub use error::{CellError, ServiceError};
 pub use events::{ScheduleRunView, ServiceEvent, SessionProgress, SkippedPose, SolveProgress};
 pub use kinematics::{ActiveKinematics, ForwardKinematics, IK_TOLERANCE, InverseKinematics};
 pub use open::ServiceOptions;

@@ -70,12 +70,11 @@ impl Service {
         // later solve starts from what the captures were planned with.
         let cfg = opts.config.clone();
         let nominal = tokio::task::spawn_blocking(move || {
-            let spec = cfg.nominal_spec().map_err(|e| e.to_string())?;
-            nominal_table(&spec).map_err(|e| e.to_string())
+            let spec = cfg.nominal_spec().map_err(ServiceError::cell)?;
+            nominal_table(&spec).map_err(ServiceError::cell)
         })
         .await
-        .map_err(|e| ServiceError::Internal(format!("reading the nominal kinematics: {e}")))?
-        .map_err(ServiceError::Cell)?;
+        .map_err(|e| ServiceError::Internal(format!("reading the nominal kinematics: {e}")))??;
         if let Some(n) = &nominal {
             tracing::info!(source = %n.source, "nominal kinematics read");
         }
@@ -94,14 +93,13 @@ fn open_cell(
     sim: Option<SimOptions>,
 ) -> Result<CellParts, ServiceError> {
     if cfg.robot.kind == RobotKind::Sim && (world.is_some() || sim.is_some()) {
-        cfg.validate()
-            .map_err(|e| ServiceError::Cell(e.to_string()))?;
+        cfg.validate().map_err(ServiceError::cell)?;
         let cell = SimCell::from_world_options(
             &world.unwrap_or_else(|| cfg.world_options()),
             cfg.sim.seed,
             sim.unwrap_or_else(|| cfg.sim_options()),
         )
-        .map_err(|e| ServiceError::Cell(e.to_string()))?;
+        .map_err(ServiceError::cell)?;
         let robot: Arc<dyn Robot> = Arc::new(cell.robot());
         let camera: Arc<dyn Camera> = Arc::new(cell.camera());
         return Ok(CellParts {
@@ -110,10 +108,8 @@ fn open_cell(
             sim: Some(cell),
         });
     }
-    let spec = cfg
-        .cell_spec()
-        .map_err(|e| ServiceError::Cell(e.to_string()))?;
-    let c = open_specified_cell(spec).map_err(|e| ServiceError::Cell(e.to_string()))?;
+    let spec = cfg.cell_spec().map_err(ServiceError::cell)?;
+    let c = open_specified_cell(spec).map_err(ServiceError::cell)?;
     Ok(CellParts {
         robot: Arc::from(c.robot),
         camera: Arc::from(c.camera),

@@ -43,10 +43,7 @@ impl ServiceSettings {
     pub fn from_config(cfg: &ArmcalConfig, sim: Option<&SimCell>) -> Result<Self, ServiceError> {
         Ok(ServiceSettings {
             board: sim.map_or_else(|| cfg.board.spec(), |s| s.world().board),
-            fixed_boards: cfg
-                .board
-                .fixed()
-                .map_err(|e| ServiceError::Cell(e.to_string()))?,
+            fixed_boards: cfg.board.fixed().map_err(ServiceError::cell)?,
             motion_limits: cfg.robot.motion_limits(),
             settle: DEFAULT_SETTLE,
             validation: cfg.validation.clone(),

@@ -72,6 +72,19 @@ pub enum StoreError {
         /// Parser message.
         reason: String,
     },
+    /// A stored JSON column that does not parse back as the type it was written from.
+    #[error(
+        "{table} row {id} is unreadable: {source}; was the database written by a newer armcal?"
+    )]
+    CorruptJson {
+        /// Table.
+        table: &'static str,
+        /// Row id.
+        id: i64,
+        /// The parser's error, with the line and column in the stored text.
+        #[source]
+        source: serde_json::Error,
+    },
     /// Too little free space on the data disk to take another capture safely.
     #[error(
         "only {available_mb} MB free on the data disk ({dir}), less than the {required_mb} MB `data.min_free_mb` asks to keep"

@@ -41,7 +41,7 @@ pub(crate) fn parse_json<T: serde::de::DeserializeOwned>(
     table: &'static str,
     id: i64,
 ) -> Result<T, StoreError> {
-    serde_json::from_str(text).map_err(|e| corrupt(table, id)(e.to_string()))
+    serde_json::from_str(text).map_err(|source| StoreError::CorruptJson { table, id, source })
 }
 
 pub(crate) fn to_json<T: serde::Serialize>(value: &T) -> Result<String, StoreError> {

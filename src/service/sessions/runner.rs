@@ -294,6 +294,11 @@ async fn run_inner(
         let Some(&(placement, index, split)) = next else {
             match store.set_session_state(id, SessionState::Done).await {
                 Ok(s) => {
+                    tracing::debug!(
+                        captured = stored.len(),
+                        skipped = skipped.len(),
+                        "session done"
+                    );
                     progress.state = s.state;
                     progress.current = None;
                     sessions.publish(progress.clone());
@@ -471,7 +476,10 @@ async fn capture_one(
         detection: Some(detection),
     };
     match sessions.store.add_capture(id, capture).await {
-        Ok(c) => Ok(Step::Stored(c)),
+        Ok(c) => {
+            tracing::debug!(capture_id = c.0, "capture stored");
+            Ok(Step::Stored(c))
+        }
         // Paused (or aborted) while this capture was in flight: not an error; the loop
         // re-reads the state and, once resumed, takes the capture again under its key.
         // Checked by variant, not by re-reading the state, which a quick resume may

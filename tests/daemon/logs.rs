@@ -3,6 +3,8 @@
 //! request inside its `request` span with method, path and status), human lines by
 //! default, levels from `RUST_LOG` (its default keeps per-request events out), and an
 //! invalid `RUST_LOG` refused with a hint. Stdout keeps the address line either way.
+//! A session's captures are logged inside `session{session_id}` and
+//! `capture{key, placement, index}`, which are root spans, not the starting request's.
 
 use crate::common::cli::{Daemon, text};
 use serde_json::Value;
@@ -37,6 +39,25 @@ fn json_log_lines_carry_the_request_span() {
     );
     assert_eq!(get(&d, "/api/v1/cell?access_token=not-logged"), 200);
     assert_eq!(get(&d, "/api/v1/no-such-route"), 404);
+    let http = reqwest::blocking::Client::new();
+    let created: Value = http
+        .post(format!("{}/sessions", d.api()))
+        .json(&serde_json::json!({"placements": 1, "poses_per_placement": 2}))
+        .send()
+        .and_then(|r| r.json())
+        .expect("create a session");
+    let id = created["id"].as_i64().expect("a session id");
+    let started = http
+        .post(format!("{}/sessions/{id}/start", d.api()))
+        .send()
+        .expect("start the session");
+    assert_eq!(started.status(), 200);
+    let done = crate::common::eventually(Duration::from_secs(60), || {
+        reqwest::blocking::get(format!("{}/sessions/{id}", d.api()))
+            .and_then(|r| r.json::<Value>())
+            .is_ok_and(|s| s["state"] == "done" || s["session"]["state"] == "done")
+    });
+    assert!(done, "the session did not finish");
     let (stdout, stderr) = d.terminate(Duration::from_secs(30));
     assert!(stdout.contains(" on http://"), "{stdout}");
     let lines: Vec<Value> = stderr
@@ -67,6 +88,20 @@ fn json_log_lines_carry_the_request_span() {
     assert!(cell["span"]["request_id"].is_u64(), "{cell}");
     assert!(cell["spans"].is_array(), "{cell}");
     assert_eq!(answered("/api/v1/no-such-route")["span"]["status"], 404);
+    let stored = lines
+        .iter()
+        .find(|l| l["fields"]["message"] == "capture stored")
+        .unwrap_or_else(|| panic!("no 'capture stored' event:\n{stderr}"));
+    let spans = stored["spans"].as_array().expect("spans");
+    let names: Vec<&str> = spans.iter().filter_map(|s| s["name"].as_str()).collect();
+    assert_eq!(names, ["session", "capture"], "{stored}");
+    assert_eq!(spans[0]["session_id"], id, "{stored}");
+    assert!(
+        spans[1]["key"]
+            .as_str()
+            .is_some_and(|k| k.starts_with("p0-")),
+        "{stored}"
+    );
     assert!(
         !stderr.contains("not-logged"),
         "the query (which may hold a token) is logged:\n{stderr}"

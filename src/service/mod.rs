@@ -89,7 +89,7 @@ pub use calibrations::{
 };
 pub use captures::CaptureImage;
 pub use cell::{CellParts, encode_and_detect};
-pub use error::ServiceError;
+pub use error::{CellError, ServiceError};
 pub use events::{ScheduleRunView, ServiceEvent, SessionProgress, SkippedPose, SolveProgress};
 pub use kinematics::{ActiveKinematics, ForwardKinematics, IK_TOLERANCE, InverseKinematics};
 pub use open::ServiceOptions;
@@ -238,11 +238,11 @@ impl Service {
         }
         let report = store.recover().await?;
         if !report.is_clean() {
-            eprintln!(
-                "armcal: store recovery removed {} orphan image(s) and {} temp file(s); {} referenced file(s) missing",
-                report.removed_images.len(),
-                report.removed_temp.len(),
-                report.missing.len()
+            tracing::warn!(
+                removed_images = report.removed_images.len(),
+                removed_temp = report.removed_temp.len(),
+                missing = report.missing.len(),
+                "store recovery removed orphan images and temp files; referenced files are missing"
             );
         }
         let ServiceSettings {

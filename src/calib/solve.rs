@@ -545,3 +545,223 @@ fn relative_change(a: &NoiseLevels, b: &NoiseLevels) -> f64 {
     }
     m
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::calib::{ParamId, ParamInfo};
+    use crate::experiments::corner_problem;
+    use crate::kinematics::Mdh;
+    use crate::sim::WorldOptions;
+
+    /// The default simulated Panda cell (seed 1): true corners plus 0.2 px noise, 7
+    /// training poses per placement, no test poses.
+    fn problem() -> Problem {
+        corner_problem(&WorldOptions::default(), 1, 7, 0, 0.2)
+            .expect("simulate the cell")
+            .1
+    }
+
+    fn ba(problem: Problem, opts: &SolveOptions) -> Result<Solution, SolveError> {
+        solve(problem, Method::Ba, opts, &mut |_, _| {})
+    }
+
+    fn param<'a>(sol: &'a Solution, name: &str) -> &'a ParamInfo {
+        sol.layout
+            .params
+            .iter()
+            .find(|p| p.name == name)
+            .unwrap_or_else(|| panic!("no parameter {name}"))
+    }
+
+    /// Kinematic parameter `name`'s value in `mdh`.
+    fn kin(sol: &Solution, mdh: &Mdh, name: &str) -> f64 {
+        match param(sol, name).id {
+            ParamId::Kin(row, kind) => mdh.rows[row].get(kind),
+            other => panic!("{name} is not kinematic: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn fixed_parameters_stay_at_their_start_and_say_why() {
+        let p = problem();
+        let nominal = p.model.nominal.clone();
+        let clean = ba(p.clone(), &SolveOptions::default()).expect("ba");
+        let opts = SolveOptions {
+            fix: vec!["joint3.d".into(), "joint4.*".into()],
+            ..SolveOptions::default()
+        };
+        let sol = ba(p, &opts).expect("ba with --fix");
+        let mut named: Vec<String> = sol
+            .layout
+            .params
+            .iter()
+            .filter(|p| p.name.starts_with("joint4."))
+            .map(|p| p.name.clone())
+            .collect();
+        assert!(named.len() >= 4, "joint4.* matched {named:?}");
+        named.push("joint3.d".into());
+        for name in &named {
+            let info = param(&sol, name);
+            assert_eq!(
+                info.fixed_reason.as_deref(),
+                Some("fixed by the user"),
+                "{name}"
+            );
+            assert_eq!(info.column, None, "{name} has a column");
+            assert_eq!(
+                kin(&sol, &sol.state.mdh, name),
+                kin(&sol, &nominal, name),
+                "{name} moved from its start"
+            );
+            // Free, the data moves it: holding it is the option's doing.
+            assert_ne!(
+                kin(&clean, &clean.state.mdh, name),
+                kin(&clean, &nominal, name),
+                "{name} does not move when free"
+            );
+        }
+        // A parameter the patterns do not name stays free and moves.
+        let other = param(&sol, "joint3.theta");
+        assert!(other.fixed_reason.is_none() && other.column.is_some());
+        assert_ne!(
+            kin(&sol, &sol.state.mdh, "joint3.theta"),
+            kin(&sol, &nominal, "joint3.theta")
+        );
+    }
+
+    #[test]
+    fn a_named_free_parameter_stays_free_although_unidentifiable() {
+        let p = problem();
+        let clean = ba(p.clone(), &SolveOptions::default()).expect("ba");
+        let name = "joint7.theta";
+        assert!(
+            clean.unidentifiable.iter().any(|u| u.name == name),
+            "{name} must be one the check fixes"
+        );
+        assert!(param(&clean, name).fixed_reason.is_some());
+        let opts = SolveOptions {
+            free: vec![name.into()],
+            ..SolveOptions::default()
+        };
+        let sol = ba(p, &opts).expect("ba with --free");
+        let info = param(&sol, name);
+        assert!(
+            info.fixed_reason.is_none() && info.column.is_some(),
+            "{info:?}"
+        );
+        assert!(!sol.unidentifiable.iter().any(|u| u.name == name));
+        // The check still fixes the others it found.
+        for u in clean.unidentifiable.iter().filter(|u| u.name != name) {
+            assert!(
+                param(&sol, &u.name).fixed_reason.is_some(),
+                "{} became free",
+                u.name
+            );
+        }
+        // A redundant direction changes no prediction: the fit is as good.
+        assert!(
+            (sol.rms_px.1 - clean.rms_px.1).abs() < 1e-3,
+            "{} vs {} px",
+            sol.rms_px.1,
+            clean.rms_px.1
+        );
+    }
+
+    #[test]
+    fn unknown_parameter_names_are_refused() {
+        let p = problem();
+        for (fix, free, unknown) in [
+            (vec!["joint3.d", "joint9.d"], vec![], "joint9.d"),
+            (vec!["camera.*"], vec![], "camera.*"),
+            (vec![], vec!["hand_eye.tx", "handeye.tx"], "handeye.tx"),
+        ] {
+            let opts = SolveOptions {
+                fix: fix.iter().map(|s| s.to_string()).collect(),
+                free: free.iter().map(|s| s.to_string()).collect(),
+                ..SolveOptions::default()
+            };
+            match ba(p.clone(), &opts) {
+                Err(SolveError::UnknownParameter(name)) => assert_eq!(name, unknown),
+                other => panic!("{fix:?} {free:?}: {:?}", other.map(|s| s.rms_px)),
+            }
+        }
+    }
+
+    /// Worst difference of two solutions: intrinsics (px, or unitless for distortion),
+    /// hand-eye translation (mm).
+    fn difference(a: &Solution, b: &Solution) -> (f64, f64) {
+        let (ka, kb) = (a.state.intrinsics.to_array(), b.state.intrinsics.to_array());
+        let intr = ka
+            .iter()
+            .zip(&kb)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max);
+        let he = (a.state.t_ee_cam.translation.vector - b.state.t_ee_cam.translation.vector).norm()
+            * 1e3;
+        (intr, he)
+    }
+
+    #[test]
+    fn outlier_rounds_reject_corrupted_corners_and_keep_the_solution() {
+        let p = problem();
+        let clean = ba(p.clone(), &SolveOptions::default()).expect("ba");
+        assert!(clean.outliers.is_empty(), "{:?}", clean.outliers);
+        // A few corners far off, as a mis-detected corner or a reflection gives.
+        let mut bad = p;
+        let corrupt = [(0, 5), (3, 17), (10, 30), (21, 0), (33, 34)];
+        for (i, &(o, k)) in corrupt.iter().enumerate() {
+            let c = &mut bad.observations[o].corners[k];
+            c[0] += 12.0 + 4.0 * i as f64;
+            c[1] -= 9.0;
+        }
+        let mut want: Vec<(String, usize)> = corrupt
+            .iter()
+            .map(|&(o, k)| (bad.observations[o].id.clone(), k))
+            .collect();
+        want.sort();
+        let sol = ba(bad.clone(), &SolveOptions::default()).expect("ba");
+        let mut got: Vec<(String, usize)> = sol
+            .outliers
+            .iter()
+            .map(|o| (o.capture.clone(), o.corner))
+            .collect();
+        got.sort();
+        assert_eq!(got, want, "rejected corners");
+        assert!(sol.outliers.iter().all(|o| o.residual_px > 5.0));
+        for o in &sol.outliers {
+            let i = sol
+                .problem
+                .observations
+                .iter()
+                .position(|ob| ob.id == o.capture)
+                .expect("the outlier's capture");
+            assert!(
+                !sol.mask[i][o.corner],
+                "{} corner {} still used",
+                o.capture, o.corner
+            );
+        }
+        let (intr, he) = difference(&sol, &clean);
+        // Without the rejection (plain least squares) the same corners pull it away.
+        let plain = SolveOptions {
+            loss: Loss::None,
+            outlier_sigma: f64::INFINITY,
+            ..SolveOptions::default()
+        };
+        let pulled = ba(bad, &plain).expect("ba without rejection");
+        assert!(pulled.outliers.is_empty());
+        let (intr_p, he_p) = difference(&pulled, &clean);
+        // Rejected, the five corners leave the estimate where the clean data put it, up
+        // to what losing five of ~1500 corners changes; kept, they move it far more.
+        let seen = format!("rejected: {intr} px, {he} mm; kept: {intr_p} px, {he_p} mm");
+        assert!(intr < 0.15 && he < 0.02, "{seen}");
+        assert!(intr_p > 3.0 * intr, "{seen}");
+        assert!(
+            (sol.rms_px.1 - clean.rms_px.1).abs() < 0.01,
+            "{} vs {} px",
+            sol.rms_px.1,
+            clean.rms_px.1
+        );
+    }
+}

@@ -1,4 +1,4 @@
-//! Audit log, API tokens, schedules and jobs.
+//! Audit log, API tokens and schedules.
 //!
 //! Tokens: [`Store::add_token`] returns the secret once; only its SHA-256 is stored.
 //! Verification hashes the presented token and looks the hash up. The lookup's timing
@@ -66,8 +66,6 @@ pub(super) struct ScheduleRow {
     parameters_json: String,
     enabled: bool,
     last_run_at_ms: Option<i64>,
-    last_result: Option<String>,
-    last_detail_json: Option<String>,
     created_at_ms: i64,
     updated_at_ms: i64,
 }
@@ -84,64 +82,13 @@ impl TryFrom<ScheduleRow> for Schedule {
             id: ScheduleId(r.id),
             kind: ScheduleKind::parse(&r.kind)
                 .ok_or_else(|| bad(format!("unknown kind '{}'", r.kind)))?,
-            last_result: match &r.last_result {
-                None => None,
-                Some(t) => {
-                    Some(RunResult::parse(t).ok_or_else(|| bad(format!("unknown result '{t}'")))?)
-                }
-            },
             parameters: parse_json(&r.parameters_json, "schedules", r.id)?,
-            last_detail: r
-                .last_detail_json
-                .as_deref()
-                .map(|t| parse_json(t, "schedules", r.id))
-                .transpose()?,
             name: r.name,
             cron: r.cron,
             enabled: r.enabled,
             last_run_at_ms: r.last_run_at_ms,
             created_at_ms: r.created_at_ms,
             updated_at_ms: r.updated_at_ms,
-        })
-    }
-}
-
-#[derive(sqlx::FromRow)]
-struct JobRow {
-    id: i64,
-    kind: String,
-    schedule_id: Option<i64>,
-    status: String,
-    payload_json: String,
-    result_json: Option<String>,
-    error: Option<String>,
-    created_at_ms: i64,
-    started_at_ms: Option<i64>,
-    finished_at_ms: Option<i64>,
-}
-
-impl TryFrom<JobRow> for Job {
-    type Error = StoreError;
-    fn try_from(r: JobRow) -> Result<Self, StoreError> {
-        Ok(Job {
-            id: JobId(r.id),
-            status: SolveStatus::parse(&r.status).ok_or_else(|| StoreError::Corrupt {
-                table: "jobs",
-                id: r.id,
-                reason: format!("unknown status '{}'", r.status),
-            })?,
-            payload: parse_json(&r.payload_json, "jobs", r.id)?,
-            result: r
-                .result_json
-                .as_deref()
-                .map(|t| parse_json(t, "jobs", r.id))
-                .transpose()?,
-            kind: r.kind,
-            schedule: r.schedule_id.map(ScheduleId),
-            error: r.error,
-            created_at_ms: r.created_at_ms,
-            started_at_ms: r.started_at_ms,
-            finished_at_ms: r.finished_at_ms,
         })
     }
 }
@@ -361,9 +308,13 @@ impl Store {
     }
 
     /// Revokes a token (it stays listed, verification fails from now on).
-    pub async fn revoke_token(&self, id: TokenId) -> Result<(), StoreError> {
+    pub async fn revoke_token(&self, id: TokenId) -> Result<ApiToken, StoreError> {
+        // One statement, so two admins revoking each other at once cannot both win:
+        // the store always keeps an active admin token (else nobody could make one).
         let n = sqlx::query(
-            "UPDATE api_tokens SET revoked_at_ms = COALESCE(revoked_at_ms, ?) WHERE id = ?",
+            "UPDATE api_tokens SET revoked_at_ms = COALESCE(revoked_at_ms, ?)
+             WHERE id = ? AND (role != 'admin' OR revoked_at_ms IS NOT NULL
+                 OR (SELECT COUNT(*) FROM api_tokens WHERE role = 'admin' AND revoked_at_ms IS NULL) > 1)",
         )
         .bind(now_ms())
         .bind(id.0)
@@ -371,10 +322,14 @@ impl Store {
         .await
         .map_err(db("revoking a token"))?
         .rows_affected();
+        let token = self.get_token(id).await?;
         if n == 0 {
-            return Err(StoreError::not_found("token", id));
+            return Err(StoreError::conflict(
+                format!("revoking token '{}'", token.name),
+                "it is the last active admin token; create another admin token first",
+            ));
         }
-        Ok(())
+        Ok(token)
     }
 
     /// Adds a schedule.
@@ -416,7 +371,7 @@ impl Store {
     /// All schedules, by id.
     pub async fn list_schedules(&self) -> Result<Vec<Schedule>, StoreError> {
         sqlx::query_as::<_, ScheduleRow>(
-            "SELECT id, name, kind, cron, parameters_json, enabled, last_run_at_ms, last_result, last_detail_json,
+            "SELECT id, name, kind, cron, parameters_json, enabled, last_run_at_ms,
              created_at_ms, updated_at_ms FROM schedules ORDER BY id",
         )
         .fetch_all(&self.pool)
@@ -425,140 +380,6 @@ impl Store {
         .into_iter()
         .map(Schedule::try_from)
         .collect()
-    }
-
-    /// Enables or disables a schedule.
-    pub async fn set_schedule_enabled(
-        &self,
-        id: ScheduleId,
-        enabled: bool,
-    ) -> Result<(), StoreError> {
-        let n = sqlx::query("UPDATE schedules SET enabled = ?, updated_at_ms = ? WHERE id = ?")
-            .bind(enabled)
-            .bind(now_ms())
-            .bind(id.0)
-            .execute(&self.pool)
-            .await
-            .map_err(db("changing a schedule"))?
-            .rows_affected();
-        if n == 0 {
-            return Err(StoreError::not_found("schedule", id));
-        }
-        Ok(())
-    }
-
-    /// Records the outcome of a schedule's run.
-    pub async fn record_schedule_run(
-        &self,
-        id: ScheduleId,
-        result: RunResult,
-        detail: serde_json::Value,
-    ) -> Result<(), StoreError> {
-        let now = now_ms();
-        let n = sqlx::query(
-            "UPDATE schedules SET last_run_at_ms = ?, last_result = ?, last_detail_json = ?, updated_at_ms = ?
-             WHERE id = ?",
-        )
-        .bind(now)
-        .bind(result.as_str())
-        .bind(to_json(&detail)?)
-        .bind(now)
-        .bind(id.0)
-        .execute(&self.pool)
-        .await
-        .map_err(db("recording a schedule run"))?
-        .rows_affected();
-        if n == 0 {
-            return Err(StoreError::not_found("schedule", id));
-        }
-        Ok(())
-    }
-
-    /// Queues a job.
-    pub async fn add_job(
-        &self,
-        kind: &str,
-        schedule: Option<ScheduleId>,
-        payload: serde_json::Value,
-    ) -> Result<JobId, StoreError> {
-        let id = sqlx::query(
-            "INSERT INTO jobs (kind, schedule_id, payload_json, created_at_ms) VALUES (?, ?, ?, ?)",
-        )
-        .bind(kind)
-        .bind(schedule.map(|s| s.0))
-        .bind(to_json(&payload)?)
-        .bind(now_ms())
-        .execute(&self.pool)
-        .await
-        .map_err(db("queueing a job"))?
-        .last_insert_rowid();
-        Ok(JobId(id))
-    }
-
-    /// A job by id.
-    pub async fn get_job(&self, id: JobId) -> Result<Job, StoreError> {
-        sqlx::query_as::<_, JobRow>(
-            "SELECT id, kind, schedule_id, status, payload_json, result_json, error, created_at_ms, started_at_ms, finished_at_ms
-             FROM jobs WHERE id = ?",
-        )
-        .bind(id.0)
-        .fetch_optional(&self.pool)
-        .await
-        .map_err(db("reading a job"))?
-        .ok_or_else(|| StoreError::not_found("job", id))?
-        .try_into()
-    }
-
-    /// Moves a job along the solve life cycle ([`SolveStatus::next`]), with its result
-    /// (for `done`) or error (for `failed`).
-    pub async fn set_job_status(
-        &self,
-        id: JobId,
-        to: SolveStatus,
-        result: Option<serde_json::Value>,
-        error: Option<String>,
-    ) -> Result<Job, StoreError> {
-        let job = self.get_job(id).await?;
-        if !job.status.next().contains(&to) {
-            return Err(StoreError::InvalidTransition {
-                what: "job",
-                id: id.0,
-                from: job.status.to_string(),
-                to: to.to_string(),
-                allowed: list_states(job.status.next()),
-            });
-        }
-        let now = now_ms();
-        let (started, finished) = match to {
-            SolveStatus::Running => (Some(now), None),
-            _ => (job.started_at_ms, Some(now)),
-        };
-        let n = sqlx::query(
-            "UPDATE jobs SET status = ?, result_json = ?, error = ?, started_at_ms = ?, finished_at_ms = ?
-             WHERE id = ? AND status = ?",
-        )
-        .bind(to.as_str())
-        .bind(result.as_ref().map(to_json).transpose()?)
-        .bind(error)
-        .bind(started)
-        .bind(finished)
-        .bind(id.0)
-        .bind(job.status.as_str())
-        .execute(&self.pool)
-        .await
-        .map_err(db("changing a job's status"))?
-        .rows_affected();
-        if n == 0 {
-            let now = self.get_job(id).await?;
-            return Err(StoreError::InvalidTransition {
-                what: "job",
-                id: id.0,
-                from: now.status.to_string(),
-                to: to.to_string(),
-                allowed: list_states(now.status.next()),
-            });
-        }
-        self.get_job(id).await
     }
 }
 
@@ -629,10 +450,41 @@ mod tests {
                 .revoked_at_ms
                 .is_some()
         );
+
+        // The last active admin token cannot go; with a second one, the first can.
+        let (admin, _) = store.add_token("admin", Role::Admin).await.unwrap();
+        let err = store.revoke_token(admin.id).await.unwrap_err();
+        assert!(
+            matches!(err, StoreError::Conflict { .. })
+                && err.to_string().contains("last active admin"),
+            "{err}"
+        );
+        assert!(
+            store
+                .get_token(admin.id)
+                .await
+                .unwrap()
+                .revoked_at_ms
+                .is_none()
+        );
+        let (other, _) = store.add_token("admin2", Role::Admin).await.unwrap();
+        assert!(
+            store
+                .revoke_token(admin.id)
+                .await
+                .unwrap()
+                .revoked_at_ms
+                .is_some()
+        );
+        assert!(store.revoke_token(other.id).await.is_err());
+        assert!(matches!(
+            store.revoke_token(TokenId(999)).await,
+            Err(StoreError::NotFound { .. })
+        ));
     }
 
     #[tokio::test]
-    async fn schedules_and_jobs() {
+    async fn schedules() {
         let (_dir, store) = store().await;
         let s = store
             .add_schedule(NewSchedule {
@@ -661,40 +513,8 @@ mod tests {
             store.add_schedule(bad).await,
             Err(StoreError::Conflict { .. })
         ));
-        store
-            .record_schedule_run(s, RunResult::Ok, serde_json::json!({"mean_3d_mm": 0.5}))
-            .await
-            .unwrap();
-        store.set_schedule_enabled(s, false).await.unwrap();
         let list = store.list_schedules().await.unwrap();
         assert_eq!(list.len(), 1);
-        assert_eq!(list[0].last_result, Some(RunResult::Ok));
-        assert!(!list[0].enabled);
-
-        let j = store
-            .add_job("drift-check", Some(s), serde_json::json!({}))
-            .await
-            .unwrap();
-        store
-            .set_job_status(j, SolveStatus::Running, None, None)
-            .await
-            .unwrap();
-        let done = store
-            .set_job_status(
-                j,
-                SolveStatus::Done,
-                Some(serde_json::json!({"ok": true})),
-                None,
-            )
-            .await
-            .unwrap();
-        assert_eq!(done.status, SolveStatus::Done);
-        assert_eq!(done.schedule, Some(s));
-        assert!(matches!(
-            store
-                .set_job_status(j, SolveStatus::Running, None, None)
-                .await,
-            Err(StoreError::InvalidTransition { .. })
-        ));
+        assert_eq!((list[0].id, list[0].enabled), (s, true));
     }
 }

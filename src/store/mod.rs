@@ -370,7 +370,6 @@ mod tests {
             "audit_log",
             "calibrations",
             "captures",
-            "jobs",
             "placements",
             "schedule_runs",
             "schedules",
@@ -383,6 +382,8 @@ mod tests {
                 "missing table {t}: {tables:?}"
             );
         }
+        // Version 5 dropped the never-used jobs table.
+        assert!(!tables.iter().any(|n| n == "jobs"), "{tables:?}");
         let id = store.create_session(new_session()).await.unwrap();
         store.close().await;
         drop(store);

@@ -15,7 +15,7 @@ use std::collections::HashMap;
 
 macro_rules! schedule_columns {
     () => {
-        "id, name, kind, cron, parameters_json, enabled, last_run_at_ms, last_result, last_detail_json, created_at_ms, updated_at_ms"
+        "id, name, kind, cron, parameters_json, enabled, last_run_at_ms, created_at_ms, updated_at_ms"
     };
 }
 
@@ -135,7 +135,7 @@ impl Store {
         }
     }
 
-    /// Deletes a schedule and its runs (jobs keep their rows, unlinked).
+    /// Deletes a schedule and its runs.
     pub async fn delete_schedule(&self, id: ScheduleId) -> Result<(), StoreError> {
         let n = sqlx::query("DELETE FROM schedules WHERE id = ?")
             .bind(id.0)

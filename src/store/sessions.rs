@@ -1,4 +1,6 @@
 //! Sessions, placements and captures.
+//!
+//! About 700 lines of code; the rest of the file is its unit tests.
 
 use super::error::{StoreError, db};
 use super::images::{self, Checked, Kind};
@@ -709,25 +711,6 @@ impl Store {
             .map(CaptureRecord::try_from)
             .collect()
     }
-
-    /// Records the detection result of a capture.
-    pub async fn set_detection(
-        &self,
-        id: CaptureId,
-        detection: &Detection,
-    ) -> Result<(), StoreError> {
-        let n = sqlx::query("UPDATE captures SET detection_json = ? WHERE id = ?")
-            .bind(to_json(detection)?)
-            .bind(id.0)
-            .execute(&self.pool)
-            .await
-            .map_err(db("recording a detection"))?
-            .rows_affected();
-        if n == 0 {
-            return Err(StoreError::not_found("capture", id));
-        }
-        Ok(())
-    }
 }
 
 #[cfg(test)]
@@ -1012,12 +995,7 @@ mod tests {
         let p = store.list_placements(s).await.unwrap();
         assert_eq!(p.len(), 2);
         assert_eq!(p[1].board_pose, Some(pose));
-        let d = Detection {
-            found: true,
-            corners: Some(vec![[1.5, 2.5]; 35]),
-        };
-        store.set_detection(id, &d).await.unwrap();
-        assert_eq!(store.get_capture(id).await.unwrap().detection, Some(d));
+        assert_eq!(store.get_capture(id).await.unwrap().placement, 1);
         assert!(matches!(
             store.get_capture(CaptureId(42)).await,
             Err(StoreError::NotFound {

@@ -56,10 +56,6 @@ id_type!(
     ScheduleId
 );
 id_type!(
-    /// Id of a job.
-    JobId
-);
-id_type!(
     /// Id of a run of a schedule.
     ScheduleRunId
 );
@@ -472,7 +468,7 @@ pub struct AuditEntry {
 }
 
 /// An API token as stored (without the token itself).
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct ApiToken {
     /// Id.
     pub id: TokenId,
@@ -542,10 +538,6 @@ pub struct Schedule {
     pub enabled: bool,
     /// Last run, ms since the epoch.
     pub last_run_at_ms: Option<i64>,
-    /// Outcome of the last run.
-    pub last_result: Option<RunResult>,
-    /// Details of the last run.
-    pub last_detail: Option<serde_json::Value>,
     /// Created, ms since the epoch.
     pub created_at_ms: i64,
     /// Last changed through the API (not by runs), ms since the epoch.
@@ -668,29 +660,4 @@ pub struct RunOutcome {
     pub activated: bool,
     /// Numbers.
     pub metrics: serde_json::Value,
-}
-
-/// A stored background job.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Job {
-    /// Id.
-    pub id: JobId,
-    /// Kind (free text, e.g. `recalibrate`, `import`).
-    pub kind: String,
-    /// Schedule that started it, if any.
-    pub schedule: Option<ScheduleId>,
-    /// Status (same life cycle as a solve).
-    pub status: SolveStatus,
-    /// Input.
-    pub payload: serde_json::Value,
-    /// Output once done.
-    pub result: Option<serde_json::Value>,
-    /// Error once failed.
-    pub error: Option<String>,
-    /// Queued, ms since the epoch.
-    pub created_at_ms: i64,
-    /// Started.
-    pub started_at_ms: Option<i64>,
-    /// Finished.
-    pub finished_at_ms: Option<i64>,
 }

@@ -22,6 +22,7 @@ mod routes;
 mod schedules;
 mod sessions;
 mod solves;
+mod tokens;
 mod validations;
 mod web;
 mod whoami;

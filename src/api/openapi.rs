@@ -80,6 +80,7 @@ pub const PUBLIC: &str = "none";
         (name = "validations", description = "The approach validation move"),
         (name = "kinematics", description = "Forward and inverse kinematics under the active calibration"),
         (name = "schedules", description = "Scheduled re-calibration"),
+        (name = "tokens", description = "Bearer tokens: list, create, revoke (admin)"),
         (name = "events", description = "Server-sent events"),
     )
 )]

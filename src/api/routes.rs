@@ -19,6 +19,7 @@ pub(super) fn router() -> OpenApiRouter<AppState> {
         .merge(super::validations::router())
         .merge(super::kinematics::router())
         .merge(super::schedules::router())
+        .merge(super::tokens::router())
         .merge(super::events::router())
         .fallback(not_found)
 }

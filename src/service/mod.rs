@@ -81,6 +81,7 @@ mod tasks;
 #[cfg(test)]
 mod tests;
 mod thumbnails;
+mod tokens;
 mod validations;
 
 pub use calibrations::{
@@ -97,6 +98,7 @@ pub use schedules::{RunPlan, RunSummary, ScheduleChange, ScheduleRequest, Schedu
 pub use sessions::{SessionAction, SessionPlan, SessionRequest, SessionView};
 pub use settings::ServiceSettings;
 pub use thumbnails::{DEFAULT_THUMBNAIL_WIDTH, Png, THUMBNAIL_WIDTHS, render_thumbnail};
+pub use tokens::{MAX_TOKEN_NAME, NewToken, TokenRequest};
 pub use validations::ValidationRequest;
 
 use crate::hardware::sim::SimCell;

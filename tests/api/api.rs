@@ -546,9 +546,15 @@ fn documented_routes(doc: &serde_json::Value) -> Vec<Route> {
 /// = 0, `{action}` = pause), an empty JSON body where the method takes one, and `token`
 /// when given.
 fn route_request(srv: &Server, r: &Route, token: Option<&str>) -> reqwest::RequestBuilder {
+    // Token 1 is one the auth matrix uses: revoking it would change later answers.
+    let id = if r.path.starts_with("/api/v1/tokens/") {
+        "999"
+    } else {
+        "1"
+    };
     let path = r
         .path
-        .replace("{id}", "1")
+        .replace("{id}", id)
         .replace("{placement}", "0")
         .replace("{action}", "pause");
     let method = reqwest::Method::from_bytes(r.method.to_uppercase().as_bytes()).unwrap();
@@ -574,7 +580,7 @@ async fn every_documented_route_answers_and_metrics_count_them() {
     let srv = Server::start(&dir.path().join("data"), false).await;
     let (_, doc) = srv.get("/openapi.json").await;
     let routes = documented_routes(&doc);
-    assert_eq!(routes.len(), 36, "operations in the document");
+    assert_eq!(routes.len(), 39, "operations in the document");
     for (method, path) in [
         ("get", "/metrics"),
         ("get", "/api/v1/health"),
@@ -590,6 +596,7 @@ async fn every_documented_route_answers_and_metrics_count_them() {
         ("post", "/api/v1/kinematics/ik"),
         ("delete", "/api/v1/schedules/{id}"),
         ("get", "/api/v1/whoami"),
+        ("delete", "/api/v1/tokens/{id}"),
     ] {
         assert!(
             doc["paths"][path][method].is_object(),

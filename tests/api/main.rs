@@ -7,6 +7,7 @@
 //! - `nominal`: the nominal kinematics a config selects, through sessions and solves;
 //! - `properties`: generated request bodies never get a 5xx;
 //! - `schedules`: scheduled re-calibration and its webhook;
+//! - `tokens`: creating, listing and revoking bearer tokens;
 //! - `validation`: the approach validation move and the kinematics routes.
 //!
 //! One binary for all of them: each test binary links the whole crate, so CI links
@@ -20,4 +21,5 @@ mod calibrations;
 mod nominal;
 mod properties;
 mod schedules;
+mod tokens;
 mod validation;

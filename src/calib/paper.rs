@@ -19,6 +19,8 @@
 //! Presets (paper Table 4): Small = hand-eye 6 + the paper's 23 DH offsets; Medium =
 //! Small + 9 intrinsics; Full = Medium + 6 per image. Intrinsics for Small and the
 //! per-image poses for Small and Medium come from the camera-only calibration.
+//!
+//! About 700 lines of code; the rest of the file is its unit tests.
 
 use super::covariance::Covariance;
 use super::init::initialize;

@@ -6,6 +6,8 @@
 //! (see [`crate::kinematics`]), the box-plus derivatives of the pose blocks and the
 //! projection Jacobians of [`crate::camera_model`]; a unit test checks every column
 //! against central finite differences.
+//!
+//! About 700 lines of code; the rest of the file is its unit tests.
 
 use super::lm::Linearization;
 use super::state::{Layout, State};

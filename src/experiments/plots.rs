@@ -10,7 +10,7 @@
 //! [`PlotError::NoData`], and a panel left empty says "no data". Nothing here panics on
 //! its input.
 //!
-//! One file of about 800 lines of code plus tests: the four charts share the frame,
+//! Why one long file: about 800 lines of code plus tests, because the four charts share the frame,
 //! range, tick and font helpers, and splitting them apart would export those helpers
 //! for no other user.
 

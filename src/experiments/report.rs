@@ -8,6 +8,8 @@
 //! The cell is paper-like (Panda, D435-like camera, 7x5 board, 6 placements x 7
 //! training poses, about 10 test poses per placement, 0.2 px corner noise), simulated
 //! at the corner level ([`super::cell`]).
+//!
+//! About 600 lines of code; the rest of the file is its unit tests.
 
 use super::cell::SIM_TOOL_IN_EE;
 use super::document::{Block, Cell, Column, Document, Section, Table, html, markdown};

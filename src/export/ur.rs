@@ -37,6 +37,8 @@
 //! offsets are not identifiable from a wrist camera). Both, and `T_urflange_cam` (the
 //! hand-eye relative to UR's flange), are written as comments; calibration.conf has no
 //! place for them.
+//!
+//! About 650 lines of code; the rest of the file is its unit tests.
 
 use super::{ExportError, checked, fmt_list, parse_list, safe_name};
 use crate::calib::Calibration;

@@ -54,6 +54,11 @@
 //! let err = robot.move_joints(&q, &MotionLimits::default()).unwrap_err();
 //! assert!(matches!(err, RobotError::ProtectiveStop { .. }));
 //! ```
+//!
+//! Why one long file: [`SimRobot`] and [`SimCamera`] are two handles on one private
+//! state (the world, the clock, the motion in progress, the fault switches, with their
+//! locks); in one file that state stays private to the two of them. The unit tests are
+//! the last quarter.
 
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant, SystemTime};

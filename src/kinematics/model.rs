@@ -1,5 +1,7 @@
 //! Robot models as data: MDH tables, joint limits and (optionally) link masses and
 //! centres of mass, read from `config/robots/*.toml`.
+//!
+//! About 650 lines of code; the rest of the file is its unit tests.
 
 use serde::{Deserialize, Serialize};
 use std::path::Path;

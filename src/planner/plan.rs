@@ -1,5 +1,9 @@
 //! The planning call: request, options, result and errors (algorithm in the module
 //! header of [`crate::planner`]).
+//!
+//! Why one long file: preparing a request, sampling candidates and selecting among them
+//! are the three steps of one call and share its request, rejection and result types;
+//! about a quarter is unit tests.
 
 use super::collision::{
     Capsule, Checker, CollisionModel, CollisionModelError, Contact, Environment, KeepOutBox,

@@ -29,6 +29,8 @@
 //! masses, true payload, per-joint lost motion), which is what `truth.json` records.
 //! [`ArmImperfections::ideal`] turns everything off: the arm is then exactly its true
 //! kinematics.
+//!
+//! About 650 lines of code; the rest of the file is its unit tests.
 
 use crate::geometry::Pose;
 use crate::kinematics::gravity::{Payload, gravity_torques};

@@ -12,6 +12,8 @@
 //! Pure math: the caller moves the arm, grabs images and detects corners.
 //! Frames follow [`crate::geometry`]: the board's z axis points into the board, so the
 //! side the camera sees is `-z` and the target is `t_base_board * (0, 0, -standoff)`.
+//!
+//! About 600 lines of code; the rest of the file is its unit tests.
 
 use crate::calib::{CameraArm, PnpOptions, reprojection_errors, solve_pnp};
 use crate::geometry::Pose;

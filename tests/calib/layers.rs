@@ -579,3 +579,58 @@ fn checker_finds_a_cycle_through_a_reexport_and_super() {
     ];
     assert!(violations(&parent_child).unwrap().is_empty());
 }
+
+/// Lines above which a source file must say at its top why it is that long.
+const LONG_FILE_LINES: usize = 850;
+
+/// A long source file says why in its module documentation (the size rule of
+/// ARCHITECTURE.md): either the reason it stays one file, or that its length is its
+/// unit tests, which must then be true (its code part under the limit).
+#[test]
+fn long_files_say_why() {
+    fn walk(dir: &Path, out: &mut Vec<std::path::PathBuf>) {
+        for e in std::fs::read_dir(dir).expect("read src") {
+            let p = e.expect("dir entry").path();
+            if p.is_dir() {
+                walk(&p, out);
+            } else if p.extension().is_some_and(|x| x == "rs") {
+                out.push(p);
+            }
+        }
+    }
+    let mut files = Vec::new();
+    walk(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("src"),
+        &mut files,
+    );
+    let mut unexplained = Vec::new();
+    for p in files {
+        let text = std::fs::read_to_string(&p).expect("read source");
+        let lines = text.lines().count();
+        if lines <= LONG_FILE_LINES {
+            continue;
+        }
+        let doc: String = text
+            .lines()
+            .take_while(|l| l.starts_with("//!"))
+            .collect::<Vec<_>>()
+            .join(" ");
+        let code = text
+            .lines()
+            .position(|l| l == "#[cfg(test)]")
+            .unwrap_or(lines);
+        let ok = doc.contains("Why one long file")
+            || (doc.contains("the rest of the file is its unit tests") && code <= LONG_FILE_LINES);
+        if !ok {
+            unexplained.push(format!(
+                "{} ({lines} lines, {code} before its tests)",
+                p.display()
+            ));
+        }
+    }
+    assert!(
+        unexplained.is_empty(),
+        "long files without a reason at their top (split them, or say 'Why one long file: ...'):\n  {}",
+        unexplained.join("\n  ")
+    );
+}

@@ -38,6 +38,10 @@
 //! from the same state), which is the flange (frame F, 0.107 m past joint 7) whatever
 //! end effector is configured. libfranka's matrices are column-major; armcal's are
 //! row-major.
+//!
+//! Why one long file: the worker thread that owns `franka::Robot` and the [`Robot`]
+//! implementation that talks to it share the request channel, the published sample and
+//! the stop flag, which stay private to this file.
 
 use std::net::{TcpStream, ToSocketAddrs};
 use std::panic::{AssertUnwindSafe, catch_unwind};

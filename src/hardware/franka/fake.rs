@@ -45,6 +45,10 @@
 //! libfranka connects to port 1337 of an address and nothing else, so parallel fakes
 //! bind distinct loopback addresses (`127.0.0.2`, `127.0.0.3`, ... all route to `lo`
 //! on Linux).
+//!
+//! Why one long file: the command port and the 1 kHz UDP loop are two halves of one
+//! simulated controller and share its private state and fault switches; the unit tests
+//! are the last sixth.
 
 use std::collections::VecDeque;
 use std::io::{ErrorKind, Read, Write};

@@ -10,6 +10,10 @@
 //! refused); only protocol version 2 is accepted; a movej follows a trapezoidal profile
 //! on the leading axis (the others scaled to arrive together), then the program stays
 //! PLAYING for a short settling phase with a small decaying overshoot.
+//!
+//! Why one long file: the four servers (RTDE, secondary, primary, dashboard) are views
+//! of one private controller state with its fault switches, which stays private to
+//! this file.
 
 use std::collections::VecDeque;
 use std::io::{BufRead, BufReader, Read, Write};

@@ -177,11 +177,99 @@ impl ExportQuery {
     }
 }
 
+/// The schema of the `ros` export (`application/yaml`): the `camera_calibration_parsers`
+/// layout [`crate::export::camera::ros_camera_info`] writes, every key required and no
+/// other, each matrix with its fixed shape. Never built; the YAML is written as text.
+pub(super) struct RosCameraInfo;
+
+/// `{rows, cols, data}` of a `rows` x `cols` matrix, row-major.
+fn ros_matrix(rows: usize, cols: usize, what: &str) -> utoipa::openapi::schema::ObjectBuilder {
+    use utoipa::openapi::schema::{AdditionalProperties, ArrayBuilder, ObjectBuilder, Type};
+    let int = |n: usize| {
+        ObjectBuilder::new()
+            .schema_type(Type::Integer)
+            .enum_values(Some([n]))
+    };
+    ObjectBuilder::new()
+        .schema_type(Type::Object)
+        .description(Some(format!("{what}, {rows}x{cols}, row-major")))
+        .property("rows", int(rows))
+        .required("rows")
+        .property("cols", int(cols))
+        .required("cols")
+        .property(
+            "data",
+            ArrayBuilder::new()
+                .items(ObjectBuilder::new().schema_type(Type::Number))
+                .min_items(Some(rows * cols))
+                .max_items(Some(rows * cols)),
+        )
+        .required("data")
+        .additional_properties(Some(AdditionalProperties::FreeForm(false)))
+}
+
+impl utoipa::PartialSchema for RosCameraInfo {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        use utoipa::openapi::schema::{AdditionalProperties, ObjectBuilder, Type};
+        let size = |what: &str| {
+            ObjectBuilder::new()
+                .schema_type(Type::Integer)
+                .minimum(Some(1))
+                .description(Some(format!("Image {what}, px")))
+        };
+        ObjectBuilder::new()
+            .schema_type(Type::Object)
+            .description(Some(
+                "ROS camera_info YAML (camera_calibration_parsers layout): pinhole camera \
+                 matrix K, plumb_bob distortion (OpenCV k1 k2 p1 p2 k3), identity \
+                 rectification and projection [K | 0]",
+            ))
+            .property("image_width", size("width"))
+            .required("image_width")
+            .property("image_height", size("height"))
+            .required("image_height")
+            .property(
+                "camera_name",
+                ObjectBuilder::new()
+                    .schema_type(Type::String)
+                    .description(Some("`<robot>_camera`")),
+            )
+            .required("camera_name")
+            .property("camera_matrix", ros_matrix(3, 3, "K, px"))
+            .required("camera_matrix")
+            .property(
+                "distortion_model",
+                ObjectBuilder::new()
+                    .schema_type(Type::String)
+                    .enum_values(Some(["plumb_bob"])),
+            )
+            .required("distortion_model")
+            .property(
+                "distortion_coefficients",
+                ros_matrix(1, 5, "k1 k2 p1 p2 k3"),
+            )
+            .required("distortion_coefficients")
+            .property("rectification_matrix", ros_matrix(3, 3, "R (identity)"))
+            .required("rectification_matrix")
+            .property("projection_matrix", ros_matrix(3, 4, "P = [K | 0], px"))
+            .required("projection_matrix")
+            .additional_properties(Some(AdditionalProperties::FreeForm(false)))
+            .into()
+    }
+}
+
+impl ToSchema for RosCameraInfo {}
+
 /// Download in a tool's format
 ///
 /// The camera formats (ros, opencv) need the image size the intrinsics belong to:
 /// `width` and `height` if given, else the calibration's session camera, else the
-/// cell's camera.
+/// cell's camera. The content type says the format: `application/json` for json
+/// (calibration.json), `application/yaml` for ros (ROS camera_info, the
+/// `RosCameraInfo` schema), `application/xml` for urdf, and `text/plain` for opencv
+/// (OpenCV FileStorage YAML, whose `%YAML:1.0` first line and `!!opencv-matrix` tags
+/// only OpenCV's `cv::FileStorage` reads, not a generic YAML parser) and ur
+/// (calibration.conf).
 #[utoipa::path(
     get,
     path = "/calibrations/{id}/export",
@@ -191,7 +279,7 @@ impl ExportQuery {
     responses(
         (status = 200, description = "The file as an attachment", content(
             (Object = "application/json"),
-            (String = "application/yaml"),
+            (RosCameraInfo = "application/yaml"),
             (String = "application/xml"),
             (String = "text/plain"),
         )),

@@ -148,8 +148,12 @@ impl ExportFormat {
     pub fn content_type(self) -> &'static str {
         match self {
             ExportFormat::Json => "application/json",
-            // RFC 9512 registers application/yaml.
-            ExportFormat::Ros | ExportFormat::OpenCv => "application/yaml",
+            // RFC 9512 registers application/yaml; camera_info is plain YAML 1.1.
+            ExportFormat::Ros => "application/yaml",
+            // Not YAML to a generic YAML reader: PyYAML refuses OpenCV's `%YAML:1.0`
+            // first line (which cv::FileStorage needs) and cannot construct
+            // `!!opencv-matrix`. Served as what every reader can take it for, text.
+            ExportFormat::OpenCv => "text/plain; charset=utf-8",
             ExportFormat::Urdf => "application/xml",
             ExportFormat::Ur => "text/plain; charset=utf-8",
         }

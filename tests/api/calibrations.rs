@@ -138,7 +138,12 @@ async fn every_export_reads_back_to_armcals_fk_and_projection() {
             .get_reply(&format!("/calibrations/{id}/export?format={format}"))
             .await;
         assert_eq!(r.status, 200, "{}", r.text);
-        assert_eq!(r.header("content-type"), "application/yaml");
+        let want = if format == "ros" {
+            "application/yaml"
+        } else {
+            "text/plain; charset=utf-8"
+        };
+        assert_eq!(r.header("content-type"), want);
         assert!(r.header("content-disposition").contains(file));
         let back = if format == "ros" {
             camera::parse_ros_camera_info(&r.text).unwrap()
@@ -371,6 +376,112 @@ async fn diff_rollback_and_roles() {
         ("/api/v1/calibrations/rollback", "post"),
     ] {
         assert!(doc["paths"][path][method].is_object(), "{path}");
+    }
+    srv.stop().await;
+}
+
+/// The block-mapping subset of YAML the ROS export writes (`key: scalar`, `key:` with
+/// indented `key: scalar` lines, flow lists of scalars, `#` comments) as JSON, so the
+/// file can be checked against its documented schema.
+fn ros_yaml_to_json(text: &str) -> Value {
+    fn scalar(s: &str) -> Value {
+        let s = s.trim();
+        if let Some(items) = s.strip_prefix('[').and_then(|s| s.strip_suffix(']')) {
+            return Value::Array(items.split(',').map(scalar).collect());
+        }
+        if let Ok(i) = s.parse::<i64>() {
+            return json!(i);
+        }
+        match s.parse::<f64>() {
+            Ok(f) => json!(f),
+            Err(_) => json!(s),
+        }
+    }
+    let mut root = serde_json::Map::new();
+    let mut open: Option<String> = None;
+    for line in text.lines() {
+        if line.trim().is_empty() || line.trim_start().starts_with('#') {
+            continue;
+        }
+        let (key, value) = line.split_once(':').expect("key: value");
+        if line.starts_with(' ') {
+            let parent = open.as_ref().expect("an indented line under a key");
+            root[parent.as_str()][key.trim()] = scalar(value);
+        } else if value.trim().is_empty() {
+            root.insert(key.to_string(), json!({}));
+            open = Some(key.to_string());
+        } else {
+            root.insert(key.to_string(), scalar(value));
+            open = None;
+        }
+    }
+    Value::Object(root)
+}
+
+/// Each export's content type is one its 200 answer documents, under a schema the file
+/// meets: json is an object, ros (`application/yaml`) is the `RosCameraInfo` layout,
+/// which a broken file fails; opencv is text (`%YAML:1.0` first, for cv::FileStorage,
+/// which no YAML type fits), urdf XML, ur text.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn export_content_types_are_the_documented_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(&dir.path().join("data"), false).await;
+    let (_, cal) = calibration("panda", 1, 1e-3);
+    let id = insert(&srv, &cal).await;
+    let (_, ur_cal) = calibration("ur5e", 2, 1e-3);
+    let ur_id = insert(&srv, &ur_cal).await;
+    let (_, doc) = srv.get("/openapi.json").await;
+    let content =
+        &doc["paths"]["/api/v1/calibrations/{id}/export"]["get"]["responses"]["200"]["content"];
+    let validator = |schema: &Value| {
+        let mut root = schema.clone();
+        root["components"] = doc["components"].clone();
+        jsonschema::validator_for(&root).expect("the schema compiles")
+    };
+    for (format, id, media) in [
+        ("json", id, "application/json"),
+        ("ros", id, "application/yaml"),
+        ("opencv", id, "text/plain"),
+        ("urdf", id, "application/xml"),
+        ("ur", ur_id, "text/plain"),
+    ] {
+        let r = srv
+            .get_reply(&format!("/calibrations/{id}/export?format={format}"))
+            .await;
+        assert_eq!(r.status, 200, "{format}: {}", r.text);
+        let got = r.header("content-type");
+        let essence = got.split(';').next().unwrap().trim();
+        assert_eq!(essence, media, "{format}");
+        let schema = &content[essence]["schema"];
+        assert!(
+            schema.is_object(),
+            "{format}: {essence} not documented: {content}"
+        );
+        let body = match essence {
+            "application/json" => serde_json::from_str(&r.text).unwrap(),
+            "application/yaml" => ros_yaml_to_json(&r.text),
+            _ => json!(r.text),
+        };
+        let v = validator(schema);
+        let errors: Vec<String> = v.iter_errors(&body).map(|e| e.to_string()).collect();
+        assert!(errors.is_empty(), "{format}: {errors:?}\n{body}");
+        if format == "ros" {
+            assert_eq!(
+                schema["$ref"], "#/components/schemas/RosCameraInfo",
+                "{schema}"
+            );
+            // The schema has teeth: a matrix of the wrong shape, a missing key.
+            let mut bad = body.clone();
+            bad["camera_matrix"]["data"] = json!([1.0, 2.0]);
+            assert!(!v.is_valid(&bad), "a 1x2 camera matrix passes");
+            let mut bad = body.clone();
+            bad.as_object_mut().unwrap().remove("distortion_model");
+            assert!(!v.is_valid(&bad), "no distortion_model passes");
+        }
+        if format == "opencv" {
+            // OpenCV's reader needs its own header line, byte for byte.
+            assert!(r.text.starts_with("%YAML:1.0\n---\n"), "{}", r.text);
+        }
     }
     srv.stop().await;
 }

@@ -15,26 +15,49 @@ use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-/// Failed token checks allowed per client address within [`FAILURE_WINDOW`].
-pub const MAX_FAILURES: u32 = 10;
-/// Window of [`MAX_FAILURES`]; an address over the limit is refused until it ends.
+/// Default number of failed token checks allowed per client address within
+/// [`FAILURE_WINDOW`] (`[server] auth_failure_limit` changes it).
+pub const MAX_FAILURES: u32 = crate::config::ServerSection::DEFAULT_AUTH_FAILURE_LIMIT;
+/// Window of the failure limit; an address over the limit is refused until it ends.
 pub const FAILURE_WINDOW: Duration = Duration::from_secs(60);
 
 /// Failed token checks per client address (guessing tokens gets slow, not possible:
-/// after [`MAX_FAILURES`] failures in [`FAILURE_WINDOW`] the address gets 429 until the
-/// window ends, without its tokens being looked at).
-#[derive(Debug, Default)]
+/// after `limit` failures in [`FAILURE_WINDOW`] the address gets 429 until the window
+/// ends, without its tokens being looked at).
+#[derive(Debug)]
 pub struct AuthFailures {
+    /// Failures that lock an address out (at least 1).
+    limit: u32,
     by_addr: Mutex<HashMap<IpAddr, (u32, Instant)>>,
 }
 
+impl Default for AuthFailures {
+    fn default() -> Self {
+        Self::new(MAX_FAILURES)
+    }
+}
+
 impl AuthFailures {
+    /// A limiter that locks an address out after `limit` failures in [`FAILURE_WINDOW`]
+    /// (a `limit` of 0 is taken as 1).
+    pub fn new(limit: u32) -> Self {
+        AuthFailures {
+            limit: limit.max(1),
+            by_addr: Mutex::default(),
+        }
+    }
+
+    /// Failures that lock an address out.
+    pub fn limit(&self) -> u32 {
+        self.limit
+    }
+
     /// Seconds left of a lock-out of `addr`, if it is locked out.
     fn locked(&self, addr: IpAddr) -> Option<u64> {
         let m = self.by_addr.lock().unwrap_or_else(|p| p.into_inner());
         let (n, since) = m.get(&addr)?;
         let left = FAILURE_WINDOW.checked_sub(since.elapsed())?;
-        (*n >= MAX_FAILURES).then(|| left.as_secs().max(1))
+        (*n >= self.limit).then(|| left.as_secs().max(1))
     }
 
     fn fail(&self, addr: IpAddr) {
@@ -106,7 +129,8 @@ pub async fn authorize(parts: &Parts, state: &AppState, need: Role) -> Result<Ca
     if let Some(wait_s) = state.auth_failures.locked(addr) {
         return Err(ApiError::new(
             ErrorCode::TooManyAuthFailures, format!(
-                "{MAX_FAILURES} failed token checks from {addr} within {} s; wait {wait_s} s and use a valid token",
+                "{} failed token checks from {addr} within {} s; wait {wait_s} s and use a valid token",
+                state.auth_failures.limit(),
                 FAILURE_WINDOW.as_secs()
             ),
         )

@@ -56,7 +56,8 @@ pub struct AppState {
 }
 
 impl AppState {
-    /// State for a service; `auth = false` lets every caller act as admin.
+    /// State for a service; `auth = false` lets every caller act as admin. Failed
+    /// token checks are limited to [`auth::MAX_FAILURES`] per address and minute.
     pub fn new(service: Service, auth: bool) -> Self {
         AppState {
             service,
@@ -65,6 +66,13 @@ impl AppState {
             http: Arc::new(metrics::HttpMetrics::default()),
             auth_failures: Arc::new(auth::AuthFailures::default()),
         }
+    }
+
+    /// The same state with failed token checks limited to `limit` per address within
+    /// [`auth::FAILURE_WINDOW`] (`[server] auth_failure_limit`; at least 1).
+    pub fn with_auth_failure_limit(mut self, limit: u32) -> Self {
+        self.auth_failures = Arc::new(auth::AuthFailures::new(limit));
+        self
     }
 
     pub(crate) fn shutdown_signal(&self) -> impl Future<Output = ()> + Send + 'static + use<> {

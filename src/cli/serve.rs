@@ -70,6 +70,7 @@ pub fn run(a: ServeArgs) -> anyhow::Result<()> {
 
 async fn serve(cfg: ArmcalConfig, auth: bool, admin_token: Option<String>) -> anyhow::Result<()> {
     let listen = cfg.server.listen.clone();
+    let auth_failure_limit = cfg.server.auth_failure_limit;
     let data = cfg.data.dir.clone();
     let service = Service::start_with(ServiceOptions::new(cfg, &data))
         .await
@@ -111,7 +112,7 @@ async fn serve(cfg: ArmcalConfig, auth: bool, admin_token: Option<String>) -> an
             " without auth (--no-auth)"
         }
     );
-    let state = AppState::new(service.clone(), auth);
+    let state = AppState::new(service.clone(), auth).with_auth_failure_limit(auth_failure_limit);
     api::serve(listener, state, shutdown_signal()).await?;
     println!("armcal: shutting down; running sessions resume at the next start");
     service.shutdown().await;

@@ -548,6 +548,10 @@ mod tests {
             ("[robot]\ndashboard_port = 0\n", "robot.dashboard_port"),
             ("[robot]\nrtde_port = 70000\n", "robot.rtde_port"),
             ("[server]\nlisten = \"localhost\"\n", "server.listen"),
+            (
+                "[server]\nauth_failure_limit = 0\n",
+                "server.auth_failure_limit",
+            ),
             ("[sim]\ntime_scale = -1.0\n", "sim.time_scale"),
             ("[data]\ndir = \"\"\n", "data.dir"),
         ];

@@ -661,6 +661,71 @@ async fn every_documented_route_answers_and_metrics_count_them() {
     srv.stop().await;
 }
 
+/// Every request body is a JSON object, as the document says: an array (which serde
+/// would read as the struct's fields in order), or any other non-object, is 422
+/// `invalid_body` on every operation that takes a body, before the handler runs. The
+/// array `[null, 1, 2]` is a valid session by position, so the check has teeth.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn request_bodies_must_be_json_objects() {
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(&dir.path().join("data"), false).await;
+    let (_, doc) = srv.get("/openapi.json").await;
+    let mut with_body = 0;
+    for r in documented_routes(&doc) {
+        let op = &doc["paths"][&r.path][&r.method];
+        let Some(body) = op.get("requestBody") else {
+            continue;
+        };
+        with_body += 1;
+        let what = format!("{} {}", r.method, r.path);
+        // What the document promises: an object.
+        let schema = &body["content"]["application/json"]["schema"];
+        let schema = match schema["$ref"].as_str() {
+            Some(r) => r
+                .strip_prefix('#')
+                .and_then(|p| doc.pointer(p))
+                .unwrap_or_else(|| panic!("{what}: {r} does not resolve")),
+            None => schema,
+        };
+        assert_eq!(schema["type"], "object", "{what}: {schema}");
+        let path = r
+            .path
+            .trim_start_matches("/api/v1")
+            .replace("{id}", "1")
+            .replace("{placement}", "0")
+            .replace("{action}", "pause");
+        let method = reqwest::Method::from_bytes(r.method.to_uppercase().as_bytes()).unwrap();
+        for bad in [
+            json!([null, 1, 2]),
+            json!([]),
+            json!("x"),
+            json!(3),
+            json!(null),
+        ] {
+            let reply = srv.send(method.clone(), &path, Some(bad.clone())).await;
+            let v = reply.json();
+            assert_error(reply.status, &v, 422, "invalid_body");
+            assert!(
+                v["message"]
+                    .as_str()
+                    .unwrap()
+                    .contains("expected a JSON object"),
+                "{what} {bad}: {v}"
+            );
+        }
+    }
+    assert!(with_body >= 6, "{with_body} operations take a body");
+    // The same fields as an object are a session.
+    let (s, v) = srv
+        .post(
+            "/sessions",
+            json!({"name": null, "placements": 1, "poses_per_placement": 2}),
+        )
+        .await;
+    assert_eq!(s, 201, "{v}");
+    srv.stop().await;
+}
+
 /// Guessing tokens is rate limited per client address: after 10 failed token checks
 /// within a minute the address gets 429 (even with a valid token) until the minute ends.
 /// Path-traversal attempts on the image and export routes are 4xx, never a file.
@@ -698,6 +763,45 @@ async fn auth_failures_are_rate_limited_and_paths_do_not_traverse() {
     assert_error(s, &v, 429, "too_many_auth_failures");
     let (s, _) = srv.get("/health").await;
     assert_eq!(s, 200, "public routes stay open");
+    srv.stop().await;
+}
+
+/// `[server] auth_failure_limit` moves the lock-out: with a limit of 25, the 25 failures
+/// after the default limit (10) are still 401 and a valid token still works; the 26th
+/// failure is 429, and the message names the configured limit.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn auth_failure_limit_is_configurable() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut opts = options(&dir.path().join("data"));
+    opts.config.server.auth_failure_limit = 25;
+    let mut srv = Server::start_with(opts, true).await;
+    let (_, viewer) = srv
+        .service
+        .store()
+        .add_token("viewer", Role::Viewer)
+        .await
+        .unwrap();
+    srv.token = Some("armcal_wrong".into());
+    for i in 0..25 {
+        let (s, v) = srv.get("/cell").await;
+        assert_eq!(s, 401, "attempt {i}: {v}");
+        if i == armcal::api::auth::MAX_FAILURES {
+            // Past the default limit, a valid token is still let in.
+            srv.token = Some(viewer.clone());
+            let (s, v) = srv.get("/cell").await;
+            assert_eq!(s, 200, "{v}");
+            srv.token = Some("armcal_wrong".into());
+        }
+    }
+    let (s, v) = srv.get("/cell").await;
+    assert_error(s, &v, 429, "too_many_auth_failures");
+    assert!(
+        v["message"]
+            .as_str()
+            .unwrap()
+            .starts_with("25 failed token checks"),
+        "{v}"
+    );
     srv.stop().await;
 }
 

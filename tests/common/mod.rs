@@ -79,13 +79,16 @@ impl Server {
 
     /// [`Server::start`] with other service options (e.g. a changed configuration).
     pub async fn start_with(opts: ServiceOptions, auth: bool) -> Server {
+        // As `armcal serve` does: the limiter takes `[server] auth_failure_limit`.
+        let auth_failure_limit = opts.config.server.auth_failure_limit;
         let service = Service::start_with(opts).await.expect("service");
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
             .await
             .expect("bind");
         let addr = listener.local_addr().expect("addr");
         let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-        let state = AppState::new(service.clone(), auth);
+        let state =
+            AppState::new(service.clone(), auth).with_auth_failure_limit(auth_failure_limit);
         let task = tokio::spawn(api::serve(listener, state, async move {
             let _ = rx.await;
         }));

@@ -1,8 +1,10 @@
 //! `GET /api/v1/health` (liveness and version) and `GET /api/v1/openapi.json` (the
-//! OpenAPI document, [`super::openapi`]); both public.
+//! OpenAPI document, [`super::openapi`]; without its token requirements when the daemon
+//! checks none); both public.
 
 use super::AppState;
 use axum::Json;
+use axum::extract::State;
 use serde::Serialize;
 use utoipa::ToSchema;
 use utoipa_axum::router::OpenApiRouter;
@@ -39,12 +41,19 @@ async fn health() -> Json<Health> {
 }
 
 /// This document (OpenAPI 3.1)
+///
+/// Without auth (`--no-auth`) the document has no security requirements, as no token is
+/// checked.
 #[utoipa::path(
     get,
     path = "/openapi.json",
     tag = "meta",
     responses((status = 200, description = "The OpenAPI 3.1 document", body = Object))
 )]
-async fn openapi() -> Json<&'static utoipa::openapi::OpenApi> {
-    Json(super::openapi::document())
+async fn openapi(State(st): State<AppState>) -> Json<&'static utoipa::openapi::OpenApi> {
+    Json(if st.auth {
+        super::openapi::document()
+    } else {
+        super::openapi::document_without_auth()
+    })
 }

@@ -34,7 +34,8 @@
 //! (`none` for public routes; the auth-matrix test and the API docs read it), states it
 //! in the description, and adds the 401/403/429 answers of the token check. The tests
 //! check the document against the official OpenAPI 3.1 schema, check that every `$ref`
-//! resolves, and run every route of the document with every role.
+//! resolves, and run every route of the document with every role. A daemon without
+//! auth serves [`document_without_auth`] ([`WithoutAuth`]: no token requirements).
 
 use super::error::{ErrorBody, ErrorCode};
 use std::sync::LazyLock;
@@ -266,6 +267,40 @@ impl Modify for CommonErrors {
     }
 }
 
+/// Takes the token out of the document of a daemon that checks none (`--no-auth`):
+/// no operation has a security requirement or the token check's 401/403/429 answers,
+/// and the info says so. Each keeps its [`ROLE_EXTENSION`], the role it needs where
+/// tokens are checked.
+pub struct WithoutAuth;
+
+impl Modify for WithoutAuth {
+    fn modify(&self, openapi: &mut OpenApi) {
+        if let Some(d) = openapi.info.description.as_mut() {
+            d.push_str(
+                " This daemon runs without auth (`armcal serve --no-auth`, simulated cells \
+                 only): no token is checked and every caller has the admin role.",
+            );
+        }
+        for item in openapi.paths.paths.values_mut() {
+            for op in [
+                &mut item.get,
+                &mut item.put,
+                &mut item.post,
+                &mut item.delete,
+                &mut item.patch,
+            ]
+            .into_iter()
+            .flatten()
+            {
+                op.security = None;
+                for status in ["401", "403", "429"] {
+                    op.responses.responses.remove(status);
+                }
+            }
+        }
+    }
+}
+
 /// The document, built once from the routers that serve the routes, with [`Roles`]
 /// and [`CommonErrors`] applied.
 pub fn document() -> &'static OpenApi {
@@ -273,6 +308,16 @@ pub fn document() -> &'static OpenApi {
         let mut doc = super::documented_router().into_openapi();
         Roles.modify(&mut doc);
         CommonErrors.modify(&mut doc);
+        doc
+    });
+    &DOC
+}
+
+/// [`document`] as a daemon without auth serves it ([`WithoutAuth`] applied).
+pub fn document_without_auth() -> &'static OpenApi {
+    static DOC: LazyLock<OpenApi> = LazyLock::new(|| {
+        let mut doc = document().clone();
+        WithoutAuth.modify(&mut doc);
         doc
     });
     &DOC

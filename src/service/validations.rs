@@ -38,8 +38,10 @@ use std::sync::Arc;
 #[derive(Debug, Clone, Default, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ValidationRequest {
-    /// Standoff above the board origin, metres; unset: `[validation] standoff_m`.
+    /// Standoff above the board origin, metres, in (0, 0.5]; unset: `[validation]
+    /// standoff_m`.
     #[serde(default)]
+    #[schema(exclusive_minimum = 0.0, maximum = 0.5)]
     pub standoff_m: Option<f64>,
     /// Simulated cell only: first move to a view of this board placement. Unset: the
     /// board must be in view of the current pose (jog the arm there first).

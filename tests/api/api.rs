@@ -1005,6 +1005,52 @@ async fn the_document_is_valid_openapi_3_1() {
     }
 }
 
+/// A daemon without auth (`--no-auth`) serves the document without the token: no
+/// operation has a security requirement or the token check's 401/403/429 answers (so a
+/// client or contract test does not expect a refusal that never comes); each keeps its
+/// role, and the rest of the document is the one served with auth.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn without_auth_the_document_requires_no_token() {
+    let with = served_document().await;
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(&dir.path().join("data"), false).await;
+    let (s, without) = srv.get("/openapi.json").await;
+    assert_eq!(s, 200, "{without}");
+    srv.stop().await;
+    let errors = schema_errors(&openapi_3_1_validator(), &without);
+    assert!(errors.is_empty(), "{}", errors.join("\n"));
+    let routes = documented_routes(&without);
+    assert_eq!(routes.len(), documented_routes(&with).len());
+    let mut token_routes = 0;
+    for r in &routes {
+        let what = format!("{} {}", r.method, r.path);
+        let (a, b) = (
+            &with["paths"][&r.path][&r.method],
+            &without["paths"][&r.path][&r.method],
+        );
+        assert_eq!(
+            a[api::openapi::ROLE_EXTENSION],
+            b[api::openapi::ROLE_EXTENSION],
+            "{what}"
+        );
+        assert!(b.get("security").is_none(), "{what}: {b}");
+        for s in ["401", "403", "429"] {
+            assert!(b["responses"].get(s).is_none(), "{what}: {s}");
+        }
+        if r.role != "none" {
+            token_routes += 1;
+            assert!(a["responses"]["401"].is_object(), "{what}");
+        }
+        assert_eq!(a["requestBody"], b["requestBody"], "{what}");
+        assert_eq!(a["responses"]["200"], b["responses"]["200"], "{what}");
+    }
+    assert!(token_routes > 20, "{token_routes}");
+    assert_eq!(
+        with["components"]["schemas"],
+        without["components"]["schemas"]
+    );
+}
+
 /// Every `"$ref"` in `v` (JSON pointer into the document, with its location).
 fn refs(v: &serde_json::Value, at: &str, out: &mut Vec<(String, String)>) {
     match v {
@@ -1278,6 +1324,22 @@ async fn the_document_states_the_constraints_and_answers() {
         export["content"]["application/json"]["schema"]["type"], "object",
         "{export}"
     );
+    // The bodies' ranges the service checks (schemathesis sent 0 placements, 0 m).
+    let schemas = &doc["components"]["schemas"];
+    for (schema, field) in [
+        ("SessionRequest", "placements"),
+        ("SessionRequest", "poses_per_placement"),
+        ("ScheduleRequest", "placements"),
+        ("ScheduleRequest", "poses_per_placement"),
+        ("ScheduleChange", "placements"),
+        ("ScheduleChange", "poses_per_placement"),
+    ] {
+        let p = &schemas[schema]["properties"][field];
+        assert_eq!(p["minimum"], 1, "{schema}.{field}: {p}");
+    }
+    let standoff = &schemas["ValidationRequest"]["properties"]["standoff_m"];
+    assert_eq!(standoff["exclusiveMinimum"], 0.0, "{standoff}");
+    assert_eq!(standoff["maximum"], 0.5, "{standoff}");
     for r in documented_routes(&doc) {
         let op = &doc["paths"][&r.path][&r.method];
         if r.path.contains('{') {

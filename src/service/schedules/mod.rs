@@ -91,9 +91,11 @@ pub struct ScheduleRequest {
     pub method: Option<String>,
     /// Placements (default 3, or the cell's count if smaller).
     #[serde(default)]
+    #[schema(minimum = 1)]
     pub placements: Option<usize>,
     /// Training poses per placement (default 8).
     #[serde(default)]
+    #[schema(minimum = 1)]
     pub poses_per_placement: Option<usize>,
     /// Test poses per placement (default 2).
     #[serde(default)]
@@ -121,9 +123,11 @@ pub struct ScheduleChange {
     pub method: Option<String>,
     /// Placements.
     #[serde(default)]
+    #[schema(minimum = 1)]
     pub placements: Option<usize>,
     /// Training poses per placement.
     #[serde(default)]
+    #[schema(minimum = 1)]
     pub poses_per_placement: Option<usize>,
     /// Test poses per placement.
     #[serde(default)]

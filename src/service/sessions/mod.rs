@@ -41,8 +41,10 @@ pub struct SessionRequest {
     #[serde(default)]
     pub name: Option<String>,
     /// Board placements to use (the first N of the cell).
+    #[schema(minimum = 1)]
     pub placements: usize,
     /// Training poses per placement.
+    #[schema(minimum = 1)]
     pub poses_per_placement: usize,
     /// Test poses per placement (split `test`).
     #[serde(default)]

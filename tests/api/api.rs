@@ -668,6 +668,71 @@ async fn every_documented_route_answers_and_metrics_count_them() {
     srv.stop().await;
 }
 
+/// Every request body is a JSON object, as the document says: an array (which serde
+/// would read as the struct's fields in order), or any other non-object, is 422
+/// `invalid_body` on every operation that takes a body, before the handler runs. The
+/// array `[null, 1, 2]` is a valid session by position, so the check has teeth.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn request_bodies_must_be_json_objects() {
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(&dir.path().join("data"), false).await;
+    let (_, doc) = srv.get("/openapi.json").await;
+    let mut with_body = 0;
+    for r in documented_routes(&doc) {
+        let op = &doc["paths"][&r.path][&r.method];
+        let Some(body) = op.get("requestBody") else {
+            continue;
+        };
+        with_body += 1;
+        let what = format!("{} {}", r.method, r.path);
+        // What the document promises: an object.
+        let schema = &body["content"]["application/json"]["schema"];
+        let schema = match schema["$ref"].as_str() {
+            Some(r) => r
+                .strip_prefix('#')
+                .and_then(|p| doc.pointer(p))
+                .unwrap_or_else(|| panic!("{what}: {r} does not resolve")),
+            None => schema,
+        };
+        assert_eq!(schema["type"], "object", "{what}: {schema}");
+        let path = r
+            .path
+            .trim_start_matches("/api/v1")
+            .replace("{id}", "1")
+            .replace("{placement}", "0")
+            .replace("{action}", "pause");
+        let method = reqwest::Method::from_bytes(r.method.to_uppercase().as_bytes()).unwrap();
+        for bad in [
+            json!([null, 1, 2]),
+            json!([]),
+            json!("x"),
+            json!(3),
+            json!(null),
+        ] {
+            let reply = srv.send(method.clone(), &path, Some(bad.clone())).await;
+            let v = reply.json();
+            assert_error(reply.status, &v, 422, "invalid_body");
+            assert!(
+                v["message"]
+                    .as_str()
+                    .unwrap()
+                    .contains("expected a JSON object"),
+                "{what} {bad}: {v}"
+            );
+        }
+    }
+    assert!(with_body >= 6, "{with_body} operations take a body");
+    // The same fields as an object are a session.
+    let (s, v) = srv
+        .post(
+            "/sessions",
+            json!({"name": null, "placements": 1, "poses_per_placement": 2}),
+        )
+        .await;
+    assert_eq!(s, 201, "{v}");
+    srv.stop().await;
+}
+
 /// Guessing tokens is rate limited per client address: after 10 failed token checks
 /// within a minute the address gets 429 (even with a valid token) until the minute ends.
 /// Path-traversal attempts on the image and export routes are 4xx, never a file.
@@ -705,6 +770,45 @@ async fn auth_failures_are_rate_limited_and_paths_do_not_traverse() {
     assert_error(s, &v, 429, "too_many_auth_failures");
     let (s, _) = srv.get("/health").await;
     assert_eq!(s, 200, "public routes stay open");
+    srv.stop().await;
+}
+
+/// `[server] auth_failure_limit` moves the lock-out: with a limit of 25, the 25 failures
+/// after the default limit (10) are still 401 and a valid token still works; the 26th
+/// failure is 429, and the message names the configured limit.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn auth_failure_limit_is_configurable() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut opts = options(&dir.path().join("data"));
+    opts.config.server.auth_failure_limit = 25;
+    let mut srv = Server::start_with(opts, true).await;
+    let (_, viewer) = srv
+        .service
+        .store()
+        .add_token("viewer", Role::Viewer)
+        .await
+        .unwrap();
+    srv.token = Some("armcal_wrong".into());
+    for i in 0..25 {
+        let (s, v) = srv.get("/cell").await;
+        assert_eq!(s, 401, "attempt {i}: {v}");
+        if i == armcal::api::auth::MAX_FAILURES {
+            // Past the default limit, a valid token is still let in.
+            srv.token = Some(viewer.clone());
+            let (s, v) = srv.get("/cell").await;
+            assert_eq!(s, 200, "{v}");
+            srv.token = Some("armcal_wrong".into());
+        }
+    }
+    let (s, v) = srv.get("/cell").await;
+    assert_error(s, &v, 429, "too_many_auth_failures");
+    assert!(
+        v["message"]
+            .as_str()
+            .unwrap()
+            .starts_with("25 failed token checks"),
+        "{v}"
+    );
     srv.stop().await;
 }
 
@@ -906,6 +1010,52 @@ async fn the_document_is_valid_openapi_3_1() {
             "{what} passes the schema"
         );
     }
+}
+
+/// A daemon without auth (`--no-auth`) serves the document without the token: no
+/// operation has a security requirement or the token check's 401/403/429 answers (so a
+/// client or contract test does not expect a refusal that never comes); each keeps its
+/// role, and the rest of the document is the one served with auth.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn without_auth_the_document_requires_no_token() {
+    let with = served_document().await;
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(&dir.path().join("data"), false).await;
+    let (s, without) = srv.get("/openapi.json").await;
+    assert_eq!(s, 200, "{without}");
+    srv.stop().await;
+    let errors = schema_errors(&openapi_3_1_validator(), &without);
+    assert!(errors.is_empty(), "{}", errors.join("\n"));
+    let routes = documented_routes(&without);
+    assert_eq!(routes.len(), documented_routes(&with).len());
+    let mut token_routes = 0;
+    for r in &routes {
+        let what = format!("{} {}", r.method, r.path);
+        let (a, b) = (
+            &with["paths"][&r.path][&r.method],
+            &without["paths"][&r.path][&r.method],
+        );
+        assert_eq!(
+            a[api::openapi::ROLE_EXTENSION],
+            b[api::openapi::ROLE_EXTENSION],
+            "{what}"
+        );
+        assert!(b.get("security").is_none(), "{what}: {b}");
+        for s in ["401", "403", "429"] {
+            assert!(b["responses"].get(s).is_none(), "{what}: {s}");
+        }
+        if r.role != "none" {
+            token_routes += 1;
+            assert!(a["responses"]["401"].is_object(), "{what}");
+        }
+        assert_eq!(a["requestBody"], b["requestBody"], "{what}");
+        assert_eq!(a["responses"]["200"], b["responses"]["200"], "{what}");
+    }
+    assert!(token_routes > 20, "{token_routes}");
+    assert_eq!(
+        with["components"]["schemas"],
+        without["components"]["schemas"]
+    );
 }
 
 /// Every `"$ref"` in `v` (JSON pointer into the document, with its location).
@@ -1181,6 +1331,22 @@ async fn the_document_states_the_constraints_and_answers() {
         export["content"]["application/json"]["schema"]["type"], "object",
         "{export}"
     );
+    // The bodies' ranges the service checks (schemathesis sent 0 placements, 0 m).
+    let schemas = &doc["components"]["schemas"];
+    for (schema, field) in [
+        ("SessionRequest", "placements"),
+        ("SessionRequest", "poses_per_placement"),
+        ("ScheduleRequest", "placements"),
+        ("ScheduleRequest", "poses_per_placement"),
+        ("ScheduleChange", "placements"),
+        ("ScheduleChange", "poses_per_placement"),
+    ] {
+        let p = &schemas[schema]["properties"][field];
+        assert_eq!(p["minimum"], 1, "{schema}.{field}: {p}");
+    }
+    let standoff = &schemas["ValidationRequest"]["properties"]["standoff_m"];
+    assert_eq!(standoff["exclusiveMinimum"], 0.0, "{standoff}");
+    assert_eq!(standoff["maximum"], 0.5, "{standoff}");
     for r in documented_routes(&doc) {
         let op = &doc["paths"][&r.path][&r.method];
         if r.path.contains('{') {

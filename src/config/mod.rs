@@ -25,7 +25,8 @@
 //!
 //! Each section is a file with its type, its defaults and its `validate()`
 //! ([`RobotSection`], [`CameraSection`], [`SimSection`], [`BoardSection`],
-//! [`DataSection`], [`ServerSection`], [`ValidationSection`], [`SchedulesSection`]);
+//! [`DataSection`], [`ServerSection`], [`ValidationSection`], [`CalibrationSection`],
+//! [`SchedulesSection`]);
 //! this file loads the whole ([`ArmcalConfig::load`], environment overrides
 //! `ARMCAL__SECTION__KEY`) and turns it into what the hardware layer opens
 //! ([`ArmcalConfig::cell_spec`], [`ArmcalConfig::robot_spec`],
@@ -33,6 +34,7 @@
 //! are described in `docs/formats.md`.
 
 mod board;
+mod calibration;
 mod camera;
 mod data;
 mod robot;
@@ -42,6 +44,7 @@ mod sim;
 mod validation;
 
 pub use board::BoardSection;
+pub use calibration::CalibrationSection;
 pub use camera::{CAMERA_PATH_AUTO, CameraFormat, CameraKind, CameraSection};
 pub use data::DataSection;
 pub use robot::{NominalSource, RealtimeSetting, RobotKind, RobotSection};
@@ -80,6 +83,8 @@ pub struct ArmcalConfig {
     pub schedules: SchedulesSection,
     /// `[board]`: the chessboard of a real cell and boards mounted at fixed places.
     pub board: BoardSection,
+    /// `[calibration]`: how the daemon's solves treat the data (the robot's poses).
+    pub calibration: CalibrationSection,
 }
 
 /// Errors reading or checking a configuration.
@@ -253,6 +258,7 @@ impl ArmcalConfig {
         self.robot.validate()?;
         self.board.validate()?;
         self.validation.validate()?;
+        self.calibration.validate()?;
         self.schedules.validate()?;
         self.camera.validate()?;
         self.sim.validate()?;

@@ -256,6 +256,7 @@ impl Service {
             schedules,
             data,
             nominal,
+            robot_noise,
         } = settings;
         let cell = Arc::new(cell::Cell::new(cell, motion_limits, settle));
         let events = events::Events::new();
@@ -280,6 +281,7 @@ impl Service {
             tasks.clone(),
             cell.robot_name().to_string(),
             data,
+            robot_noise,
         ));
         let schedules = Arc::new(schedules::Schedules::new(
             store.clone(),

@@ -2,6 +2,7 @@
 //! so that [`Service::new`](super::Service::new) reads no file and opens nothing.
 
 use super::ServiceError;
+use crate::calib::RobotNoise;
 use crate::config::{ArmcalConfig, DataSection, SchedulesSection, ValidationSection};
 use crate::geometry::Pose;
 use crate::hardware::MotionLimits;
@@ -34,6 +35,8 @@ pub struct ServiceSettings {
     /// the controller or a `calibration.conf` by whoever opens the cell); recorded in
     /// every session the service creates. None: the model file's table.
     pub nominal: Option<NominalTable>,
+    /// `[calibration] robot_sigma`: how every solve treats the arm's reported poses.
+    pub robot_noise: RobotNoise,
 }
 
 impl ServiceSettings {
@@ -50,6 +53,7 @@ impl ServiceSettings {
             schedules: cfg.schedules.clone(),
             data: cfg.data.clone(),
             nominal: None,
+            robot_noise: cfg.calibration.robot_noise(),
         })
     }
 }

@@ -11,7 +11,7 @@ use super::ServiceError;
 use super::events::{Events, ServiceEvent, SolveProgress};
 use super::storage;
 use super::tasks::{Tasks, blocking, lock};
-use crate::calib::{Calibration, Method, Problem, SolveOptions, solve};
+use crate::calib::{Calibration, Method, Problem, RobotNoise, SolveOptions, solve};
 use crate::config::DataSection;
 use crate::dataset::{Capture, DATASET_FORMAT, Dataset};
 use crate::store::{
@@ -40,6 +40,8 @@ pub(super) struct Solves {
     robot_name: String,
     /// `[data]`: busy timeout and reserve, for [`persist`].
     data: DataSection,
+    /// `[calibration] robot_sigma`: how every solve treats the arm's reported poses.
+    robot_noise: RobotNoise,
     /// Last progress each solve of this process published.
     progress: Mutex<HashMap<SolveId, SolveProgress>>,
 }
@@ -51,6 +53,7 @@ impl Solves {
         tasks: Tasks,
         robot_name: String,
         data: DataSection,
+        robot_noise: RobotNoise,
     ) -> Self {
         Solves {
             store,
@@ -58,6 +61,7 @@ impl Solves {
             tasks,
             robot_name,
             data,
+            robot_noise,
             progress: Mutex::new(HashMap::new()),
         }
     }
@@ -305,6 +309,15 @@ async fn run(solves: &Solves, id: SolveId) {
     }
 }
 
+/// `robot_sigma` as a solve's log says it.
+fn describe_robot_noise(n: &RobotNoise) -> String {
+    match n {
+        RobotNoise::Exact => "exact".into(),
+        RobotNoise::Fixed(s) => format!("with errors of {:.3} mm / {:.4} deg", s.mm(), s.deg()),
+        RobotNoise::Estimate { .. } => "with errors of a size the data tells".into(),
+    }
+}
+
 async fn run_inner(solves: &Solves, id: SolveId) -> Result<(), ServiceError> {
     let store = &solves.store;
     let solve_row = persist(solves, "starting", || store.start_solve(id)).await?;
@@ -332,11 +345,13 @@ async fn run_inner(solves: &Solves, id: SolveId) -> Result<(), ServiceError> {
         reason: format!("robot model '{}': {e}", session.robot),
     })?;
     let ds = session_dataset(&session, &captures);
+    let robot_noise = solves.robot_noise;
     let line = format!(
-        "solving {} captures of session {} with {}",
+        "solving {} captures of session {} with {}, robot poses {}",
         captures.len(),
         session.id,
-        method.name()
+        method.name(),
+        describe_robot_noise(&robot_noise)
     );
     persist(solves, "logging", || store.append_solve_log(id, &line)).await?;
     let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
@@ -350,7 +365,11 @@ async fn run_inner(solves: &Solves, id: SolveId) -> Result<(), ServiceError> {
                 let _ = tx.send((iteration, cost));
             }
         };
-        let mut sol = solve(problem, method, &SolveOptions::default(), &mut report)?;
+        let opts = SolveOptions {
+            robot_noise,
+            ..SolveOptions::default()
+        };
+        let mut sol = solve(problem, method, &opts, &mut report)?;
         skipped.append(&mut sol.skipped);
         sol.skipped = skipped;
         Ok::<_, crate::calib::SolveError>(Calibration::from_solution(&sol))

@@ -3,7 +3,7 @@
 //! the store. Every export is read back with armcal's readers and checked against
 //! armcal's own FK and projection.
 
-use crate::common::{IMAGE, Server};
+use crate::common::{IMAGE, Server, options};
 use armcal::calib::{CALIBRATION_FORMAT, Calibration, ResidualSummary};
 use armcal::camera_model::Intrinsics;
 use armcal::export::{camera, parse_json, ur, urdf};
@@ -372,5 +372,53 @@ async fn diff_rollback_and_roles() {
     ] {
         assert!(doc["paths"][path][method].is_object(), "{path}");
     }
+    srv.stop().await;
+}
+
+/// `[calibration] robot_sigma` reaches the daemon's solves: with fixed pose-error
+/// levels the calibration records them (and a pose error per capture), and the solve's
+/// log says how the poses were treated; the default treats them as exact.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_configured_robot_sigma_reaches_every_solve() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut opts = options(&dir.path().join("data"));
+    opts.config.calibration.robot_sigma = "0.3,0.03".into();
+    let srv = Server::start_with(opts, false).await;
+    let session = srv.run_session(3, 4, 0).await;
+    let cal = srv.solve(session, "ba").await;
+    let (s, rec) = srv.get(&format!("/calibrations/{cal}")).await;
+    assert_eq!(s, 200, "{rec}");
+    let noise = &rec["calibration"]["noise"];
+    assert!(
+        (noise["robot_mm"].as_f64().unwrap() - 0.3).abs() < 1e-9,
+        "{noise}"
+    );
+    assert!(
+        (noise["robot_deg"].as_f64().unwrap() - 0.03).abs() < 1e-9,
+        "{noise}"
+    );
+    assert_eq!(noise["estimated"], false, "{noise}");
+    let (_, solve) = srv.get("/solves/1").await;
+    assert!(
+        solve["log"]
+            .as_str()
+            .unwrap()
+            .contains("robot poses with errors of 0.300 mm"),
+        "{solve}"
+    );
+    srv.stop().await;
+
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(&dir.path().join("data"), false).await;
+    let session = srv.run_session(3, 4, 0).await;
+    let cal = srv.solve(session, "ba").await;
+    let (_, rec) = srv.get(&format!("/calibrations/{cal}")).await;
+    let noise = &rec["calibration"]["noise"];
+    assert!(noise.is_null() || noise["robot_mm"].is_null(), "{noise}");
+    let (_, solve) = srv.get("/solves/1").await;
+    assert!(
+        solve["log"].as_str().unwrap().contains("robot poses exact"),
+        "{solve}"
+    );
     srv.stop().await;
 }

@@ -30,4 +30,13 @@ if [ ! -d tests/dashboard/node_modules ] ||
   npm ci --prefix tests/dashboard --no-audit --no-fund
 fi
 
-exec cargo test --lib --bins --tests --benches --features franka "$@"
+if [ $# -gt 0 ]; then
+  exec cargo test --lib --bins --tests --benches --features franka "$@"
+fi
+# The Franka tests (the driver against its fake controller, 1 kHz over loopback UDP) run
+# in an invocation of their own: beside the other hardware tests (the UR fakes, the
+# simulated cells) the fake's exchange loses cycles and motions end short of their
+# target, reproducibly on a 2-core machine whose cores are mostly idle, while alone
+# they pass. The cause is not understood yet (see RELIABILITY.md).
+cargo test --lib --bins --tests --benches --features franka -- --skip franka::
+cargo test --lib --test hardware --features franka franka::

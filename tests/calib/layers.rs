@@ -91,7 +91,8 @@ fn read_sources(src: &Path) -> Vec<SourceFile> {
     out
 }
 
-fn is_test_only(attrs: &[syn::Attribute]) -> bool {
+/// Whether an item is `#[cfg(test)]` (also used by `no_print`).
+pub(crate) fn is_test_only(attrs: &[syn::Attribute]) -> bool {
     attrs.iter().any(|a| {
         a.path().is_ident("cfg")
             && a.meta

@@ -5,6 +5,7 @@
 //! `#[cfg(test)]` items (a unit test may print diagnostics the harness captures) are
 //! not checked.
 
+use crate::layers::is_test_only;
 use std::path::{Path, PathBuf};
 use syn::visit::Visit;
 
@@ -15,21 +16,6 @@ const ALLOWED: &[&str] = &["main.rs", "cli/", "planner/cli.rs"];
 
 /// The macros that write to stdout or stderr.
 const PRINTING: &[&str] = &["println", "print", "eprintln", "eprint", "dbg"];
-
-fn is_test_only(attrs: &[syn::Attribute]) -> bool {
-    attrs.iter().any(|a| {
-        a.path().is_ident("cfg")
-            && a.meta
-                .require_list()
-                .map(|l| {
-                    l.tokens
-                        .clone()
-                        .into_iter()
-                        .any(|t| matches!(&t, proc_macro2::TokenTree::Ident(i) if i == "test"))
-                })
-                .unwrap_or(false)
-    })
-}
 
 /// Printing macros named in a macro's arguments (`name !`), at any depth.
 fn printing_in_tokens(tokens: proc_macro2::TokenStream, out: &mut Vec<String>) {

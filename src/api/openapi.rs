@@ -133,58 +133,64 @@ fn error_response(description: &str) -> RefOr<Response> {
     RefOr::T(r)
 }
 
+/// Every operation of the document (the methods the API uses).
+fn operations_mut(
+    openapi: &mut OpenApi,
+) -> impl Iterator<Item = &mut utoipa::openapi::path::Operation> {
+    openapi.paths.paths.values_mut().flat_map(|item| {
+        [
+            &mut item.get,
+            &mut item.put,
+            &mut item.post,
+            &mut item.delete,
+            &mut item.patch,
+        ]
+        .into_iter()
+        .flatten()
+    })
+}
+
 impl Modify for Roles {
     fn modify(&self, openapi: &mut OpenApi) {
-        for item in openapi.paths.paths.values_mut() {
-            for op in [
-                &mut item.get,
-                &mut item.put,
-                &mut item.post,
-                &mut item.delete,
-                &mut item.patch,
-            ]
-            .into_iter()
-            .flatten()
-            {
-                for (status, r) in op.responses.responses.iter_mut() {
-                    if let RefOr::T(r) = r
-                        && r.description.is_empty()
-                    {
-                        // OpenAPI requires one; the reason phrase says enough.
-                        r.description = status
-                            .parse::<u16>()
-                            .ok()
-                            .and_then(|s| axum::http::StatusCode::from_u16(s).ok())
-                            .and_then(|s| s.canonical_reason())
-                            .unwrap_or("Answer")
-                            .to_string();
-                    }
+        for op in operations_mut(openapi) {
+            for (status, r) in op.responses.responses.iter_mut() {
+                if let RefOr::T(r) = r
+                    && r.description.is_empty()
+                {
+                    // OpenAPI requires one; the reason phrase says enough.
+                    r.description = status
+                        .parse::<u16>()
+                        .ok()
+                        .and_then(|s| axum::http::StatusCode::from_u16(s).ok())
+                        .and_then(|s| s.canonical_reason())
+                        .unwrap_or("Answer")
+                        .to_string();
                 }
-                let role = least_role(op);
-                let needs = if role == PUBLIC {
-                    "Public: no token needed.".to_string()
-                } else {
-                    format!("Least role: `{role}`.")
-                };
-                op.description = Some(match op.description.take() {
-                    Some(d) if !d.is_empty() => format!("{d}\n\n{needs}"),
-                    _ => needs,
-                });
-                op.extensions.get_or_insert_with(Default::default).insert(
-                    ROLE_EXTENSION.into(),
-                    serde_json::Value::String(role.clone()),
-                );
-                if role != PUBLIC {
-                    let responses = &mut op.responses.responses;
-                    for (status, text) in [
-                        ("401", "No bearer token, or an unknown or revoked one"),
-                        ("403", "The token's role is below the least role"),
-                        ("429", "Too many failed token checks from this address"),
-                    ] {
-                        responses
-                            .entry(status.into())
-                            .or_insert_with(|| error_response(text));
-                    }
+            }
+            let role = least_role(op);
+            let needs = if role == PUBLIC {
+                "Public: no token needed.".to_string()
+            } else {
+                format!("Least role: `{role}`.")
+            };
+            op.description = Some(match op.description.take() {
+                Some(d) if !d.is_empty() => format!("{d}\n\n{needs}"),
+                _ => needs,
+            });
+            op.extensions.get_or_insert_with(Default::default).insert(
+                ROLE_EXTENSION.into(),
+                serde_json::Value::String(role.clone()),
+            );
+            if role != PUBLIC {
+                let responses = &mut op.responses.responses;
+                for (status, text) in [
+                    ("401", "No bearer token, or an unknown or revoked one"),
+                    ("403", "The token's role is below the least role"),
+                    ("429", "Too many failed token checks from this address"),
+                ] {
+                    responses
+                        .entry(status.into())
+                        .or_insert_with(|| error_response(text));
                 }
             }
         }
@@ -282,21 +288,10 @@ impl Modify for WithoutAuth {
                  only): no token is checked and every caller has the admin role.",
             );
         }
-        for item in openapi.paths.paths.values_mut() {
-            for op in [
-                &mut item.get,
-                &mut item.put,
-                &mut item.post,
-                &mut item.delete,
-                &mut item.patch,
-            ]
-            .into_iter()
-            .flatten()
-            {
-                op.security = None;
-                for status in ["401", "403", "429"] {
-                    op.responses.responses.remove(status);
-                }
+        for op in operations_mut(openapi) {
+            op.security = None;
+            for status in ["401", "403", "429"] {
+                op.responses.responses.remove(status);
             }
         }
     }

@@ -39,9 +39,11 @@ fn arm(realistic: bool, opts: &WorldOptions) -> ArmImperfections {
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 fn run(
     method: Method,
     noise: RobotNoise,
+    compliance: bool,
     realistic: bool,
     seed: u64,
     placements: usize,
@@ -64,6 +66,7 @@ fn run(
         .collect();
     let opts = SolveOptions {
         robot_noise: noise,
+        compliance,
         ..SolveOptions::default()
     };
     let sol = solve(problem, method, &opts, &mut |_, _| {}).expect("solve");
@@ -114,7 +117,7 @@ fn main() {
     // `cargo test --all-targets` runs this binary without `--bench`: a quick smoke run
     // that the pose-error solve runs on the imperfect cell and estimates a pose noise.
     if !std::env::args().any(|a| a == "--bench") {
-        let r = run(Method::Ba, RobotNoise::estimate(), true, 1, 6, 7, 3);
+        let r = run(Method::Ba, RobotNoise::estimate(), true, true, 1, 6, 7, 3);
         let robot = r.sol.noise.and_then(|n| n.robot).expect("estimated noise");
         assert!(robot.mm() > 0.0 && robot.mm().is_finite(), "{robot:?}");
         println!(
@@ -125,7 +128,12 @@ fn main() {
         );
         return;
     }
-    let seeds: Vec<u64> = (1..=10).collect();
+    // ROBOT_ERROR_SEEDS=N runs the accuracy table on seeds 1..=N (default 10).
+    let n_seeds: u64 = std::env::var("ROBOT_ERROR_SEEDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(10);
+    let seeds: Vec<u64> = (1..=n_seeds).collect();
     println!(
         "## Accuracy on the exact and the imperfect cell ({} seeds, {NOISE_PX} px corners, 10 test poses per placement)",
         seeds.len()
@@ -136,15 +144,17 @@ fn main() {
     println!("|---|---|---|---|---|---|---|---|---|---|");
     for realistic in [false, true] {
         for poses in [7, 14] {
-            for (method, noise, name) in [
-                (Method::Ba, RobotNoise::Exact, "exact"),
-                (Method::Ba, RobotNoise::estimate(), "estimated error"),
-                (Method::HandEye, RobotNoise::Exact, "exact"),
-                (Method::HandEye, RobotNoise::estimate(), "estimated error"),
+            for (method, noise, compliance, name) in [
+                (Method::Ba, RobotNoise::Exact, false, "exact"),
+                (Method::Ba, RobotNoise::estimate(), false, "estimated error"),
+                (Method::Ba, RobotNoise::Exact, true, "exact, compliance"),
+                (Method::Ba, RobotNoise::estimate(), true, "estimated error, compliance"),
+                (Method::HandEye, RobotNoise::Exact, false, "exact"),
+                (Method::HandEye, RobotNoise::estimate(), false, "estimated error"),
             ] {
                 let runs: Vec<Run> = seeds
                     .iter()
-                    .map(|&s| run(method, noise, realistic, s, 6, poses, 10))
+                    .map(|&s| run(method, noise, compliance, realistic, s, 6, poses, 10))
                     .collect();
                 let pick = |f: &dyn Fn(&Run) -> f64| mean(&runs.iter().map(f).collect::<Vec<_>>());
                 let robot = |f: &dyn Fn(&armcal::calib::RobotSigma) -> f64| {
@@ -177,7 +187,9 @@ fn main() {
         }
     }
     println!();
-    println!("## Covariance honesty, imperfect cell (20 seeds, 42 images, pose errors estimated)");
+    println!(
+        "## Covariance honesty, imperfect cell (20 seeds, 42 images, pose errors and compliance estimated)"
+    );
     println!(
         "| seeds | predicted RMS mm (mean) | observed RMS mm (mean) | observed / predicted: min | median | max |"
     );
@@ -185,7 +197,7 @@ fn main() {
     let mut ratios = Vec::new();
     let (mut predicted_sum, mut observed_sum) = (0.0, 0.0);
     for seed in 1..=20 {
-        let r = run(Method::Ba, RobotNoise::estimate(), true, seed, 6, 7, 10);
+        let r = run(Method::Ba, RobotNoise::estimate(), true, true, seed, 6, 7, 10);
         let test: Vec<Vec<f64>> = r
             .sol
             .problem
@@ -214,18 +226,21 @@ fn main() {
     }
     println!();
     println!("## Solve time, imperfect cell (seed 1), best of runs");
-    println!("| images | exact poses ms | pose errors estimated ms | ratio |");
+    println!("| images | exact poses, rigid ms | pose errors and compliance estimated ms | ratio |");
     println!("|---|---|---|---|");
     for (placements, poses, reps) in [(6, 7, 5), (10, 100, 2)] {
-        let ms = |noise: RobotNoise| {
+        let ms = |noise: RobotNoise, compliance: bool| {
             best_ms(reps, || {
-                run(Method::Ba, noise, true, 1, placements, poses, 1)
+                run(Method::Ba, noise, compliance, true, 1, placements, poses, 1)
                     .sol
                     .timings
                     .solve_ms
             })
         };
-        let (exact, eiv) = (ms(RobotNoise::Exact), ms(RobotNoise::estimate()));
+        let (exact, eiv) = (
+            ms(RobotNoise::Exact, false),
+            ms(RobotNoise::estimate(), true),
+        );
         println!(
             "| {} | {exact:.1} | {eiv:.1} | {:.2} |",
             placements * poses,

@@ -32,13 +32,16 @@ pub struct CameraArm {
     pub t_ee_cam: Pose,
     /// Intrinsics.
     pub intrinsics: Intrinsics,
+    /// Joint compliance under gravity, rad/Nm per joint (empty: rigid).
+    pub compliance: Vec<f64>,
 }
 
 impl CameraArm {
     fn t_base_cam(&self, problem: &Problem, o: usize) -> Pose {
         let ob = &problem.observations[o];
         let ee = match (&ob.joints, &ob.flange_pose) {
-            (Some(q), _) => fk(&self.mdh, q).unwrap_or_else(|_| Pose::identity()),
+            (Some(q), _) => fk(&self.mdh, &problem.deflected_joints(q, &self.compliance))
+                .unwrap_or_else(|_| Pose::identity()),
             (None, Some(p)) => *p,
             _ => Pose::identity(),
         };
@@ -419,6 +422,7 @@ mod tests {
             mdh: world.true_mdh.clone(),
             t_ee_cam: world.t_ee_cam,
             intrinsics: world.intrinsics,
+            compliance: Vec::new(),
         };
         // The truth against itself: no error, also with its own poses given explicitly.
         let own: Vec<Option<Pose>> = problem

@@ -124,6 +124,7 @@ pub fn initialize(
         boards: vec![Pose::identity(); problem.placements],
         image_poses: poses,
         pose_errors: Vec::new(),
+        compliance: Vec::new(),
     };
     let n = problem.board.corner_count();
     let symmetric = (problem.board.cols % 2) == (problem.board.rows % 2);

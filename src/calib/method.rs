@@ -116,6 +116,11 @@ pub struct SolveOptions {
     /// ([`crate::camera_model::INTRINSIC_NAMES`] order; px, then unitless), for known
     /// intrinsics that may still move a little (`ba`, `hand-eye`); `None`: no prior.
     pub intrinsics_prior: Option<[f64; 9]>,
+    /// Whether `ba` estimates each joint's compliance under gravity (rad/Nm; see
+    /// [`super::State::compliance`]), where the robot model has link inertials and the
+    /// captures have joints. Off by default, like `robot_noise`, until it is shown to
+    /// cost nothing on a rigid arm.
+    pub compliance: bool,
 }
 
 impl Default for SolveOptions {
@@ -134,6 +139,7 @@ impl Default for SolveOptions {
             robot_noise: RobotNoise::Exact,
             pixel_sigma_px: 0.3,
             intrinsics_prior: None,
+            compliance: false,
         }
     }
 }

@@ -79,6 +79,15 @@ pub struct Calibration {
     /// captures whose robot pose stood out (older files have none).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub model_check: Option<super::model_check::ModelCheck>,
+    /// Joint compliance under gravity, rad/Nm, one per joint, where the solve estimated
+    /// it: the arm stands at `q + c ⊙ τ(q)` where its encoders read `q`, with `τ` the
+    /// joints' static gravity torques from the robot model's link masses and `payload`
+    /// (absent: a rigid arm).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub compliance: Vec<f64>,
+    /// The payload the gravity torques were computed with (with `compliance` only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub payload: Option<crate::kinematics::gravity::Payload>,
     /// armcal version that wrote it.
     #[serde(default)]
     pub armcal_version: String,
@@ -256,6 +265,8 @@ impl Calibration {
                 estimated: sol.noise_estimated,
             }),
             model_check: sol.model_check.clone(),
+            compliance: sol.state.compliance.clone(),
+            payload: (!sol.state.compliance.is_empty()).then_some(sol.problem.payload),
             armcal_version: env!("CARGO_PKG_VERSION").into(),
             report,
         }
@@ -269,6 +280,7 @@ impl Calibration {
             t_ee_cam: pose_from_rows(&self.hand_eye)
                 .map_err(|e| CalibrationError::Invalid(format!("hand_eye: {e}")))?,
             intrinsics: self.intrinsics,
+            compliance: self.compliance.clone(),
         })
     }
 

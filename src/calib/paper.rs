@@ -618,6 +618,7 @@ pub fn solve_paper(
         intrinsics: !matches!(method, Method::PaperSmall | Method::Rgbd),
         boards: false,
         image_poses: method == Method::PaperFull,
+        compliance: false,
     };
     let mut layout = Layout::new(
         &state.mdh,
@@ -757,6 +758,7 @@ mod tests {
                 })
                 .collect(),
             pose_errors: Vec::new(),
+            compliance: Vec::new(),
         };
         // Move away from the optimum.
         state.t_ee_cam = perturb(
@@ -779,6 +781,7 @@ mod tests {
             intrinsics: true,
             boards: false,
             image_poses: true,
+            compliance: false,
         };
         let layout = Layout::new(
             &state.mdh,

@@ -14,7 +14,8 @@ use super::state::{Layout, State};
 use crate::camera_model::Intrinsics;
 use crate::geometry::Pose;
 use crate::geometry::skew;
-use crate::kinematics::{RobotModel, fk, fk_with_jacobians};
+use crate::kinematics::gravity::{Payload, deflection, gravity_torques};
+use crate::kinematics::{ParamKind, RobotModel, fk, fk_with_jacobians};
 use crate::target::{BoardSpec, ImageSize};
 use nalgebra::{
     DMatrix, DVector, Matrix3, Matrix6, Point3, SMatrix, SVector, Vector2, Vector3, Vector6,
@@ -81,6 +82,9 @@ pub struct Problem {
     pub object_points: Vec<Point3<f64>>,
     /// Laser-tracker measurements, where the dataset has `tracker.csv`.
     pub tracker: Vec<TrackerMeasurement>,
+    /// What the arm carries on its flange (the dataset's `"payload"`; none declared is
+    /// a zero payload), for the gravity torques of the compliance model.
+    pub payload: Payload,
 }
 
 /// A 16-bit depth image in millimetres aligned to the colour image.
@@ -118,14 +122,87 @@ impl Problem {
     pub fn has_joints(&self) -> bool {
         self.observations.iter().all(|o| o.joints.is_some())
     }
-    /// `t_base_ee` of an observation under the kinematics of `state`.
+    /// `t_base_ee` of an observation under the kinematics (and joint compliance) of
+    /// `state`.
     pub fn t_base_ee(&self, state: &State, o: usize) -> Pose {
         let obs = &self.observations[o];
         match (&obs.joints, &obs.flange_pose) {
-            (Some(q), _) => fk(&state.mdh, q).unwrap_or_else(|_| Pose::identity()),
+            (Some(q), _) => fk(&state.mdh, &self.deflected_joints(q, &state.compliance))
+                .unwrap_or_else(|_| Pose::identity()),
             (None, Some(p)) => *p,
             (None, None) => Pose::identity(),
         }
+    }
+
+    /// Static gravity torques at observation `o`'s reported joints (Nm, one per joint),
+    /// from the model's link inertials and [`Problem::payload`], on the *nominal*
+    /// kinematics: a fixed function of the reported joints, so the compliance model
+    /// `q + c ⊙ τ(q)` is linear in the compliances `c` and its Jacobian exact. `None`
+    /// without joints or without link inertials in the model.
+    pub fn gravity_torques(&self, o: usize) -> Option<Vec<f64>> {
+        self.gravity_torques_at(self.observations[o].joints.as_ref()?)
+    }
+
+    /// [`Problem::gravity_torques`] at any reported joints `q` (radians).
+    pub fn gravity_torques_at(&self, q: &[f64]) -> Option<Vec<f64>> {
+        let links = self.model.inertials.as_ref()?;
+        gravity_torques(&self.model.nominal, links, q, &self.payload).ok()
+    }
+
+    /// The joints the arm really stands at under compliance `c` (rad/Nm per joint;
+    /// empty is a rigid arm) where its encoders read `q`: `q + c ⊙ τ(q)`.
+    pub fn deflected_joints(&self, q: &[f64], compliance: &[f64]) -> Vec<f64> {
+        if compliance.iter().all(|c| *c == 0.0) {
+            return q.to_vec();
+        }
+        match self.gravity_torques_at(q) {
+            Some(tau) => q
+                .iter()
+                .zip(deflection(compliance, &tau))
+                .map(|(q, d)| q + d)
+                .collect(),
+            None => q.to_vec(),
+        }
+    }
+
+    /// `t_base_ee` at reported joints `q` under the kinematics and compliance of
+    /// `state` and, with `jacobian`, the spatial twist (base frame, `(ω, v)`) it gets
+    /// from a unit step of each free kinematic and compliance column of `layout`, as
+    /// `(column, twist)`. A compliance moves joint j by `τ_j` per unit, as its zero
+    /// offset `theta` moves it by one, so its twist is that of `theta` times `τ_j`.
+    pub fn flange_and_twists(
+        &self,
+        state: &State,
+        layout: &Layout,
+        q: &[f64],
+        jacobian: bool,
+    ) -> Option<(Pose, Vec<(usize, Vector6<f64>)>)> {
+        let q_arm = self.deflected_joints(q, &state.compliance);
+        if !jacobian {
+            return Some((fk(&state.mdh, &q_arm).ok()?, Vec::new()));
+        }
+        let chain = fk_with_jacobians(&state.mdh, &q_arm).ok()?;
+        let mut columns: Vec<(usize, Vector6<f64>)> = layout
+            .kin_cols
+            .iter()
+            .zip(&chain.params)
+            .filter_map(|(c, t)| Some(((*c)?, *t)))
+            .collect();
+        if layout.compliance_cols.iter().any(Option::is_some)
+            && let Some(tau) = self.gravity_torques_at(q)
+        {
+            for (j, c) in layout.compliance_cols.iter().enumerate() {
+                let theta = layout
+                    .kin_params
+                    .iter()
+                    .position(|p| *p == (j, ParamKind::Theta))
+                    .and_then(|i| chain.params.get(i));
+                if let (Some(c), Some(t), Some(tau)) = (c, theta, tau.get(j)) {
+                    columns.push((*c, *t * *tau));
+                }
+            }
+        }
+        Some((chain.t_base_ee, columns))
     }
 }
 
@@ -376,12 +453,8 @@ fn obs_frame(
 ) -> Option<ObsFrame> {
     let ob = &problem.observations[o];
     let p = ob.placement;
-    let (t_base_ee, twists) = match (&ob.joints, &ob.flange_pose) {
-        (Some(q), _) if jacobian => {
-            let j = fk_with_jacobians(&state.mdh, q).ok()?;
-            (j.t_base_ee, j.params)
-        }
-        (Some(q), _) => (fk(&state.mdh, q).ok()?, Vec::new()),
+    let (t_base_ee, kin) = match (&ob.joints, &ob.flange_pose) {
+        (Some(q), _) => problem.flange_and_twists(state, layout, q, jacobian)?,
         (None, Some(f)) => (*f, Vec::new()),
         (None, None) => return None,
     };
@@ -395,14 +468,8 @@ fn obs_frame(
         }
         None => (t_base_ee, None),
     };
-    let mut kin = Vec::new();
     let mut direct = Vec::new();
     if jacobian {
-        for (i, c) in layout.kin_cols.iter().enumerate() {
-            if let (Some(c), Some(t)) = (c, twists.get(i)) {
-                kin.push((*c, *t));
-            }
-        }
         for k in 0..6 {
             if let Some(c) = layout.he_cols[k] {
                 direct.push((c, RED_HAND_EYE + k));
@@ -737,7 +804,10 @@ mod tests {
             boards: vec![Pose::identity(); 2],
             image_poses: vec![],
             pose_errors: vec![],
+            // A light arm's joints: 2e3-2e4 Nm/rad.
+            compliance: (0..7).map(|_| rng.random_range(5e-5..5e-4)).collect(),
         };
+        state.compliance.truncate(model.nominal.joints());
         let problem = Problem {
             model,
             board,
@@ -749,6 +819,10 @@ mod tests {
             placements: 2,
             object_points: board.object_points(),
             tracker: Vec::new(),
+            payload: Payload {
+                mass_kg: 1.2,
+                com_m: [0.01, -0.02, 0.05],
+            },
         };
         // Put each board 0.5 m in front of the first camera that sees it.
         for p in 0..2 {
@@ -771,8 +845,12 @@ mod tests {
     fn ba_jacobian_matches_central_differences() {
         for robot in ["panda", "ur5e"] {
             let (problem, state) = random_problem(robot);
-            let all = Blocks::BA;
+            let all = Blocks {
+                compliance: true,
+                ..Blocks::BA
+            };
             let layout = Layout::new(&state.mdh, 2, 0, all, &|_| None);
+            assert!(layout.compliance_cols.iter().any(Option::is_some));
             let h = 1e-6;
             for o in 0..problem.observations.len() {
                 for k in [0, 5, 11] {
@@ -809,10 +887,19 @@ mod tests {
         // the dense corner Jacobians (whose columns the test above checks).
         for (robot, loss) in [("panda", Loss::Huber(1.0)), ("ur5e", Loss::Cauchy(2.0))] {
             let (problem, state) = random_problem(robot);
-            let all = Blocks::BA;
+            let all = Blocks {
+                compliance: true,
+                ..Blocks::BA
+            };
             let mut layout = Layout::new(&state.mdh, 2, 0, all, &|_| None);
             // Some fixed columns in every block, as identifiability leaves them.
-            for name in ["joint2.d", "hand_eye.ty", "intrinsics.k3", "board1.rz"] {
+            for name in [
+                "joint2.d",
+                "hand_eye.ty",
+                "intrinsics.k3",
+                "board1.rz",
+                "joint3.compliance",
+            ] {
                 let idx = layout.params.iter().position(|p| p.name == name).unwrap();
                 layout.fix(idx, "test".into());
             }

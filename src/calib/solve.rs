@@ -142,6 +142,10 @@ pub fn solve(
     }
     let blocks = Blocks {
         kinematics: method == Method::Ba,
+        compliance: opts.compliance
+            && method == Method::Ba
+            && problem.model.inertials.is_some()
+            && problem.has_joints(),
         ..Blocks::BA
     };
     let mut layout = Layout::new(&state.mdh, problem.placements, 0, blocks, &|_| None);

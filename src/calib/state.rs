@@ -3,9 +3,10 @@
 //! [`State`] holds every quantity a method may estimate, in physical form: the MDH table,
 //! `t_ee_cam`, intrinsics, `t_base_board` per placement and `t_cam_board` per
 //! observation. [`Layout`] lists the scalar parameters by name (`joint3.alpha`,
-//! `hand_eye.tx`, `intrinsics.fx`, `board2.rz`, `image5.tx`) with a free/fixed flag and
-//! the reason a fixed one is fixed. Only free parameters get a column in Jacobians,
-//! normal equations and covariances, and every report indexes through the layout.
+//! `hand_eye.tx`, `intrinsics.fx`, `board2.rz`, `image5.tx`, `joint2.compliance`) with
+//! a free/fixed flag and the reason a fixed one is fixed. Only free parameters get a
+//! column in Jacobians, normal equations and covariances, and every report indexes
+//! through the layout.
 //!
 //! Pose blocks are updated by box-plus (see [`crate::geometry::perturb`]): `rx, ry, rz`
 //! rotate about the parent frame's axes (radians), `tx, ty, tz` translate in the parent
@@ -33,6 +34,10 @@ pub struct State {
     /// Robot pose error `ξ = (ρ, φ)` per observation (flange frame; metres, radians;
     /// see [`super::pose_error`]); empty when the method takes the poses as exact.
     pub pose_errors: Vec<Vector6<f64>>,
+    /// Joint compliance `c_j`, rad/Nm, one per joint (empty: a rigid arm): the arm
+    /// stands at `q + c ⊙ τ(q)` where its encoders read `q` and gravity loads its
+    /// joints with torques `τ(q)` ([`super::Problem::gravity_torques`]).
+    pub compliance: Vec<f64>,
 }
 
 /// Which physical quantity a scalar parameter is.
@@ -48,6 +53,8 @@ pub enum ParamId {
     Board(usize, usize),
     /// Per-observation `t_cam_board` component.
     Image(usize, usize),
+    /// Compliance of a joint (0-based), rad/Nm.
+    Compliance(usize),
 }
 
 /// Names of the six pose components.
@@ -81,6 +88,8 @@ pub struct Layout {
     pub board_cols: Vec<[Option<usize>; 6]>,
     /// Image pose columns per observation.
     pub image_cols: Vec<[Option<usize>; 6]>,
+    /// Compliance columns per joint (empty when the method has no compliance block).
+    pub compliance_cols: Vec<Option<usize>>,
     /// Number of free parameters.
     pub n_free: usize,
     /// `Mdh::parameters()` order, cached.
@@ -100,6 +109,8 @@ pub struct Blocks {
     pub boards: bool,
     /// One camera-board pose per observation.
     pub image_poses: bool,
+    /// Joint compliance under gravity (one per joint; needs the model's link inertials).
+    pub compliance: bool,
 }
 
 impl Blocks {
@@ -110,14 +121,16 @@ impl Blocks {
         intrinsics: false,
         boards: false,
         image_poses: false,
+        compliance: false,
     };
-    /// The blocks of `ba`: everything but per-image poses.
+    /// The blocks of `ba`: everything but per-image poses and joint compliance.
     pub const BA: Blocks = Blocks {
         kinematics: true,
         hand_eye: true,
         intrinsics: true,
         boards: true,
         image_poses: false,
+        compliance: false,
     };
 }
 
@@ -186,6 +199,16 @@ impl Layout {
                 },
             ));
         }
+        // Last: where a compliance and a kinematic offset explain the same motion, the
+        // compliance is the one found redundant.
+        let compliance_joints = if blocks.compliance { mdh.joints() } else { 0 };
+        for j in 0..compliance_joints {
+            ids.push((
+                ParamId::Compliance(j),
+                format!("{}.compliance", mdh.row_name(j)),
+                None,
+            ));
+        }
         let mut layout = Layout {
             params: Vec::with_capacity(ids.len()),
             kin_cols: vec![None; kin_params.len()],
@@ -193,6 +216,7 @@ impl Layout {
             intr_cols: [None; 9],
             board_cols: vec![[None; 6]; placements],
             image_cols: vec![[None; 6]; observations],
+            compliance_cols: vec![None; compliance_joints],
             n_free: 0,
             kin_params,
         };
@@ -217,6 +241,7 @@ impl Layout {
         self.intr_cols = [None; 9];
         self.board_cols.iter_mut().for_each(|c| *c = [None; 6]);
         self.image_cols.iter_mut().for_each(|c| *c = [None; 6]);
+        self.compliance_cols.iter_mut().for_each(|c| *c = None);
         for p in &mut self.params {
             if p.fixed_reason.is_some() {
                 p.column = None;
@@ -233,6 +258,7 @@ impl Layout {
                 ParamId::Intrinsic(k) => self.intr_cols[k] = Some(col),
                 ParamId::Board(b, k) => self.board_cols[b][k] = Some(col),
                 ParamId::Image(o, k) => self.image_cols[o][k] = Some(col),
+                ParamId::Compliance(j) => self.compliance_cols[j] = Some(col),
             }
             col += 1;
         }
@@ -277,6 +303,12 @@ impl Layout {
         for (o, pose) in s.image_poses.iter_mut().enumerate() {
             if o < self.image_cols.len() {
                 *pose = step(&self.image_cols[o], pose);
+            }
+        }
+        if self.compliance_cols.iter().any(Option::is_some) {
+            s.compliance.resize(self.compliance_cols.len(), 0.0);
+            for (c, col) in s.compliance.iter_mut().zip(&self.compliance_cols) {
+                *c += get(*col);
             }
         }
         s

@@ -85,6 +85,7 @@ pub fn calibrate_from_tracker(
             intrinsics: false,
             boards: false,
             image_poses: false,
+            compliance: false,
         },
         &|_| None,
     );
@@ -181,6 +182,7 @@ pub fn calibrate_from_tracker(
             intrinsics: false,
             boards: false,
             image_poses: false,
+            compliance: false,
         },
         &|_| None,
     );

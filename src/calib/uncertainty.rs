@@ -2,7 +2,7 @@
 //!
 //! For captures i and j, the point `p` 0.5 m in front of camera i is predicted in
 //! camera j as `p_j = C_j⁻¹ C_i p` with `C = t_base_ee(q) t_ee_cam`. Its Jacobian with
-//! respect to the free kinematic and hand-eye parameters follows from the spatial
+//! respect to the free kinematic, compliance and hand-eye parameters follows from the spatial
 //! twists of `C_i` and `C_j`: `dp_j = R_jᵀ [(ω_i − ω_j) × P + v_i − v_j]`, `P = C_i p`.
 //! Propagating the parameter covariance gives `E|δp_j|² = tr(J Σ Jᵀ)`; the RMS over
 //! pairs is the predicted counterpart of the true point-in-camera error.
@@ -14,7 +14,6 @@
 
 use super::method::Solution;
 use crate::geometry::Pose;
-use crate::kinematics::fk_with_jacobians;
 use nalgebra::{DMatrix, Point3, Vector3};
 
 /// Depth of the probe point in front of the camera, metres (as in the evaluation).
@@ -32,18 +31,19 @@ type ColumnTwist = (usize, Vector3<f64>, Vector3<f64>);
 /// Camera pose and its spatial twists (base frame) for every free column that moves it.
 /// Also returns the flange origin (base frame).
 fn camera_twists(sol: &Solution, q: &[f64]) -> Option<(Pose, Vec<ColumnTwist>, Vector3<f64>)> {
-    let chain = fk_with_jacobians(&sol.state.mdh, q).ok()?;
-    let t_be = chain.t_base_ee;
-    let mut out = Vec::new();
-    for (i, c) in sol.layout.kin_cols.iter().enumerate() {
-        if let (Some(c), Some(t)) = (c, chain.params.get(i)) {
-            out.push((
+    let (t_be, columns) = sol
+        .problem
+        .flange_and_twists(&sol.state, &sol.layout, q, true)?;
+    let mut out: Vec<ColumnTwist> = columns
+        .iter()
+        .map(|(c, t)| {
+            (
                 *c,
                 Vector3::new(t[0], t[1], t[2]),
                 Vector3::new(t[3], t[4], t[5]),
-            ));
-        }
-    }
+            )
+        })
+        .collect();
     let t_ec = sol.state.t_ee_cam.translation.vector;
     for k in 0..6 {
         if let Some(c) = sol.layout.he_cols[k] {

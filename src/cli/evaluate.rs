@@ -64,6 +64,8 @@ pub fn run(a: EvaluateArgs) -> anyhow::Result<()> {
             mdh,
             t_ee_cam: pose_from_rows(&truth.hand_eye)?,
             intrinsics: truth.intrinsics,
+            // The truth's own sag is in its recorded true flange poses.
+            compliance: Vec::new(),
         };
         // An imperfect simulated arm records its true flange poses: the truth's camera
         // sits there, not at the true kinematics of the reported joints.

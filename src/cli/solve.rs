@@ -41,6 +41,11 @@ pub struct SolveArgs {
     /// `MM,DEG` (known standard deviations of the flange's translation and rotation).
     #[arg(long, default_value = "exact")]
     robot_sigma: String,
+    /// Estimate each joint's compliance under gravity with the kinematics (`ba` only;
+    /// the robot model needs link masses, and the dataset's `payload` is used): for a
+    /// light arm whose joints sag under its own weight and its tool.
+    #[arg(long)]
+    compliance: bool,
     /// Known intrinsics to start from instead of estimating them from the images: an
     /// armcal calibration.json, a ROS camera_info YAML or an OpenCV FileStorage YAML.
     /// They stay free unless --fix 'intrinsics.*' holds them or --intrinsics-prior
@@ -121,6 +126,7 @@ pub fn run(a: SolveArgs) -> anyhow::Result<()> {
         fix: a.fix.clone(),
         free: a.free.clone(),
         robot_noise,
+        compliance: a.compliance,
         nominal_intrinsics: known_intrinsics,
         intrinsics_prior,
         ..Default::default()
@@ -223,6 +229,13 @@ fn print_table(sol: &Solution) {
             ParamId::Intrinsic(k) => (f64::NAN, sol.state.intrinsics.to_array()[k], "", 1.0),
             ParamId::HandEye(_) | ParamId::Board(..) => continue,
             ParamId::Image(..) => continue,
+            // Nominally rigid; shown in µrad/Nm (a stiffness of 2e4 Nm/rad is 50).
+            ParamId::Compliance(j) => (
+                0.0,
+                sol.state.compliance.get(j).copied().unwrap_or(0.0),
+                "µrad/Nm",
+                1e6,
+            ),
         };
         let std = p
             .column

@@ -15,12 +15,17 @@ pub struct CalibrationSection {
     /// `"0.3,0.03"` (a pose error per capture with these standard deviations per axis,
     /// mm and degrees, in the flange frame).
     pub robot_sigma: String,
+    /// `compliance`: whether `ba` solves estimate each joint's compliance under gravity,
+    /// as `armcal solve --compliance` does (needs a robot model with link masses; the
+    /// gravity torques use `[robot] payload_kg` and `payload_com_m`).
+    pub compliance: bool,
 }
 
 impl Default for CalibrationSection {
     fn default() -> Self {
         CalibrationSection {
             robot_sigma: "exact".into(),
+            compliance: false,
         }
     }
 }
@@ -50,6 +55,7 @@ mod tests {
     fn robot_sigma_parses_or_names_the_key() {
         let s = |t: &str| CalibrationSection {
             robot_sigma: t.into(),
+            ..CalibrationSection::default()
         };
         assert_eq!(
             CalibrationSection::default().robot_noise(),

@@ -104,6 +104,7 @@ impl Problem {
             placements: next,
             object_points: ds.board.object_points(),
             tracker: Vec::new(),
+            payload: ds.payload.unwrap_or_default(),
         };
         (problem, skipped)
     }

@@ -78,6 +78,7 @@ pub fn corner_problem(
         placements: world.boards.len(),
         object_points: world.board.object_points(),
         tracker: Vec::new(),
+        payload: Default::default(),
     };
     Ok((world, problem))
 }
@@ -141,6 +142,7 @@ pub fn imperfect_corner_problem(
         placements: world.boards.len(),
         object_points: world.board.object_points(),
         tracker: Vec::new(),
+        payload: arm.options.compliance.as_ref().map(|c| c.payload).unwrap_or_default(),
     };
     Ok((world, problem, true_poses))
 }
@@ -275,6 +277,7 @@ pub fn true_model(world: &World) -> CameraArm {
         mdh,
         t_ee_cam: world.t_ee_cam,
         intrinsics: world.intrinsics,
+        compliance: Vec::new(),
     }
 }
 
@@ -284,6 +287,7 @@ pub fn solved_model(sol: &Solution) -> CameraArm {
         mdh: sol.state.mdh.clone(),
         t_ee_cam: sol.state.t_ee_cam,
         intrinsics: sol.state.intrinsics,
+        compliance: sol.state.compliance.clone(),
     }
 }
 

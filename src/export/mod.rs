@@ -342,6 +342,8 @@ pub(crate) mod testing {
             },
             noise: None,
             model_check: None,
+            compliance: Vec::new(),
+            payload: None,
             armcal_version: "test".into(),
             report: serde_json::Value::Null,
         };

@@ -98,6 +98,7 @@ impl InformationModel {
             intrinsics: true,
             boards: true,
             image_poses: false,
+            compliance: false,
         };
         let layout = Layout::new(mdh, 1, 0, blocks, &|_| None);
         let mut scale = DVector::zeros(layout.n_free);
@@ -122,6 +123,9 @@ impl InformationModel {
                 },
                 ParamId::Board(_, k) if k < 3 => prior.board_rotation,
                 ParamId::Board(_, _) | ParamId::Image(_, _) => prior.board_translation,
+                // Not in this layout (no compliance block); a light arm's joint
+                // compliance is of the order of 1e-4 rad/Nm.
+                ParamId::Compliance(_) => 1e-4,
             };
         }
         let state = State {
@@ -131,6 +135,7 @@ impl InformationModel {
             boards: vec![*t_base_board],
             image_poses: vec![],
             pose_errors: vec![],
+            compliance: Vec::new(),
         };
         Self {
             model: model.clone(),

@@ -368,6 +368,8 @@ mod tests {
             },
             noise: None,
             model_check: None,
+            compliance: Vec::new(),
+            payload: None,
             armcal_version: "test".into(),
             report: serde_json::Value::Null,
         };

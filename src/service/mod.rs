@@ -257,6 +257,8 @@ impl Service {
             data,
             nominal,
             robot_noise,
+            compliance,
+            payload,
         } = settings;
         let cell = Arc::new(cell::Cell::new(cell, motion_limits, settle));
         let events = events::Events::new();
@@ -281,7 +283,11 @@ impl Service {
             tasks.clone(),
             cell.robot_name().to_string(),
             data,
-            robot_noise,
+            solves::SolveSettings {
+                robot_noise,
+                compliance,
+                payload,
+            },
         ));
         let schedules = Arc::new(schedules::Schedules::new(
             store.clone(),

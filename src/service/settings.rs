@@ -8,6 +8,7 @@ use crate::geometry::Pose;
 use crate::hardware::MotionLimits;
 use crate::hardware::sim::SimCell;
 use crate::kinematics::NominalTable;
+use crate::kinematics::gravity::Payload;
 use crate::target::BoardSpec;
 use std::time::Duration;
 
@@ -37,6 +38,11 @@ pub struct ServiceSettings {
     pub nominal: Option<NominalTable>,
     /// `[calibration] robot_sigma`: how every solve treats the arm's reported poses.
     pub robot_noise: RobotNoise,
+    /// `[calibration] compliance`: whether `ba` solves estimate joint compliance.
+    pub compliance: bool,
+    /// `[robot] payload_kg` / `payload_com_m`: what the flange carries, for the gravity
+    /// torques of the compliance model (sessions without a payload of their own).
+    pub payload: Option<Payload>,
 }
 
 impl ServiceSettings {
@@ -54,6 +60,8 @@ impl ServiceSettings {
             data: cfg.data.clone(),
             nominal: None,
             robot_noise: cfg.calibration.robot_noise(),
+            compliance: cfg.calibration.compliance,
+            payload: cfg.robot.payload(),
         })
     }
 }

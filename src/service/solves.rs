@@ -14,6 +14,7 @@ use super::tasks::{Tasks, blocking, lock};
 use crate::calib::{Calibration, Method, Problem, RobotNoise, SolveOptions, solve};
 use crate::config::DataSection;
 use crate::dataset::{Capture, DATASET_FORMAT, Dataset};
+use crate::kinematics::gravity::Payload;
 use crate::store::{
     CalibrationId, CalibrationRecord, CaptureRecord, NewSolve, Session, SessionId, SessionState,
     Solve, SolveId, SolveOutcome, SolveStatus, Store, StoreError,
@@ -32,6 +33,17 @@ const PROGRESS_PERIOD: Duration = Duration::from_millis(100);
 const LOCK_PATIENCE: Duration = Duration::from_secs(300);
 
 /// The solves owner (see the module doc).
+/// How the daemon's solves treat the data (`[calibration]`, `[robot] payload_kg`).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct SolveSettings {
+    /// `robot_sigma`: how every solve treats the arm's reported poses.
+    pub robot_noise: RobotNoise,
+    /// `compliance`: whether `ba` estimates joint compliance under gravity.
+    pub compliance: bool,
+    /// The flange's payload for the gravity torques, where a session has none.
+    pub payload: Option<Payload>,
+}
+
 pub(super) struct Solves {
     store: Store,
     events: Events,
@@ -40,8 +52,8 @@ pub(super) struct Solves {
     robot_name: String,
     /// `[data]`: busy timeout and reserve, for [`persist`].
     data: DataSection,
-    /// `[calibration] robot_sigma`: how every solve treats the arm's reported poses.
-    robot_noise: RobotNoise,
+    /// `[calibration]` and the payload: how every solve treats the data.
+    settings: SolveSettings,
     /// Last progress each solve of this process published.
     progress: Mutex<HashMap<SolveId, SolveProgress>>,
 }
@@ -53,7 +65,7 @@ impl Solves {
         tasks: Tasks,
         robot_name: String,
         data: DataSection,
-        robot_noise: RobotNoise,
+        settings: SolveSettings,
     ) -> Self {
         Solves {
             store,
@@ -61,7 +73,7 @@ impl Solves {
             tasks,
             robot_name,
             data,
-            robot_noise,
+            settings,
             progress: Mutex::new(HashMap::new()),
         }
     }
@@ -344,14 +356,28 @@ async fn run_inner(solves: &Solves, id: SolveId) -> Result<(), ServiceError> {
         what: format!("solve {id}"),
         reason: format!("robot model '{}': {e}", session.robot),
     })?;
-    let ds = session_dataset(&session, &captures);
-    let robot_noise = solves.robot_noise;
+    let mut ds = session_dataset(&session, &captures);
+    let settings = solves.settings;
+    ds.payload = ds.payload.or(settings.payload);
+    let robot_noise = settings.robot_noise;
+    let compliance = settings.compliance && method == Method::Ba;
     let line = format!(
-        "solving {} captures of session {} with {}, robot poses {}",
+        "solving {} captures of session {} with {}, robot poses {}{}",
         captures.len(),
         session.id,
         method.name(),
-        describe_robot_noise(&robot_noise)
+        describe_robot_noise(&robot_noise),
+        if compliance {
+            match &ds.payload {
+                Some(p) => format!(
+                    ", joint compliance estimated (payload {:.3} kg)",
+                    p.mass_kg
+                ),
+                None => ", joint compliance estimated (no payload declared)".into(),
+            }
+        } else {
+            String::new()
+        }
     );
     persist(solves, "logging", || store.append_solve_log(id, &line)).await?;
     let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
@@ -367,6 +393,7 @@ async fn run_inner(solves: &Solves, id: SolveId) -> Result<(), ServiceError> {
         };
         let opts = SolveOptions {
             robot_noise,
+            compliance,
             ..SolveOptions::default()
         };
         let mut sol = solve(problem, method, &opts, &mut report)?;

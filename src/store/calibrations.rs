@@ -482,6 +482,8 @@ pub(crate) mod tests {
             },
             noise: None,
             model_check: None,
+            compliance: Vec::new(),
+            payload: None,
             armcal_version: "0.1.0".into(),
             report: serde_json::json!({}),
         }

@@ -55,6 +55,8 @@ fn calibration(robot: &str, seed: u64, scale: f64) -> (RobotModel, Calibration) 
         },
         noise: None,
         model_check: None,
+        compliance: Vec::new(),
+        payload: None,
         armcal_version: "test".into(),
         report: Value::Null,
     };

@@ -38,6 +38,8 @@ async fn estimate(sessions: &Sessions, model: &RobotModel, width: u32) -> Estima
             mdh,
             t_ee_cam,
             intrinsics,
+            // Planning needs the camera's view to a few millimetres; the sag is below.
+            compliance: _,
         } = cal;
         return Estimate {
             mdh,

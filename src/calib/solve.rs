@@ -707,6 +707,57 @@ mod tests {
     }
 
     #[test]
+    fn ba_recovers_a_known_joint_compliance() {
+        // The cell's corners projected from an arm whose joints sag by exactly the
+        // model's c ⊙ τ(q): with --compliance, ba finds c on every joint gravity loads
+        // and fits the corners to their noise; rigid, it cannot.
+        let (world, mut p) =
+            corner_problem(&WorldOptions::default(), 1, 7, 0, 0.0).expect("simulate");
+        p.payload = crate::kinematics::gravity::Payload {
+            mass_kg: 1.2,
+            com_m: [0.03, -0.01, 0.07],
+        };
+        // About 2e4 Nm/rad on the big joints, 5e3 on the wrist.
+        let truth = [0.0, 5e-5, 6e-5, 5e-5, 2e-4, 2e-4, 2e-4];
+        for o in 0..p.observations.len() {
+            let q = p.observations[o].joints.clone().expect("joints");
+            let t = crate::kinematics::fk(&world.true_mdh, &p.deflected_joints(&q, &truth))
+                .expect("fk");
+            p.observations[o].corners = world
+                .project_corners_at(&t, p.observations[o].placement)
+                .expect("in view");
+        }
+        let rigid = ba(p.clone(), &SolveOptions::default()).expect("rigid ba");
+        let opts = SolveOptions {
+            compliance: true,
+            ..SolveOptions::default()
+        };
+        let sol = ba(p, &opts).expect("ba with compliance");
+        assert_eq!(sol.state.compliance.len(), 7);
+        // Joint 1 turns about the vertical: gravity never loads it.
+        let j1 = param(&sol, "joint1.compliance");
+        assert!(j1.column.is_none(), "joint 1: {:?}", j1.fixed_reason);
+        for (j, want) in truth.iter().enumerate().skip(1) {
+            let got = sol.state.compliance[j];
+            assert!(
+                (got - want).abs() < 0.02 * want,
+                "joint {}: {got:e} rad/Nm, truth {want:e}",
+                j + 1
+            );
+        }
+        assert!(sol.rms_px.1 < 1e-3, "with compliance {} px", sol.rms_px.1);
+        assert!(
+            rigid.rms_px.1 > 20.0 * sol.rms_px.1.max(1e-4),
+            "rigid {} px",
+            rigid.rms_px.1
+        );
+        // calibration.json carries it, and the payload it was computed with.
+        let cal = super::super::Calibration::from_solution(&sol);
+        assert_eq!(cal.compliance, sol.state.compliance);
+        assert_eq!(cal.payload.map(|p| p.mass_kg), Some(1.2));
+    }
+
+    #[test]
     fn outlier_rounds_reject_corrupted_corners_and_keep_the_solution() {
         let p = problem();
         let clean = ba(p.clone(), &SolveOptions::default()).expect("ba");

@@ -94,9 +94,11 @@ pub fn solve(
         opts.kinematics.as_ref(),
     )?;
     // With pose errors modelled, the starting intrinsics come from the images alone, so
-    // that the robot's pose errors do not pull them before those errors are estimated.
-    // (Exact-pose solves keep their start, and with it the golden optimum.)
-    if opts.robot_noise.models_pose_error()
+    // that the robot's pose errors do not pull them before those errors are estimated;
+    // the closed-form hand-eye never refines them, so it gets them too (making it the
+    // two-step method: camera calibration from the images, then AX = XB). (Exact-pose
+    // solves keep their start, and with it the golden optimum.)
+    if (opts.robot_noise.models_pose_error() || matches!(method, Method::HandEyeClosedForm(_)))
         && opts.nominal_intrinsics.is_none()
         && !problem.train().is_empty()
     {
@@ -149,6 +151,9 @@ pub fn solve(
         ..Blocks::BA
     };
     let mut layout = Layout::new(&state.mdh, problem.placements, 0, blocks, &|_| None);
+    if blocks.compliance {
+        state.compliance = vec![0.0; state.mdh.joints()];
+    }
     for pat in opts.fix.iter().chain(&opts.free) {
         if !layout.params.iter().any(|p| matches_name(pat, &p.name)) {
             return Err(SolveError::UnknownParameter(pat.clone()));
@@ -348,6 +353,22 @@ pub fn solve(
             .sum::<f64>()
             + 2.0 * eval_s.prior_cost;
         let covariance = Covariance::new(&lin.jtj, sq, m);
+        // A compliance the data do not show (within COMPLIANCE_MIN_T standard deviations
+        // of a rigid joint) costs accuracy on a stiff arm for nothing: fixed rigid, and
+        // the rest solved again.
+        if let Some(cov) = &covariance {
+            let weak = insignificant_compliances(&layout, &state, cov);
+            if !weak.is_empty() {
+                for (idx, j, reason) in weak {
+                    if let Some(c) = state.compliance.get_mut(j) {
+                        *c = 0.0;
+                    }
+                    layout.fix(idx, reason);
+                }
+                layout.reindex();
+                continue 'solve;
+            }
+        }
         if let (true, Some(cov), Some(r)) = (pose_errors, &covariance, noise.robot)
             && pose_outliers.len() < MAX_POSE_DROPS
         {
@@ -456,6 +477,43 @@ pub fn solve(
     });
     sol.timings.solve_ms = t1.elapsed().as_secs_f64() * 1e3;
     Ok(sol)
+}
+
+/// A free joint compliance whose estimate lies within this many standard deviations of
+/// zero is not significant (a Wald test at about the 0.3 % level per joint).
+pub const COMPLIANCE_MIN_T: f64 = 3.0;
+
+/// Free compliance parameters that are not significant at the solution: `(layout
+/// index, joint, reason)`.
+fn insignificant_compliances(
+    layout: &Layout,
+    state: &State,
+    cov: &Covariance,
+) -> Vec<(usize, usize, String)> {
+    layout
+        .params
+        .iter()
+        .enumerate()
+        .filter_map(|(idx, p)| {
+            let (super::state::ParamId::Compliance(j), Some(c)) = (p.id, p.column) else {
+                return None;
+            };
+            let value = state.compliance.get(j).copied().unwrap_or(0.0);
+            let std = cov.std(c);
+            let t = value.abs() / std.max(1e-300);
+            (t < COMPLIANCE_MIN_T).then(|| {
+                (
+                    idx,
+                    j,
+                    format!(
+                        "held rigid: the data show no significant compliance ({:.1} ± {:.1} µrad/Nm, under {COMPLIANCE_MIN_T} standard deviations from 0)",
+                        value * 1e6,
+                        std * 1e6
+                    ),
+                )
+            })
+        })
+        .collect()
 }
 
 /// A Gaussian prior on the intrinsics (known intrinsics that may still move), as
@@ -755,6 +813,36 @@ mod tests {
         let cal = super::super::Calibration::from_solution(&sol);
         assert_eq!(cal.compliance, sol.state.compliance);
         assert_eq!(cal.payload.map(|p| p.mass_kg), Some(1.2));
+    }
+
+    #[test]
+    fn a_rigid_arm_keeps_its_rigid_optimum_with_compliance_on() {
+        // On the exact arm no compliance is significant: every joint is held rigid with
+        // the reason, and the solve lands where the rigid solve does.
+        let p = problem();
+        let rigid = ba(p.clone(), &SolveOptions::default()).expect("rigid ba");
+        let opts = SolveOptions {
+            compliance: true,
+            ..SolveOptions::default()
+        };
+        let sol = ba(p, &opts).expect("ba with compliance");
+        for j in 2..=7 {
+            let info = param(&sol, &format!("joint{j}.compliance"));
+            assert!(
+                info.fixed_reason
+                    .as_deref()
+                    .is_some_and(|r| r.starts_with("held rigid")),
+                "joint {j}: {:?}",
+                info.fixed_reason
+            );
+        }
+        assert!(sol.state.compliance.iter().all(|c| *c == 0.0));
+        let (intr, he) = difference(&sol, &rigid);
+        // Different paths to the same optimum: equal to the optimiser's tolerance.
+        assert!(
+            intr < 1e-3 && he < 1e-3,
+            "intrinsics {intr}, hand-eye {he} mm"
+        );
     }
 
     #[test]

@@ -98,6 +98,53 @@ pub fn deflection(compliance: &[f64], torques: &[f64]) -> Vec<f64> {
         .collect()
 }
 
+/// A calibrated arm's joint deflection under gravity: where the arm stands for an
+/// encoder reading, and which reading puts it at a wanted configuration. The torques
+/// are computed on `nominal` (the table the calibration started from), as the solver
+/// computed them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sag {
+    /// Compliance per joint, rad/Nm.
+    pub compliance: Vec<f64>,
+    /// The chain the gravity torques are computed on.
+    pub nominal: Mdh,
+    /// Link masses and centres of mass, one per joint.
+    pub inertials: Vec<LinkInertial>,
+    /// What the flange carries.
+    pub payload: Payload,
+}
+
+/// Fixed-point rounds of [`Sag::encoder_joints`]: each shrinks the error by the
+/// product of compliance and torque gradient (about 1e-3 on a light arm), so a few
+/// are exact to machine precision.
+const SAG_ROUNDS: usize = 6;
+
+impl Sag {
+    /// The joints the arm stands at where its encoders read `q`: `q + c ⊙ τ(q)`.
+    pub fn arm_joints(&self, q: &[f64]) -> Result<Vec<f64>, KinematicsError> {
+        let tau = gravity_torques(&self.nominal, &self.inertials, q, &self.payload)?;
+        Ok(q.iter()
+            .zip(deflection(&self.compliance, &tau))
+            .map(|(q, d)| q + d)
+            .collect())
+    }
+
+    /// The encoder reading at which the arm stands at `q_arm` (the inverse of
+    /// [`Sag::arm_joints`]): `q = q_arm − c ⊙ τ(q)`, by fixed-point iteration.
+    pub fn encoder_joints(&self, q_arm: &[f64]) -> Result<Vec<f64>, KinematicsError> {
+        let mut q = q_arm.to_vec();
+        for _ in 0..SAG_ROUNDS {
+            let tau = gravity_torques(&self.nominal, &self.inertials, &q, &self.payload)?;
+            q = q_arm
+                .iter()
+                .zip(deflection(&self.compliance, &tau))
+                .map(|(q, d)| q - d)
+                .collect();
+        }
+        Ok(q)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -158,6 +205,30 @@ mod tests {
                         -dv
                     );
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn encoder_joints_invert_arm_joints() {
+        let panda = RobotModel::load("panda").unwrap();
+        let sag = Sag {
+            compliance: vec![1e-4, 5e-5, 1e-4, 5e-5, 2e-4, 2e-4, 2e-4],
+            nominal: panda.nominal.clone(),
+            inertials: panda.inertials.clone().unwrap(),
+            payload: Payload {
+                mass_kg: 1.0,
+                com_m: [0.02, 0.0, 0.06],
+            },
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
+        for _ in 0..10 {
+            let q = random_q(&panda, &mut rng);
+            let arm = sag.arm_joints(&q).unwrap();
+            assert!(arm.iter().zip(&q).any(|(a, b)| (a - b).abs() > 1e-4), "it sags");
+            let back = sag.encoder_joints(&arm).unwrap();
+            for (a, b) in back.iter().zip(&q) {
+                assert!((a - b).abs() < 1e-12, "{a} vs {b}");
             }
         }
     }

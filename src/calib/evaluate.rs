@@ -19,6 +19,7 @@ use super::pnp::{PnpOptions, solve_pnp};
 use super::problem::Problem;
 use crate::camera_model::Intrinsics;
 use crate::geometry::Pose;
+use crate::kinematics::gravity::Sag;
 use crate::kinematics::{Mdh, ParamKind, fk};
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::Serialize;
@@ -32,16 +33,36 @@ pub struct CameraArm {
     pub t_ee_cam: Pose,
     /// Intrinsics.
     pub intrinsics: Intrinsics,
-    /// Joint compliance under gravity, rad/Nm per joint (empty: rigid).
-    pub compliance: Vec<f64>,
+    /// Joint deflection under gravity, where the calibration estimated compliance
+    /// (`None`: a rigid arm).
+    pub sag: Option<Sag>,
 }
 
 impl CameraArm {
+    /// `t_base_ee` where the encoders read `q` (radians), the sag applied.
+    pub fn t_base_ee(&self, q: &[f64]) -> Result<Pose, crate::kinematics::KinematicsError> {
+        match &self.sag {
+            Some(s) => fk(&self.mdh, &s.arm_joints(q)?),
+            None => fk(&self.mdh, q),
+        }
+    }
+
+    /// The encoder reading that puts the arm at `q_arm`, a configuration of the
+    /// calibrated chain (an IK solution of `mdh`): `q_arm` itself for a rigid arm.
+    pub fn encoder_joints(
+        &self,
+        q_arm: &[f64],
+    ) -> Result<Vec<f64>, crate::kinematics::KinematicsError> {
+        match &self.sag {
+            Some(s) => s.encoder_joints(q_arm),
+            None => Ok(q_arm.to_vec()),
+        }
+    }
+
     fn t_base_cam(&self, problem: &Problem, o: usize) -> Pose {
         let ob = &problem.observations[o];
         let ee = match (&ob.joints, &ob.flange_pose) {
-            (Some(q), _) => fk(&self.mdh, &problem.deflected_joints(q, &self.compliance))
-                .unwrap_or_else(|_| Pose::identity()),
+            (Some(q), _) => self.t_base_ee(q).unwrap_or_else(|_| Pose::identity()),
             (None, Some(p)) => *p,
             _ => Pose::identity(),
         };
@@ -422,7 +443,7 @@ mod tests {
             mdh: world.true_mdh.clone(),
             t_ee_cam: world.t_ee_cam,
             intrinsics: world.intrinsics,
-            compliance: Vec::new(),
+            sag: None,
         };
         // The truth against itself: no error, also with its own poses given explicitly.
         let own: Vec<Option<Pose>> = problem

@@ -220,3 +220,21 @@ pub struct Solution {
     /// Whether the data agree with the model (methods that have one).
     pub model_check: Option<super::model_check::ModelCheck>,
 }
+
+impl Solution {
+    /// The solved joint deflection under gravity, where the solve estimated a
+    /// compliance that is not zero everywhere (`None`: a rigid arm).
+    pub fn sag(&self) -> Option<crate::kinematics::gravity::Sag> {
+        let inertials = self.problem.model.inertials.clone()?;
+        self.state
+            .compliance
+            .iter()
+            .any(|c| *c != 0.0)
+            .then(|| crate::kinematics::gravity::Sag {
+                compliance: self.state.compliance.clone(),
+                nominal: self.problem.model.nominal.clone(),
+                inertials,
+                payload: self.problem.payload,
+            })
+    }
+}

@@ -6,7 +6,8 @@ use super::method::Solution;
 use super::state::ParamId;
 use crate::camera_model::Intrinsics;
 use crate::geometry::{pose_from_rows, pose_to_rows};
-use crate::kinematics::{Mdh, MdhRow, NominalTable};
+use crate::kinematics::gravity::Sag;
+use crate::kinematics::{Mdh, MdhRow, NominalTable, RobotModel};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -272,15 +273,42 @@ impl Calibration {
         }
     }
 
-    /// The parts that predict observations (kinematics, hand-eye, intrinsics), checked
-    /// against a model's MDH table as [`Calibration::mdh_for`] does.
-    pub fn camera_arm(&self, nominal: &Mdh) -> Result<super::CameraArm, CalibrationError> {
+    /// The parts that predict observations (kinematics, hand-eye, intrinsics, the sag
+    /// under gravity where compliance was estimated), checked against a model's MDH
+    /// table as [`Calibration::mdh_for`] does.
+    pub fn camera_arm(&self, model: &RobotModel) -> Result<super::CameraArm, CalibrationError> {
+        let mdh = self.mdh_for(&model.nominal)?;
+        let sag = if self.compliance.is_empty() {
+            None
+        } else {
+            let Some(inertials) = model.inertials.clone() else {
+                return Err(CalibrationError::Invalid(format!(
+                    "the calibration has joint compliance, but robot model '{}' has no link masses to compute gravity torques with: add mass and com to its rows",
+                    model.name
+                )));
+            };
+            if self.compliance.len() != mdh.joints()
+                || !self.compliance.iter().all(|c| c.is_finite())
+            {
+                return Err(CalibrationError::Invalid(format!(
+                    "compliance has {} values, the robot has {} joints (all finite, rad/Nm)",
+                    self.compliance.len(),
+                    mdh.joints()
+                )));
+            }
+            Some(Sag {
+                compliance: self.compliance.clone(),
+                nominal: model.nominal.clone(),
+                inertials,
+                payload: self.payload.unwrap_or_default(),
+            })
+        };
         Ok(super::CameraArm {
-            mdh: self.mdh_for(nominal)?,
+            mdh,
             t_ee_cam: pose_from_rows(&self.hand_eye)
                 .map_err(|e| CalibrationError::Invalid(format!("hand_eye: {e}")))?,
             intrinsics: self.intrinsics,
-            compliance: self.compliance.clone(),
+            sag,
         })
     }
 

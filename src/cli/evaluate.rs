@@ -47,7 +47,7 @@ pub fn run(a: EvaluateArgs) -> anyhow::Result<()> {
         ));
     }
     let model = cal
-        .camera_arm(&problem.model.nominal)
+        .camera_arm(&problem.model)
         .map_err(|e| hint(e, "re-solve to get a valid calibration"))?;
     if problem.test().is_empty() {
         return Err(hint(
@@ -65,7 +65,7 @@ pub fn run(a: EvaluateArgs) -> anyhow::Result<()> {
             t_ee_cam: pose_from_rows(&truth.hand_eye)?,
             intrinsics: truth.intrinsics,
             // The truth's own sag is in its recorded true flange poses.
-            compliance: Vec::new(),
+            sag: None,
         };
         // An imperfect simulated arm records its true flange poses: the truth's camera
         // sits there, not at the true kinematics of the reported joints.

@@ -282,7 +282,7 @@ pub fn true_model(world: &World) -> CameraArm {
         mdh,
         t_ee_cam: world.t_ee_cam,
         intrinsics: world.intrinsics,
-        compliance: Vec::new(),
+        sag: None,
     }
 }
 
@@ -292,7 +292,7 @@ pub fn solved_model(sol: &Solution) -> CameraArm {
         mdh: sol.state.mdh.clone(),
         t_ee_cam: sol.state.t_ee_cam,
         intrinsics: sol.state.intrinsics,
-        compliance: sol.state.compliance.clone(),
+        sag: sol.sag(),
     }
 }
 

@@ -225,7 +225,10 @@ mod tests {
         for _ in 0..10 {
             let q = random_q(&panda, &mut rng);
             let arm = sag.arm_joints(&q).unwrap();
-            assert!(arm.iter().zip(&q).any(|(a, b)| (a - b).abs() > 1e-4), "it sags");
+            assert!(
+                arm.iter().zip(&q).any(|(a, b)| (a - b).abs() > 1e-4),
+                "it sags"
+            );
             let back = sag.encoder_joints(&arm).unwrap();
             for (a, b) in back.iter().zip(&q) {
                 assert!((a - b).abs() < 1e-12, "{a} vs {b}");

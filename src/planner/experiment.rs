@@ -274,7 +274,7 @@ pub fn observability_curve(opts: &CurveOptions) -> Result<Curve, ExperimentError
             mdh: world.true_mdh.clone(),
             t_ee_cam: world.t_ee_cam,
             intrinsics: world.intrinsics,
-            compliance: Vec::new(),
+            sag: None,
         };
         let run = |train: &[usize]| -> f64 {
             let mut captures = Vec::new();
@@ -317,7 +317,7 @@ pub fn observability_curve(opts: &CurveOptions) -> Result<Curve, ExperimentError
                         mdh: sol.state.mdh.clone(),
                         t_ee_cam: sol.state.t_ee_cam,
                         intrinsics: sol.state.intrinsics,
-                        compliance: sol.state.compliance.clone(),
+                        sag: sol.sag(),
                     };
                     truth_metrics(&sol.problem, &est, &truth)
                         .point_in_camera_mm
@@ -362,7 +362,7 @@ pub fn observability_curve(opts: &CurveOptions) -> Result<Curve, ExperimentError
             mdh: world.model.nominal.clone(),
             t_ee_cam: world.t_ee_cam_nominal,
             intrinsics: world.intrinsics_nominal,
-            compliance: Vec::new(),
+            sag: None,
         };
         nominal.push(
             truth_metrics(&ds_problem, &nom, &truth)

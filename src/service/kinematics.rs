@@ -6,7 +6,7 @@
 use super::{Service, ServiceError};
 use crate::calib::CameraArm;
 use crate::geometry::Pose;
-use crate::kinematics::{IkOptions, RobotModel, fk, solve_ik};
+use crate::kinematics::{IkOptions, RobotModel, solve_ik};
 use crate::store::CalibrationId;
 
 /// Position and rotation tolerance of the IK search (m, rad): tight, because the
@@ -88,7 +88,7 @@ impl Service {
             .map_err(|e| internal(&e))?;
         let arm = rec
             .calibration
-            .camera_arm(&model.nominal)
+            .camera_arm(&model)
             .map_err(|e| internal(&e))?;
         Ok(ActiveKinematics {
             calibration: rec.id,
@@ -104,7 +104,7 @@ impl Service {
     ) -> Result<ForwardKinematics, ServiceError> {
         let k = self.active_kinematics().await?;
         check_joints(&k.model, joints, "joints")?;
-        let t_base_ee = fk(&k.arm.mdh, joints).map_err(|e| ServiceError::Invalid {
+        let t_base_ee = k.arm.t_base_ee(joints).map_err(|e| ServiceError::Invalid {
             what: "joints".into(),
             reason: e.to_string(),
         })?;
@@ -137,14 +137,22 @@ impl Service {
         };
         let id = k.calibration;
         let (model, mdh) = (k.model, k.arm.mdh.clone());
-        let q = tokio::task::spawn_blocking(move || solve_ik(&model, &mdh, &target, &seeds, &opts))
-            .await
-            .map_err(|e| ServiceError::Internal(format!("IK task: {e}")))?
-            .map_err(|e| ServiceError::Invalid {
-                what: format!("no joint solution for t_base_ee under calibration {id}"),
-                reason: e.to_string(),
-            })?;
-        let reached = fk(&k.arm.mdh, &q)
+        let q_arm =
+            tokio::task::spawn_blocking(move || solve_ik(&model, &mdh, &target, &seeds, &opts))
+                .await
+                .map_err(|e| ServiceError::Internal(format!("IK task: {e}")))?
+                .map_err(|e| ServiceError::Invalid {
+                    what: format!("no joint solution for t_base_ee under calibration {id}"),
+                    reason: e.to_string(),
+                })?;
+        // Where the arm must stand, then the reading that puts it there under its sag.
+        let q = k
+            .arm
+            .encoder_joints(&q_arm)
+            .map_err(|e| ServiceError::Internal(format!("sag of an IK solution: {e}")))?;
+        let reached = k
+            .arm
+            .t_base_ee(&q)
             .map_err(|e| ServiceError::Internal(format!("FK of an IK solution: {e}")))?;
         Ok(InverseKinematics {
             calibration: id,

@@ -248,14 +248,13 @@ impl Validations {
             what: what(),
             reason: format!("the calibration's robot model: {e}"),
         })?;
-        let cal =
-            record
-                .calibration
-                .camera_arm(&model.nominal)
-                .map_err(|e| ServiceError::Invalid {
-                    what: what(),
-                    reason: format!("calibration {}: {e}", record.id),
-                })?;
+        let cal = record
+            .calibration
+            .camera_arm(&model)
+            .map_err(|e| ServiceError::Invalid {
+                what: what(),
+                reason: format!("calibration {}: {e}", record.id),
+            })?;
         let _arm = self.cell.take_arm_for("the validation move")?;
         let tool = Vector3::from(cfg.tool_centre_for(&model.name));
         let mut metrics = json!({

@@ -17,7 +17,7 @@
 
 use crate::calib::{CameraArm, PnpOptions, reprojection_errors, solve_pnp};
 use crate::geometry::Pose;
-use crate::kinematics::{IkOptions, RobotModel, fk, fk_all, solve_ik};
+use crate::kinematics::{IkOptions, RobotModel, fk_all, solve_ik};
 use crate::planner::Checker;
 use crate::planner::path::segment_clear;
 use crate::target::{BoardSpec, ImageSize};
@@ -94,7 +94,9 @@ pub fn locate_board(
     corners: &[[f64; 2]],
 ) -> Result<Pose, ValidationError> {
     let t_cam_board = board_in_camera(cal, board, corners)?;
-    let t_base_ee = fk(&cal.mdh, joints).map_err(|e| ValidationError::Invalid(e.to_string()))?;
+    let t_base_ee = cal
+        .t_base_ee(joints)
+        .map_err(|e| ValidationError::Invalid(e.to_string()))?;
     Ok(t_base_ee * cal.t_ee_cam * t_cam_board)
 }
 
@@ -213,7 +215,9 @@ pub fn plan_approach_in_view(
     let normal = -(t_base_board.rotation * Vector3::z());
     let origin = t_base_board.translation.vector;
     let target = origin + standoff_m * normal;
-    let t_seed = fk(&cal.mdh, seed).map_err(|e| ValidationError::Invalid(e.to_string()))?;
+    let t_seed = cal
+        .t_base_ee(seed)
+        .map_err(|e| ValidationError::Invalid(e.to_string()))?;
     // Tool z into the board; x from the seed flange's x projected on the board plane.
     let z = -normal;
     let x_seed = t_seed.rotation * Vector3::x();
@@ -286,13 +290,17 @@ pub fn plan_approach_in_view(
     let mut last = ValidationError::Unreachable("no yaw tried".into());
     for yaw in yaws {
         let t_base_ee = flange_at(yaw);
+        // IK on the calibrated chain finds where the arm must stand; the command is
+        // the encoder reading that puts it there under its sag.
         let joints = match solve_ik(model, &cal.mdh, &t_base_ee, &[seed.to_vec()], &ik)
             .or_else(|_| solve_ik(model, &cal.mdh, &t_base_ee, &extra_seeds, &ik))
+            .map_err(|e| e.to_string())
+            .and_then(|q| cal.encoder_joints(&q).map_err(|e| e.to_string()))
         {
             Ok(q) => q,
             Err(e) => {
                 if !matches!(last, ValidationError::Collision(_)) {
-                    last = ValidationError::Unreachable(e.to_string());
+                    last = ValidationError::Unreachable(e);
                 }
                 continue;
             }
@@ -435,7 +443,9 @@ fn predicted_board_in_camera(
     joints: &[f64],
     t_base_board: &Pose,
 ) -> Result<Pose, ValidationError> {
-    let t_base_ee = fk(&cal.mdh, joints).map_err(|e| ValidationError::Invalid(e.to_string()))?;
+    let t_base_ee = cal
+        .t_base_ee(joints)
+        .map_err(|e| ValidationError::Invalid(e.to_string()))?;
     Ok((t_base_ee * cal.t_ee_cam).inverse() * t_base_board)
 }
 
@@ -579,6 +589,7 @@ fn offsets_in_board(p: &Vector3<f64>, standoff_m: f64) -> ApproachOffsets {
 mod tests {
     use super::*;
     use crate::experiments::true_model;
+    use crate::kinematics::fk;
     use crate::sim::{World, WorldOptions};
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
@@ -609,6 +620,48 @@ mod tests {
         let z_tool = fk(&truth.mdh, &plan.joints).unwrap().rotation * Vector3::z();
         let z_board = w.boards[0].rotation * Vector3::z();
         assert!(z_tool.dot(&z_board) > 1.0 - 1e-9);
+    }
+
+    /// A calibration with a sag commands the joints at which the sagging arm, not the
+    /// rigid chain, reaches the target; ignoring the sag misses it.
+    #[test]
+    fn a_sagging_arm_is_commanded_where_its_sag_puts_it_on_target() {
+        let (w, mut rng) = world(3);
+        let sag = crate::kinematics::gravity::Sag {
+            compliance: vec![0.0, 5e-5, 6e-5, 5e-5, 2e-4, 2e-4, 2e-4],
+            nominal: w.model.nominal.clone(),
+            inertials: w.model.inertials.clone().unwrap(),
+            payload: crate::kinematics::gravity::Payload {
+                mass_kg: 1.0,
+                com_m: [0.0, 0.0, 0.08],
+            },
+        };
+        let sagging = CameraArm {
+            sag: Some(sag.clone()),
+            ..true_model(&w)
+        };
+        let q0 = w.sample_view(0, None, &mut rng).unwrap();
+        // The corners the sagging arm's camera really sees at the reading q0.
+        let at_q0 = fk(&w.true_mdh, &sag.arm_joints(&q0).unwrap()).unwrap();
+        let corners = w.project_corners_at(&at_q0, 0).unwrap();
+        let board = locate_board(&sagging, &w.board, &q0, &corners).unwrap();
+        assert!((board.translation.vector - w.boards[0].translation.vector).norm() < 1e-6);
+        let tool = Vector3::new(0.0, 0.0, 0.1034);
+        let plan = plan_approach(&w.model, &sagging, &board, &q0, &tool, 0.05, None).unwrap();
+        let reach = |q: &[f64]| {
+            let t = fk(&w.true_mdh, &sag.arm_joints(q).unwrap()).unwrap();
+            approach_offsets(&w.boards[0], 0.05, &(t * Point3::from(tool)).coords)
+        };
+        let off = reach(&plan.joints);
+        assert!(off.from_target_mm < 1e-3, "{off:?}");
+        // Commanding the rigid chain's IK solution leaves the sag in the result.
+        let rigid =
+            plan_approach(&w.model, &true_model(&w), &board, &q0, &tool, 0.05, None).unwrap();
+        assert!(
+            reach(&rigid.joints).from_target_mm > 0.1,
+            "{:?}",
+            reach(&rigid.joints)
+        );
     }
 
     /// Nominal kinematics miss the normal line by millimetres on the simulated cell.

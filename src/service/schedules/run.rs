@@ -202,7 +202,7 @@ impl Schedules {
             let corners = ds.captures.iter().map(|c| c.corners.clone()).collect();
             let (problem, _) = Problem::from_dataset(&ds, model.clone(), corners);
             let arm = |c: &crate::calib::Calibration| {
-                c.camera_arm(&model.nominal)
+                c.camera_arm(&model)
                     .map_err(|e| format!("calibration: {e}"))
             };
             let old = paper_metric(&problem, &arm(&active_cal)?);

@@ -32,14 +32,14 @@ async fn estimate(sessions: &Sessions, model: &RobotModel, width: u32) -> Estima
         .store
         .active_calibration(sessions.cell.robot_name())
         .await
-        && let Ok(cal) = rec.calibration.camera_arm(&model.nominal)
+        && let Ok(cal) = rec.calibration.camera_arm(&model)
     {
         let CameraArm {
             mdh,
             t_ee_cam,
             intrinsics,
             // Planning needs the camera's view to a few millimetres; the sag is below.
-            compliance: _,
+            sag: _,
         } = cal;
         return Estimate {
             mdh,

@@ -7,11 +7,15 @@ with numpy, scipy and OpenCV; it shares no code with armcal's solvers. Usage:
     python3 scripts/reference/armcal_ref.py DATASET --method ba --out result.json
     python3 scripts/reference/armcal_ref.py DATASET --method ba-eiv \
         --sigma-px 0.2 --robot-sigma 0.3,0.03 --out result.json
+    python3 scripts/reference/armcal_ref.py DATASET --method ba --compliance --out result.json
 
 Methods: ba (kinematics, hand-eye, intrinsics, board poses), ba-eiv (ba plus one flange
 pose error per training capture under a Gaussian prior), hand-eye (nominal kinematics or
 the dataset's flange poses; hand-eye, intrinsics, board poses), hand-eye-eiv, two-step
-(OpenCV calibrateCamera, solvePnP and Park's hand-eye, no refinement).
+(OpenCV calibrateCamera, solvePnP and Park's hand-eye, no refinement). With
+--compliance, ba and ba-eiv also estimate one compliance c_j (rad/Nm) per joint: the arm
+stands at q + c * tau(q) where its encoders read q, tau(q) the static torques gravity
+exerts on the joints (gravity_torques below), computed on the nominal kinematics.
 
 Conventions: metres, radians, pixels; `t_a_b` maps frame-b coordinates to frame a.
 Every rigid transform that is estimated (hand-eye, board poses, pose errors) is
@@ -44,6 +48,7 @@ KIN_KINDS = ["alpha", "a", "beta", "theta", "d"]
 PARALLEL_TOLERANCE = 1e-6  # twist (rad from 0 or pi) below which axes count as parallel
 IDENTIFIABILITY_TOLERANCE = 1e-7  # unexplained fraction of a Jacobian column's norm
 COMPLEX_STEP = 1e-30
+GRAVITY = np.array([0.0, 0.0, -9.81])  # m/s², base frame: the arm stands upright
 METHODS = ["ba", "ba-eiv", "hand-eye", "hand-eye-eiv", "two-step"]
 
 
@@ -166,12 +171,8 @@ def mean_pose(ts):
 # ----------------------------------------------------------------------------------
 
 
-def load_robot(name, dataset_dir=None):
-    """MDH rows (joints then flange) as an (R, 5) array in KIN_KINDS order, and per row
-    whether beta is a parameter, from config/robots/NAME.toml or a model file path.
-
-    beta is a parameter where the file says `beta = true` or a number, or, when absent,
-    on joint rows after the first whose twist makes the axis parallel to the previous."""
+def read_model_file(name, dataset_dir=None):
+    """The parsed TOML of config/robots/NAME.toml or of a model file path."""
     candidates = [REPO / "config" / "robots" / f"{name}.toml", Path(name)]
     if dataset_dir is not None:
         candidates.append(Path(dataset_dir) / name)
@@ -179,7 +180,28 @@ def load_robot(name, dataset_dir=None):
     if path is None:
         raise SystemExit(f"robot model '{name}' not found (built-in name or model file)")
     with open(path, "rb") as f:
-        model = tomllib.load(f)
+        return tomllib.load(f)
+
+
+def load_links(name, dataset_dir=None):
+    """Link masses (n,) in kg and centres of mass (n, 3) in m, each in its joint row's
+    own frame (the frame after row i, on joint i's axis: the body joint i moves), from
+    the model file's `mass` and `com`; None when the file gives none."""
+    joints = read_model_file(name, dataset_dir)["joints"]
+    if not any("mass" in j for j in joints):
+        return None
+    if not all("mass" in j and "com" in j for j in joints):
+        raise SystemExit(f"robot model '{name}': mass and com on some joint rows only")
+    return np.array([j["mass"] for j in joints], dtype=float), np.array([j["com"] for j in joints], dtype=float)
+
+
+def load_robot(name, dataset_dir=None):
+    """MDH rows (joints then flange) as an (R, 5) array in KIN_KINDS order, and per row
+    whether beta is a parameter, from config/robots/NAME.toml or a model file path.
+
+    beta is a parameter where the file says `beta = true` or a number, or, when absent,
+    on joint rows after the first whose twist makes the axis parallel to the previous."""
+    model = read_model_file(name, dataset_dir)
     rows, has_beta = [], []
     for i, j in enumerate(model["joints"]):
         beta = j.get("beta")
@@ -211,16 +233,61 @@ def rows_to_json(kin):
     ]
 
 
-def forward_kinematics(kin, q):
-    """t_base_ee for joint vectors q (N, n): rows RotX(alpha) TransX(a) RotY(beta)
-    RotZ(theta + q) TransZ(d), then the flange row with q = 0."""
-    q = np.asarray(q, dtype=float)
-    t = np.broadcast_to(np.eye(4), (q.shape[0], 4, 4)).astype(kin.dtype)
+def chain_frames(kin, q):
+    """t_base_i (N, R, 4, 4) after every row i for joint vectors q (N, n): rows
+    RotX(alpha) TransX(a) RotY(beta) RotZ(theta + q) TransZ(d), then the flange row with
+    q = 0. Frame i of a joint row has its z on joint i's axis; the last is the flange."""
+    q = np.asarray(q)
+    if not np.iscomplexobj(q):
+        q = q.astype(float)
+    t = np.broadcast_to(np.eye(4), (q.shape[0], 4, 4)).astype(np.result_type(kin, q))
+    frames = []
     for j, (alpha, a, beta, theta, d) in enumerate(kin):
         qj = q[:, j] if j < q.shape[1] else np.zeros(q.shape[0])
         fixed = rot_x(alpha) @ trans(a, 0.0, 0.0) @ rot_y(beta)
         t = t @ fixed @ rot_z(theta + qj) @ trans(0.0, 0.0, d)
-    return t
+        frames.append(t)
+    return np.stack(frames, axis=1)
+
+
+def forward_kinematics(kin, q):
+    """t_base_ee for joint vectors q (N, n) (real or complex): the last of chain_frames."""
+    return chain_frames(kin, q)[:, -1]
+
+
+def gravity_torques(kin, links, payload, q):
+    """Static joint torques of gravity (N, n), Nm, at joint vectors q (N, n) on rows kin.
+
+    Body b (link b, moved by joints 1..b; the payload is moved by all) weighs m_b g at
+    its centre of mass p_b. Turning joint j by dq moves p_b by (z_j × (p_b − o_j)) dq for
+    j ≤ b (z_j, o_j: joint j's axis and a point on it), so the virtual work of gravity
+    is Σ_b m_b g · (z_j × (p_b − o_j)) dq: the generalised force τ_j = Σ_b J_b,jᵀ m_b g,
+    which is −∂V/∂q_j for the potential energy V = Σ_b m_b 9.81 height(p_b). Positive
+    where gravity would turn the joint the positive way. links = (masses, coms) in each
+    row's frame; payload = (mass, com in the flange frame)."""
+    masses, coms = links
+    frames = chain_frames(kin, q)
+    n = masses.size
+    bodies = [(masses[b], frames[:, b], coms[b], b) for b in range(n)]
+    bodies.append((payload[0], frames[:, -1], np.asarray(payload[1], dtype=float), n - 1))
+    tau = np.zeros((frames.shape[0], n))
+    for m, frame, com, last_joint in bodies:
+        p = frame[:, :3, :3] @ com + frame[:, :3, 3]
+        for j in range(last_joint + 1):
+            z, o = frames[:, j, :3, 2], frames[:, j, :3, 3]
+            jv = np.cross(z, p - o)  # velocity of p per unit joint-j rate
+            tau[:, j] += m * jv @ GRAVITY
+    return tau
+
+
+def potential_energy(kin, links, payload, q):
+    """V(q) = Σ_b m_b 9.81 height(p_b), J (N,): what gravity_torques is minus the gradient of."""
+    masses, coms = links
+    frames = chain_frames(kin, q)
+    heights = [frames[:, b, 2, :3] @ coms[b] + frames[:, b, 2, 3] for b in range(masses.size)]
+    v = sum(m * h for m, h in zip(masses, heights))
+    v = v + payload[0] * (frames[:, -1, 2, :3] @ np.asarray(payload[1], dtype=float) + frames[:, -1, 2, 3])
+    return -GRAVITY[2] * v
 
 
 def project(intr, p):
@@ -250,7 +317,9 @@ def camera_matrix(intr):
 
 class Dataset:
     """dataset.json (armcal-dataset/1) with corners on every used capture, and
-    truth.json when present."""
+    truth.json when present. With joint data and link masses in the robot model,
+    `torques` holds every capture's static gravity torques on the nominal rows, with
+    the dataset's `"payload"` (none declared: no payload)."""
 
     def __init__(self, path):
         path = Path(path)
@@ -276,11 +345,14 @@ class Dataset:
         self.uses_joints = all(c.get("joints") is not None for c in caps)
         if not self.uses_joints and not all(c.get("flange_pose") is not None for c in caps):
             raise SystemExit("captures must all have joints or all have flange_pose")
-        self.kin_nominal, self.has_beta = (None, None)
+        self.kin_nominal, self.has_beta, self.links = (None, None, None)
         if self.uses_joints:
             self.kin_nominal, self.has_beta = load_robot(self.robot, self.dir)
             if ds.get("nominal"):
                 self.kin_nominal = rows_from_json(ds["nominal"]["mdh"])
+            self.links = load_links(self.robot, self.dir)
+        pl = ds.get("payload")
+        self.payload = (float(pl["mass_kg"]), np.array(pl["com_m"], dtype=float)) if pl else (0.0, np.zeros(3))
         # Placements renumbered densely over those with >= 2 training captures.
         train_count = {}
         for c in caps:
@@ -299,8 +371,11 @@ class Dataset:
         self.placement = np.array([remap[c["placement"]] for c in self.captures])
         self.split = np.array([c["split"] for c in self.captures])
         self.corners = np.array([c["corners"] for c in self.captures], dtype=float)
+        self.torques = None
         if self.uses_joints:
             self.joints = np.array([c["joints"] for c in self.captures], dtype=float)
+            if self.links is not None:
+                self.torques = gravity_torques(self.kin_nominal, self.links, self.payload, self.joints)
         else:
             self.flange = np.array([c["flange_pose"] for c in self.captures], dtype=float)
         self.placements = len(kept)
@@ -309,18 +384,32 @@ class Dataset:
             with open(self.dir / "truth.json") as f:
                 self.truth = json.load(f)
 
-    def flange_poses(self, kin, idx):
-        """t_base_ee of captures idx: FK of rows kin, or the recorded flange poses."""
+    def arm_joints(self, idx, compliance=None):
+        """Where the arm stands at captures idx: the encoders' q, plus c * tau(q) with
+        joint compliances c (rad/Nm, real or complex; None: a rigid arm)."""
+        q = self.joints[idx]
+        if compliance is None:
+            return q
+        return q + np.asarray(compliance)[None, :] * self.torques[idx]
+
+    def flange_poses(self, kin, idx, compliance=None):
+        """t_base_ee of captures idx: FK of rows kin at arm_joints, or the recorded
+        flange poses."""
         if self.uses_joints:
-            return forward_kinematics(kin, self.joints[idx])
+            return forward_kinematics(kin, self.arm_joints(idx, compliance))
         return self.flange[idx]
 
     def true_flange_poses(self, idx):
-        """True t_base_ee: truth.json's per-capture `flange_poses` (keyed by capture id)
-        where recorded, else the true rows' FK (joint data) or the recorded poses."""
+        """True t_base_ee: truth.json's per-capture `flange_poses` (keyed by capture id;
+        this directory's check_ref.py) or `captures[].t_base_ee` (armcal's simulator of
+        an imperfect arm) where recorded, else the true rows' FK (joint data) or the
+        recorded poses."""
         t = self.truth
         if t.get("flange_poses"):
             return np.array([t["flange_poses"][self.ids[i]] for i in idx], dtype=float)
+        if t.get("captures"):
+            by_id = {c["id"]: c["t_base_ee"] for c in t["captures"]}
+            return np.array([by_id[self.ids[i]] for i in idx], dtype=float)
         if self.uses_joints:
             return forward_kinematics(rows_from_json(t["mdh"]), self.joints[idx])
         return self.flange[idx]
@@ -333,21 +422,27 @@ class Dataset:
 
 class Problem:
     """Full parameter vector z = [kinematics (R x 5), hand-eye (6, local), intrinsics
-    (9), boards (P x 6, local), pose errors (N_train x 6, only with eiv)]; the free
-    ones form x. Residuals: training corners (capture-major, (u, v)) divided by
-    sigma_px, then with eiv per capture (phi / sigma_r, rho / sigma_t)."""
+    (9), boards (P x 6, local), pose errors (N_train x 6, only with eiv), compliances
+    (n joints, rad/Nm, only with compliance)]; the free ones form x. Residuals: training
+    corners (capture-major, (u, v)) divided by sigma_px, then with eiv per capture
+    (phi / sigma_r, rho / sigma_t)."""
 
-    def __init__(self, ds, state0, eiv, sigma_px=1.0, sigma_t=None, sigma_r=None):
+    def __init__(self, ds, state0, eiv, sigma_px=1.0, sigma_t=None, sigma_r=None, compliance=False):
         self.ds = ds
         self.train = np.flatnonzero(ds.split == "train")
         self.eiv = eiv
+        if compliance and ds.torques is None:
+            raise SystemExit("--compliance needs joint data and link masses in the robot model")
+        self.compliance = compliance
+        n_c = ds.joints.shape[1] if compliance else 0
         self.sigma_px, self.sigma_t, self.sigma_r = sigma_px, sigma_t, sigma_r
         self.he0 = state0["hand_eye"]
         self.boards0 = state0["boards"]
         kin = state0["kin"] if state0["kin"] is not None else np.zeros((0, 5))
         n_xi = len(self.train) if eiv else 0
         self.z0 = np.concatenate(
-            [kin.ravel(), np.zeros(6), state0["intrinsics"], np.zeros(6 * ds.placements), np.zeros(6 * n_xi)]
+            [kin.ravel(), np.zeros(6), state0["intrinsics"], np.zeros(6 * ds.placements), np.zeros(6 * n_xi),
+             np.zeros(n_c)]
         )
         # Names, and which parameters exist (beta only on some rows).
         self.names, self.exists, self.kind = [], [], []
@@ -362,8 +457,9 @@ class Problem:
         self.names += [f"intrinsics.{n}" for n in INTRINSIC_NAMES]
         self.names += [f"board{p}.{n}" for p in range(ds.placements) for n in POSE_NAMES]
         self.names += [f"image{i}.{n}" for i in self.train[:n_xi] for n in POSE_NAMES]
+        self.names += [f"joint{j + 1}.compliance" for j in range(n_c)]
         self.kind += ["hand_eye"] * 6 + ["intrinsics"] * 9
-        self.kind += ["board"] * (6 * ds.placements) + ["image"] * (6 * n_xi)
+        self.kind += ["board"] * (6 * ds.placements) + ["image"] * (6 * n_xi) + ["compliance"] * n_c
         self.exists += [True] * (len(self.names) - len(self.exists))
         self.exists = np.array(self.exists)
         self.kind = np.array(self.kind)
@@ -371,7 +467,8 @@ class Problem:
         o = kin.size
         self.sl_he, self.sl_in = slice(o, o + 6), slice(o + 6, o + 15)
         self.sl_bd = slice(o + 15, o + 15 + 6 * ds.placements)
-        self.sl_xi = slice(self.sl_bd.stop, len(self.z0))
+        self.sl_xi = slice(self.sl_bd.stop, self.sl_bd.stop + 6 * n_xi)
+        self.sl_c = slice(self.sl_xi.stop, len(self.z0))
         self.fixed = {}  # name -> reason
         self.set_free()
 
@@ -395,6 +492,10 @@ class Problem:
         xi = z[self.sl_xi].reshape(-1, 6)
         return kin, he, z[self.sl_in], boards, xi
 
+    def compliance_of(self, z):
+        """The compliances in z (rad/Nm per joint), None without the compliance block."""
+        return z[self.sl_c] if self.compliance else None
+
     def full(self, x):
         z = self.z0.astype(np.result_type(x, float))
         z[self.free_idx] = x
@@ -404,7 +505,7 @@ class Problem:
         ds = self.ds
         kin, he, intr, boards, xi = self.unpack(z)
         if ds.uses_joints:
-            t_ee = forward_kinematics(kin, ds.joints[self.train])
+            t_ee = ds.flange_poses(kin, self.train, self.compliance_of(z))
         else:
             t_ee = ds.flange[self.train].astype(z.dtype)
         if self.eiv:
@@ -467,30 +568,37 @@ class Problem:
     # --- identifiability ------------------------------------------------------------
 
     def fix_unidentifiable(self, x):
-        """Fixes the kinematic parameters whose Jacobian column (exact-pose part, unit
-        norm) lies in the span of the hand-eye, intrinsics and board columns and the
-        kinematic columns kept before it (canonical order: rows in order, per row
-        alpha, a, beta, theta, d): greedy Gram-Schmidt with re-orthogonalisation, a
-        rank-revealing QR with that column order. Returns the unexplained fractions."""
+        """Fixes the kinematic parameters and compliances whose Jacobian column
+        (exact-pose part, unit norm) lies in the span of the hand-eye, intrinsics and
+        board columns and the kinematic and compliance columns kept before it (canonical
+        order: rows in order, per row alpha, a, beta, theta, d; then the compliances by
+        joint, so that where a compliance and a kinematic offset explain the same motion
+        the compliance is fixed): greedy Gram-Schmidt with re-orthogonalisation, a
+        rank-revealing QR with that column order. A zero column (a joint gravity never
+        loads, such as an upright arm's first) is fixed as well. Returns the unexplained
+        fractions."""
         jac = self.jacobian(x)[: self.pixel_rows()]
         cols = list(range(len(self.free_idx)))
-        is_kin = [self.kind[self.free_idx[c]] == "kin" for c in cols]
-        is_xi = [self.kind[self.free_idx[c]] == "image" for c in cols]
-        order = [c for c in cols if not is_kin[c] and not is_xi[c]] + [c for c in cols if is_kin[c]]
+        kind = [self.kind[self.free_idx[c]] for c in cols]
+        tested = ("kin", "compliance")
+        order = [c for c in cols if kind[c] not in tested + ("image",)]
+        order += [c for c in cols if kind[c] == "kin"] + [c for c in cols if kind[c] == "compliance"]
         basis, report = [], {}
         for c in order:
-            v = jac[:, c] / np.linalg.norm(jac[:, c])
-            w = v.copy()
+            norm = np.linalg.norm(jac[:, c])
+            w = jac[:, c] / norm if norm > 0 else np.zeros_like(jac[:, c])
             for _ in range(2):
                 for b in basis:
                     w -= (b @ w) * b
             frac = float(np.linalg.norm(w))
             name = self.names[self.free_idx[c]]
-            if is_kin[c]:
+            if kind[c] in tested:
                 report[name] = frac
             if frac > IDENTIFIABILITY_TOLERANCE:
                 basis.append(w / frac)
-            elif is_kin[c]:
+            elif norm == 0 and kind[c] in tested:
+                self.fixed[name] = "unidentifiable (zero column: moves no corner)"
+            elif kind[c] in tested:
                 self.fixed[name] = "unidentifiable (column in the span of the others)"
             else:
                 raise SystemExit(f"{name} is not identifiable from these captures")
@@ -612,7 +720,20 @@ def solve(prob):
 
 def state_of(prob, z):
     kin, he, intr, boards, xi = prob.unpack(z)
-    return {"kin": kin if kin.size else None, "hand_eye": he, "intrinsics": intr, "boards": boards}, xi
+    c = prob.compliance_of(z)
+    return {"kin": kin if kin.size else None, "hand_eye": he, "intrinsics": intr, "boards": boards,
+            "compliance": None if c is None else np.asarray(c, dtype=float)}, xi
+
+
+def standard_deviations(prob, x, variance):
+    """Standard deviations of the free parameters x from the Gauss-Newton covariance
+    variance · (JᵀJ)⁻¹ (columns scaled to unit norm before the inversion: the free
+    parameters span pixels to rad/Nm)."""
+    j = prob.jacobian(x)
+    norms = np.linalg.norm(j, axis=0)
+    js = j / norms
+    cov = np.linalg.inv(js.T @ js)
+    return np.sqrt(variance * np.diag(cov)) / norms
 
 
 # ----------------------------------------------------------------------------------
@@ -628,7 +749,7 @@ def truth_errors(ds, state):
     out = {}
     test = np.flatnonzero(ds.split == "test")
     cam_true = ds.true_flange_poses(test) @ he_true
-    cam_cal = ds.flange_poses(state["kin"], test) @ state["hand_eye"]
+    cam_cal = ds.flange_poses(state["kin"], test, state["compliance"]) @ state["hand_eye"]
     p = np.array([0.0, 0.0, 0.5, 1.0])
     same, cross = [], []
     for a in range(len(test)):
@@ -653,7 +774,7 @@ def truth_errors(ds, state):
     # in the true flange frame is then the mean of t_ee_true_i⁻¹ A t_cam_cal_i.
     idx = np.arange(len(ds.ids))
     ee_true = ds.true_flange_poses(idx)
-    cam_cal = ds.flange_poses(state["kin"], idx) @ state["hand_eye"]
+    cam_cal = ds.flange_poses(state["kin"], idx, state["compliance"]) @ state["hand_eye"]
     align = mean_pose([ct @ inv(cc) for ct, cc in zip(ee_true @ he_true, cam_cal)])
     he_eff = mean_pose([inv(et) @ align @ cc for et, cc in zip(ee_true, cam_cal)])
     d = inv(he_true) @ he_eff
@@ -671,9 +792,11 @@ def truth_errors(ds, state):
 # ----------------------------------------------------------------------------------
 
 
-def run(dataset, method, sigma_px=None, robot_sigma=None, fixed_from=None):
+def run(dataset, method, sigma_px=None, robot_sigma=None, fixed_from=None, compliance=False):
     ds = Dataset(dataset)
     eiv = method.endswith("-eiv")
+    if compliance and method not in ("ba", "ba-eiv"):
+        raise SystemExit("--compliance is for ba and ba-eiv")
     if method.startswith("ba") and not ds.uses_joints:
         raise SystemExit(f"{method} needs joint angles; this dataset has flange poses")
     if eiv and (sigma_px is None or robot_sigma is None):
@@ -687,9 +810,12 @@ def run(dataset, method, sigma_px=None, robot_sigma=None, fixed_from=None):
     }}
     if eiv:
         result["options"] = {"sigma_px": sigma_px, "sigma_t_mm": robot_sigma[0], "sigma_r_deg": robot_sigma[1]}
-        prob = Problem(ds, state0, True, sigma_px, robot_sigma[0] / 1000, math.radians(robot_sigma[1]))
+        prob = Problem(ds, state0, True, sigma_px, robot_sigma[0] / 1000, math.radians(robot_sigma[1]),
+                       compliance=compliance)
     else:
-        prob = Problem(ds, state0, False)
+        prob = Problem(ds, state0, False, compliance=compliance)
+    if compliance:
+        result["options"] = {**result.get("options", {}), "compliance": True}
     if method.startswith("hand-eye") or method == "two-step":
         for k, n in enumerate(prob.names):
             if prob.kind[k] == "kin" and prob.exists[k]:
@@ -746,6 +872,27 @@ def run(dataset, method, sigma_px=None, robot_sigma=None, fixed_from=None):
              "phi_deg": np.degrees(xi[k, :3]).tolist()}
             for k, i in enumerate(prob.train)
         ]
+    if compliance:
+        # Exact poses: σ_px unknown, estimated from the residuals (objective / dof);
+        # eiv: the objective is already in units of the given σ's.
+        dof = r.size - len(prob.free_idx)
+        variance = 1.0 if eiv else float(r @ r) / dof
+        std = standard_deviations(prob, x, variance)
+        col = {k: c for c, k in enumerate(prob.free_idx)}
+        joints = []
+        for j, k in enumerate(range(prob.sl_c.start, prob.sl_c.stop)):
+            joints.append({
+                "name": prob.names[k], "rad_per_nm": float(state["compliance"][j]),
+                "std_rad_per_nm": float(std[col[k]]) if k in col else None,
+                "fixed": prob.fixed.get(prob.names[k]),
+            })
+        result["compliance"] = {
+            "payload": {"mass_kg": ds.payload[0], "com_m": ds.payload[1].tolist()},
+            "std_from": "Gauss-Newton covariance, " + ("the given σ's" if eiv else
+                                                       f"σ_px² estimated as objective / dof (dof {dof})"),
+            "joints": joints,
+        }
+        result["state"]["compliance"] = state["compliance"].tolist()
     if ds.truth is not None:
         result["truth"] = truth_errors(ds, state)
     return result
@@ -758,6 +905,8 @@ def main(argv=None):
     ap.add_argument("--sigma-px", type=float, help="corner noise σ, px (eiv methods)")
     ap.add_argument("--robot-sigma", help="pose error prior σ_t,σ_r as MM,DEG (eiv methods)")
     ap.add_argument("--fixed-from", help="fix the parameters an armcal calibration.json fixed")
+    ap.add_argument("--compliance", action="store_true",
+                    help="ba, ba-eiv: also estimate each joint's compliance under gravity (rad/Nm)")
     ap.add_argument("--out", required=True, help="result JSON")
     a = ap.parse_args(argv)
     rs = None
@@ -765,7 +914,7 @@ def main(argv=None):
         rs = [float(v) for v in a.robot_sigma.split(",")]
         if len(rs) != 2 or min(rs) <= 0:
             ap.error("--robot-sigma is MM,DEG with both positive")
-    result = run(a.dataset, a.method, a.sigma_px, rs, a.fixed_from)
+    result = run(a.dataset, a.method, a.sigma_px, rs, a.fixed_from, a.compliance)
     with open(a.out, "w") as f:
         json.dump(result, f, indent=1)
         f.write("\n")

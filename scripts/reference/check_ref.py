@@ -4,10 +4,14 @@
 1. the camera model against OpenCV's projectPoints;
 2. Park's hand-eye against OpenCV's calibrateHandEye (PARK) on one placement;
 3. the exact (complex-step) Jacobian and the gradient 2 Jᵀr of the objective against
-   central differences, for ba, ba-eiv and hand-eye-eiv, at a point off the optimum;
-4. synthetic round trips: datasets made here from known parameters with this file's
+   central differences, for ba, ba-eiv and hand-eye-eiv, and ba and ba-eiv with joint
+   compliance, at a point off the optimum;
+4. the gravity torques against central differences of the potential energy, and
+   against their statics in two poses worked by hand;
+5. synthetic round trips: datasets made here from known parameters with this file's
    own world generator and armcal_ref's forward model (Panda and UR5e joint data,
-   noise-free and with 0.2 px noise; flange-pose data; pose errors), solved again.
+   noise-free and with 0.2 px noise; flange-pose data; pose errors; joint compliance),
+   solved again.
 
 Run: python3 scripts/reference/check_ref.py  (exits non-zero on a failed check).
 """
@@ -47,13 +51,19 @@ TRUE_INTRINSICS = np.array([1400.0, 1395.0, 955.0, 545.0, -0.12, 0.06, 2e-4, -3e
 IMAGE = (1920, 1080)
 
 
+PAYLOAD = (1.1, np.array([0.01, -0.02, 0.06]))  # kg; m in the flange frame
+
+
 def make_world(robot, seed, placements=3, poses=7, test_poses=4, noise_px=0.0,
-               flange_data=False, pose_sigma=None):
+               flange_data=False, pose_sigma=None, compliance=None):
     """Writes dataset.json and truth.json of a random cell into a new directory and
     returns it. pose_sigma = (m, rad): true flange poses differ from the reported ones
-    by E(xi), xi ~ N(0, sigma²) (truth.json's flange_poses then holds the true ones)."""
+    by E(xi), xi ~ N(0, sigma²) (truth.json's flange_poses then holds the true ones).
+    compliance (rad/Nm per joint): the arm stands at q + c * tau(q), tau the gravity
+    torques of the nominal rows with PAYLOAD (dataset.json's "payload")."""
     rng = np.random.default_rng(seed)
     kin_nom, has_beta = ref.load_robot(robot)
+    links = ref.load_links(robot)
     kin = kin_nom.copy()
     for r in range(kin.shape[0]):
         kin[r, 0] += rng.normal(0, math.radians(0.07))
@@ -81,7 +91,10 @@ def make_world(robot, seed, placements=3, poses=7, test_poses=4, noise_px=0.0,
         k = 0
         while k < poses + test_poses:
             q = q0 + rng.normal(0, 0.18, home.size)
-            t_ee = ref.forward_kinematics(kin, q[None])[0]
+            q_arm = q
+            if compliance is not None:
+                q_arm = q + np.asarray(compliance) * ref.gravity_torques(kin_nom, links, PAYLOAD, q[None])[0]
+            t_ee = ref.forward_kinematics(kin, q_arm[None])[0]
             t_true = t_ee @ ref.pose_e(np.concatenate([rng.normal(0, pose_sigma[1], 3), rng.normal(0, pose_sigma[0], 3)])) if pose_sigma else t_ee
             t_cb = ref.inv(t_true @ he) @ board
             pc = pts @ t_cb[:3, :3].T + t_cb[:3, 3]
@@ -103,13 +116,15 @@ def make_world(robot, seed, placements=3, poses=7, test_poses=4, noise_px=0.0,
             k += 1
     d = Path(tempfile.mkdtemp(prefix="armcal-ref-check-"))
     board_spec = {"cols": cols, "rows": rows, "square_mm": square * 1000}
-    json.dump({"format": "armcal-dataset/1", "robot": robot, "board": board_spec,
-               "camera": {"width": IMAGE[0], "height": IMAGE[1]}, "captures": captures},
-              open(d / "dataset.json", "w"))
+    dataset = {"format": "armcal-dataset/1", "robot": robot, "board": board_spec,
+               "camera": {"width": IMAGE[0], "height": IMAGE[1]}, "captures": captures}
+    if compliance is not None:
+        dataset["payload"] = {"mass_kg": PAYLOAD[0], "com_m": PAYLOAD[1].tolist()}
+    json.dump(dataset, open(d / "dataset.json", "w"))
     truth = {"robot": robot, "mdh": ref.rows_to_json(kin), "hand_eye": he.tolist(),
              "intrinsics": ref.intrinsics_to_json(TRUE_INTRINSICS),
              "boards": [b.tolist() for b in boards], "board": board_spec}
-    if pose_sigma:
+    if pose_sigma or compliance is not None:
         truth["flange_poses"] = true_flange
     json.dump(truth, open(d / "truth.json", "w"))
     return d
@@ -143,13 +158,13 @@ def check_park(d):
           f"rotation {dr:.1e}, translation {dt:.1e} m")
 
 
-def gradient_check(d, method, eiv_sigmas=None):
+def gradient_check(d, method, eiv_sigmas=None, compliance=False):
     ds = ref.Dataset(d)
     state0, _ = ref.two_step(ds, ds.kin_nominal)
     if eiv_sigmas:
-        prob = ref.Problem(ds, state0, True, *eiv_sigmas)
+        prob = ref.Problem(ds, state0, True, *eiv_sigmas, compliance=compliance)
     else:
-        prob = ref.Problem(ds, state0, False)
+        prob = ref.Problem(ds, state0, False, compliance=compliance)
     if method == "hand-eye-eiv":
         for k, n in enumerate(prob.names):
             if prob.kind[k] == "kin":
@@ -159,14 +174,18 @@ def gradient_check(d, method, eiv_sigmas=None):
         prob.fix_unidentifiable(prob.z0[prob.free_idx])
     rng = np.random.default_rng(5)
     x = prob.z0[prob.free_idx].copy()
-    scale = np.where(prob.kind[prob.free_idx] == "intrinsics", 1e-3 * np.abs(x) + 1e-4, 1e-3)
+    kind = prob.kind[prob.free_idx]
+    scale = np.where(kind == "intrinsics", 1e-3 * np.abs(x) + 1e-4, 1e-3)
+    # Compliances of a light arm's joints, 1e-5..1e-4 rad/Nm (joints sag by ~1 mrad).
+    scale = np.where(kind == "compliance", 5e-5, scale)
     x = x + rng.normal(0, 1, x.size) * scale  # off the optimum: a gradient worth checking
     jac = prob.jacobian(x)
     r = prob.residuals(x)
     grad = 2 * jac.T @ r
     fd_grad = np.zeros_like(grad)
-    worst_col = 0.0
+    worst_col, worst_compliance = 0.0, 0.0
     for c in range(x.size):
+        # For a compliance, 1e-6 rad/Nm turns its joint by at most ~5e-5 rad.
         h = 1e-6 * max(1.0, abs(x[c]))
         xp, xm = x.copy(), x.copy()
         xp[c] += h
@@ -174,12 +193,62 @@ def gradient_check(d, method, eiv_sigmas=None):
         rp, rm = prob.residuals(xp), prob.residuals(xm)
         fd_grad[c] = (rp @ rp - rm @ rm) / (2 * h)
         col = (rp - rm) / (2 * h)
-        worst_col = max(worst_col, np.linalg.norm(col - jac[:, c]) / np.linalg.norm(jac[:, c]))
+        diff = np.linalg.norm(col - jac[:, c]) / np.linalg.norm(jac[:, c])
+        worst_col = max(worst_col, diff)
+        if kind[c] == "compliance":
+            worst_compliance = max(worst_compliance, diff)
     rel = np.linalg.norm(fd_grad - grad) / np.linalg.norm(grad)
-    check(f"{method} Jacobian vs central differences ({x.size} columns, {ds.robot})", worst_col < 1e-6,
-          f"worst column relative difference {worst_col:.1e}")
-    check(f"{method} gradient 2Jᵀr vs central differences of the objective", rel < 1e-6,
+    label = f"{method}{' --compliance' if compliance else ''}"
+    check(f"{label} Jacobian vs central differences ({x.size} columns, {ds.robot})", worst_col < 1e-6,
+          f"worst column relative difference {worst_col:.1e}"
+          + (f" ({np.sum(kind == 'compliance')} compliance columns: {worst_compliance:.1e})" if compliance else ""))
+    check(f"{label} gradient 2Jᵀr vs central differences of the objective", rel < 1e-6,
           f"relative difference {rel:.1e} (|grad| {np.linalg.norm(grad):.3e})")
+
+
+def check_gravity_torques():
+    """tau = −∂V/∂q by central differences of the potential energy at random joints of
+    every model with link masses, with a payload; and joint 1 (a vertical axis) carries
+    nothing."""
+    rng = np.random.default_rng(3)
+    for robot in ["panda", "ur5e", "ur10e"]:
+        kin, _ = ref.load_robot(robot)
+        links = ref.load_links(robot)
+        q = rng.uniform(-math.pi, math.pi, (20, links[0].size))
+        tau = ref.gravity_torques(kin, links, PAYLOAD, q)
+        h = 1e-6
+        worst, worst_j1 = 0.0, float(np.max(np.abs(tau[:, 0])))
+        for j in range(q.shape[1]):
+            dq = np.zeros(q.shape[1])
+            dq[j] = h
+            dv = (ref.potential_energy(kin, links, PAYLOAD, q + dq)
+                  - ref.potential_energy(kin, links, PAYLOAD, q - dq)) / (2 * h)
+            # V ~ 100 J: rounding 1e-16 * 100 / h ~ 1e-8 Nm, truncation O(h²).
+            worst = max(worst, float(np.max(np.abs(tau[:, j] + dv) / (1 + np.abs(dv)))))
+        check(f"gravity torques = −∂V/∂q ({robot}, 20 poses)", worst < 1e-6 and worst_j1 < 1e-12,
+              f"worst relative difference {worst:.1e}, largest |tau_1| {worst_j1:.1e} Nm, "
+              f"largest |tau| {np.max(np.abs(tau)):.1f} Nm")
+
+
+def compliance_round_trip(robot, seed):
+    """Noise-free corners of an arm that sags by c * tau(q): ba --compliance fits them
+    exactly and returns c on every joint but the first (fixed: no gravity torque)."""
+    n = ref.load_links(robot)[0].size
+    # About 2e4 Nm/rad on the big joints, 5e3 on the wrist.
+    truth = np.array([3e-5] * 3 + [5e-5] + [2e-4] * (n - 4))
+    d = make_world(robot, seed, compliance=truth)
+    res = ref.run(d, "ba", compliance=True)
+    rigid = ref.run(d, "ba")
+    joints = res["compliance"]["joints"]
+    worst = max(abs(e["rad_per_nm"] - truth[j]) / truth[j] for j, e in enumerate(joints) if e["fixed"] is None)
+    kept = [e["name"] for e in joints if e["fixed"] is None]
+    pic = res["truth"]["point_in_camera"]["all"]["max_mm"]
+    ok = (res["cost"]["objective"] < 1e-14 and joints[0]["fixed"] is not None and len(kept) == n - 1
+          and worst < 1e-6 and pic < 1e-6 and rigid["cost"]["rms_px"] > 100 * res["cost"]["rms_px"])
+    check(f"noise-free ba --compliance round trip ({robot})", ok,
+          f"cost {res['cost']['objective']:.1e} px², compliance worst relative error {worst:.1e} over {kept}, "
+          f"point-in-camera max {pic:.1e} mm; rigid ba rms {rigid['cost']['rms_px']:.3f} px")
+    return d
 
 
 def round_trip(robot, noise_px, seed):
@@ -274,6 +343,11 @@ def main():
     gradient_check(d_ur, "ba")
     d_eiv = eiv_round_trip(13)
     gradient_check(d_eiv, "hand-eye-eiv", (0.02, 0.3e-3, math.radians(0.03)))
+    check_gravity_torques()
+    d_c = compliance_round_trip("panda", 31)
+    gradient_check(d_c, "ba", compliance=True)
+    gradient_check(d_c, "ba-eiv", (0.2, 0.3e-3, math.radians(0.03)), compliance=True)
+    compliance_round_trip("ur5e", 32)
     round_trip("panda", 0.0, 21)
     round_trip("ur5e", 0.0, 22)
     round_trip("panda", 0.2, 23)

@@ -148,9 +148,19 @@ fn main() {
                 (Method::Ba, RobotNoise::Exact, false, "exact"),
                 (Method::Ba, RobotNoise::estimate(), false, "estimated error"),
                 (Method::Ba, RobotNoise::Exact, true, "exact, compliance"),
-                (Method::Ba, RobotNoise::estimate(), true, "estimated error, compliance"),
+                (
+                    Method::Ba,
+                    RobotNoise::estimate(),
+                    true,
+                    "estimated error, compliance",
+                ),
                 (Method::HandEye, RobotNoise::Exact, false, "exact"),
-                (Method::HandEye, RobotNoise::estimate(), false, "estimated error"),
+                (
+                    Method::HandEye,
+                    RobotNoise::estimate(),
+                    false,
+                    "estimated error",
+                ),
             ] {
                 let runs: Vec<Run> = seeds
                     .iter()
@@ -197,7 +207,16 @@ fn main() {
     let mut ratios = Vec::new();
     let (mut predicted_sum, mut observed_sum) = (0.0, 0.0);
     for seed in 1..=20 {
-        let r = run(Method::Ba, RobotNoise::estimate(), true, true, seed, 6, 7, 10);
+        let r = run(
+            Method::Ba,
+            RobotNoise::estimate(),
+            true,
+            true,
+            seed,
+            6,
+            7,
+            10,
+        );
         let test: Vec<Vec<f64>> = r
             .sol
             .problem
@@ -226,7 +245,9 @@ fn main() {
     }
     println!();
     println!("## Solve time, imperfect cell (seed 1), best of runs");
-    println!("| images | exact poses, rigid ms | pose errors and compliance estimated ms | ratio |");
+    println!(
+        "| images | exact poses, rigid ms | pose errors and compliance estimated ms | ratio |"
+    );
     println!("|---|---|---|---|");
     for (placements, poses, reps) in [(6, 7, 5), (10, 100, 2)] {
         let ms = |noise: RobotNoise, compliance: bool| {

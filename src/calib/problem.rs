@@ -176,7 +176,7 @@ impl Problem {
         layout: &Layout,
         q: &[f64],
         jacobian: bool,
-    ) -> Option<(Pose, Vec<(usize, Vector6<f64>)>)> {
+    ) -> Option<FlangeAndTwists> {
         let q_arm = self.deflected_joints(q, &state.compliance);
         if !jacobian {
             return Some((fk(&state.mdh, &q_arm).ok()?, Vec::new()));
@@ -205,6 +205,10 @@ impl Problem {
         Some((chain.t_base_ee, columns))
     }
 }
+
+/// What [`Problem::flange_and_twists`] returns: `t_base_ee` and, per free kinematic or
+/// compliance column, `(column, spatial twist)` (base frame, `(ω, v)`).
+pub type FlangeAndTwists = (Pose, Vec<(usize, Vector6<f64>)>);
 
 /// Robust loss on the squared pixel residual of a corner.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]

@@ -142,7 +142,12 @@ pub fn imperfect_corner_problem(
         placements: world.boards.len(),
         object_points: world.board.object_points(),
         tracker: Vec::new(),
-        payload: arm.options.compliance.as_ref().map(|c| c.payload).unwrap_or_default(),
+        payload: arm
+            .options
+            .compliance
+            .as_ref()
+            .map(|c| c.payload)
+            .unwrap_or_default(),
     };
     Ok((world, problem, true_poses))
 }

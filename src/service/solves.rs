@@ -369,10 +369,7 @@ async fn run_inner(solves: &Solves, id: SolveId) -> Result<(), ServiceError> {
         describe_robot_noise(&robot_noise),
         if compliance {
             match &ds.payload {
-                Some(p) => format!(
-                    ", joint compliance estimated (payload {:.3} kg)",
-                    p.mass_kg
-                ),
+                Some(p) => format!(", joint compliance estimated (payload {:.3} kg)", p.mass_kg),
                 None => ", joint compliance estimated (no payload declared)".into(),
             }
         } else {

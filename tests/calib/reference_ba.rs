@@ -14,6 +14,14 @@
 //! The same checks, plus every training capture's pose error, hold for `ba` with a pose
 //! error per capture under a fixed prior against the reference's `ba-eiv.json`.
 //!
+//! With joint compliance under gravity (`SolveOptions::compliance`, the reference's
+//! `--compliance`) the same checks hold on `panda_real_seed3`, a session of the
+//! simulator's imperfect arm, against `ba-compliance.json` and `ba-eiv-compliance.json`,
+//! plus: both fix the same compliances (joint 1, which gravity does not load), and each
+//! free compliance agrees within [`COMPLIANCE_STD`] of the reference's standard
+//! deviation. The point-in-camera check then moves each model's joints by its own
+//! compliance.
+//!
 //! The objective is plain least squares, so the solve uses `Loss::None` (`armcal solve
 //! --loss none`); the default Huber loss at 1 px is the same function as long as no
 //! residual exceeds 1 px, which at 0.2 px noise holds, and the test asserts it with the
@@ -35,6 +43,13 @@ const POINT_IN_CAMERA_MEAN_M: f64 = 1e-6;
 /// (the errors themselves are ~0.03 mm and ~0.01°).
 const POSE_ERROR_MM: f64 = 1e-3;
 const POSE_ERROR_DEG: f64 = 1e-4;
+/// Largest difference of a compliance from the reference's, in units of the reference's
+/// standard deviation of it. The cost check alone would allow `sqrt(1e-6 · dof) ≈
+/// 0.05 σ` (dof ≈ 2900); both solvers stop far closer to the optimum (measured 2e-6 σ),
+/// and a different compliance model does not: gravity torques on the true chain
+/// instead of the nominal one move the reference's compliances by up to 0.5 σ, leaving
+/// out the payload by up to 13 σ.
+const COMPLIANCE_STD: f64 = 0.01;
 const INTRINSIC_NAMES: [&str; 9] = ["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"];
 
 fn case_dir(case: &str) -> PathBuf {
@@ -48,12 +63,23 @@ fn read_json(path: PathBuf) -> Value {
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
-/// `t_base_cam` of every test capture under kinematics `mdh` and hand-eye `t_ee_cam`.
-fn test_cameras(ds: &Dataset, mdh: &Mdh, t_ee_cam: &Pose) -> Vec<Pose> {
+/// `t_base_cam` of every test capture under kinematics `mdh`, joint compliance
+/// `compliance` (rad/Nm; empty: rigid) with `problem`'s gravity torques, and hand-eye
+/// `t_ee_cam`.
+fn test_cameras(
+    ds: &Dataset,
+    problem: &Problem,
+    mdh: &Mdh,
+    compliance: &[f64],
+    t_ee_cam: &Pose,
+) -> Vec<Pose> {
     ds.captures
         .iter()
         .filter(|c| c.split == Split::Test)
-        .map(|c| fk(mdh, c.joints.as_ref().expect("joint data")).expect("fk") * t_ee_cam)
+        .map(|c| {
+            let q = problem.deflected_joints(c.joints.as_ref().expect("joint data"), compliance);
+            fk(mdh, &q).expect("fk") * t_ee_cam
+        })
         .collect()
 }
 
@@ -67,24 +93,30 @@ enum Objective {
     BaEiv,
 }
 
-fn compare_with_reference(case: &str, objective: Objective) {
+fn compare_with_reference(case: &str, objective: Objective, compliance: bool) {
     let dir = case_dir(case);
     let (ds, _) = Dataset::load(&dir).expect("dataset");
     let model = ds.model().expect("robot model");
     let corners = ds.captures.iter().map(|c| c.corners.clone()).collect();
     let (problem, skipped) = Problem::from_dataset(&ds, model.clone(), corners);
     assert!(skipped.is_empty(), "{case}: skipped {skipped:?}");
-    let (file, robot_noise) = match objective {
-        Objective::Ba => ("ba.json", RobotNoise::Exact),
+    let (method, robot_noise) = match objective {
+        Objective::Ba => ("ba", RobotNoise::Exact),
         Objective::BaEiv => (
-            "ba-eiv.json",
+            "ba-eiv",
             RobotNoise::Fixed(RobotSigma::from_mm_deg(0.3, 0.03)),
         ),
+    };
+    let file = if compliance {
+        format!("{method}-compliance.json")
+    } else {
+        format!("{method}.json")
     };
     let options = SolveOptions {
         loss: Loss::None,
         robot_noise,
         pixel_sigma_px: 0.2,
+        compliance,
         ..SolveOptions::default()
     };
     let sol = solve(problem, Method::Ba, &options, &mut |_, _| {}).expect("ba");
@@ -93,14 +125,14 @@ fn compare_with_reference(case: &str, objective: Objective) {
         "{case}: outliers {:?}",
         sol.outliers
     );
-    let reference = read_json(dir.join(file));
+    let reference = read_json(dir.join(&file));
+    assert_eq!(reference["method"], method, "{case}/{file}");
     assert_eq!(
-        reference["method"],
-        if objective == Objective::Ba {
-            "ba"
-        } else {
-            "ba-eiv"
-        }
+        reference["options"]["compliance"]
+            .as_bool()
+            .unwrap_or(false),
+        compliance,
+        "{case}/{file}"
     );
 
     // Cost: rms_px is per axis over the training corners, so Σ|r|² = rms² · 2 · corners.
@@ -147,8 +179,20 @@ fn compare_with_reference(case: &str, objective: Objective) {
     };
     let rows_of = |v: &Value| -> [[f64; 4]; 4] { serde_json::from_value(v.clone()).expect("4x4") };
     let ref_he = pose_from_rows(&rows_of(&reference["state"]["hand_eye"])).expect("hand-eye");
-    let ours = test_cameras(&ds, &sol.state.mdh, &sol.state.t_ee_cam);
-    let theirs = test_cameras(&ds, &ref_mdh, &ref_he);
+    let ref_compliance: Vec<f64> = if compliance {
+        serde_json::from_value(reference["state"]["compliance"].clone())
+            .expect("reference compliance")
+    } else {
+        Vec::new()
+    };
+    let ours = test_cameras(
+        &ds,
+        &sol.problem,
+        &sol.state.mdh,
+        &sol.state.compliance,
+        &sol.state.t_ee_cam,
+    );
+    let theirs = test_cameras(&ds, &sol.problem, &ref_mdh, &ref_compliance, &ref_he);
     let p = Point3::new(0.0, 0.0, 0.5);
     let (mut sum, mut max, mut pairs) = (0.0f64, 0.0f64, 0usize);
     for i in 0..ours.len() {
@@ -203,8 +247,11 @@ fn compare_with_reference(case: &str, objective: Objective) {
         );
         eprintln!("{case}: pose errors within {worst_mm:.1e} mm, {worst_deg:.1e} deg");
     }
+    if compliance {
+        compare_compliance(case, &sol, &reference);
+    }
     eprintln!(
-        "{case}: cost {cost:.9} vs {want:.9} px² ({:.1e}), fx {} vs {}, point-in-camera mean {:.2e} m, max {:.2e} m",
+        "{case}/{file}: cost {cost:.9} vs {want:.9} px² ({:.1e}), fx {} vs {}, point-in-camera mean {:.2e} m, max {:.2e} m",
         (cost - want).abs() / want,
         got[0],
         reference["state"]["intrinsics"]["fx"],
@@ -213,14 +260,78 @@ fn compare_with_reference(case: &str, objective: Objective) {
     );
 }
 
+/// The compliances: the same payload, the same joints fixed, and each free one within
+/// [`COMPLIANCE_STD`] of the reference's standard deviation.
+fn compare_compliance(case: &str, sol: &armcal::calib::Solution, reference: &Value) {
+    let rc = &reference["compliance"];
+    let payload = &rc["payload"];
+    assert_eq!(
+        payload["mass_kg"].as_f64(),
+        Some(sol.problem.payload.mass_kg),
+        "{case}: payload"
+    );
+    let com: Vec<f64> = serde_json::from_value(payload["com_m"].clone()).expect("com_m");
+    assert_eq!(com, sol.problem.payload.com_m, "{case}: payload");
+    let joints = rc["joints"].as_array().expect("compliance joints");
+    assert_eq!(joints.len(), sol.state.compliance.len(), "{case}");
+    let mut worst = 0.0f64;
+    for (j, e) in joints.iter().enumerate() {
+        let name = e["name"].as_str().expect("name");
+        let param = sol
+            .layout
+            .params
+            .iter()
+            .find(|p| p.name == name)
+            .unwrap_or_else(|| panic!("{case}: armcal has no {name}"));
+        let got = sol.state.compliance[j];
+        let want = e["rad_per_nm"].as_f64().expect("rad_per_nm");
+        match e["std_rad_per_nm"].as_f64() {
+            None => {
+                assert!(
+                    param.column.is_none() && got == 0.0,
+                    "{case}: the reference fixed {name} ({}), armcal has {got:e} rad/Nm",
+                    e["fixed"]
+                );
+            }
+            Some(std) => {
+                assert!(
+                    param.column.is_some(),
+                    "{case}: armcal fixed {name} ({:?}), the reference has {want:e} ± {std:e} rad/Nm",
+                    param.fixed_reason
+                );
+                let z = (got - want).abs() / std;
+                assert!(
+                    z <= COMPLIANCE_STD,
+                    "{case}: {name} armcal {got:e} vs reference {want:e} rad/Nm: {z:.2e} of its σ {std:e}"
+                );
+                worst = worst.max(z);
+            }
+        }
+    }
+    eprintln!(
+        "{case}: compliances {:?} rad/Nm, within {worst:.1e} σ of the reference's",
+        sol.state.compliance
+    );
+}
+
 #[test]
 fn ba_matches_the_reference_on_panda() {
-    compare_with_reference("panda_seed1", Objective::Ba);
+    compare_with_reference("panda_seed1", Objective::Ba, false);
 }
 
 #[test]
 fn ba_with_pose_errors_matches_the_reference_on_panda() {
-    compare_with_reference("panda_seed1", Objective::BaEiv);
+    compare_with_reference("panda_seed1", Objective::BaEiv, false);
+}
+
+#[test]
+fn ba_with_compliance_matches_the_reference_on_the_imperfect_panda() {
+    compare_with_reference("panda_real_seed3", Objective::Ba, true);
+}
+
+#[test]
+fn ba_with_compliance_and_pose_errors_matches_the_reference_on_the_imperfect_panda() {
+    compare_with_reference("panda_real_seed3", Objective::BaEiv, true);
 }
 
 /// Ignored (run with `--ignored`): on this UR5e session armcal's solver leaves out 9
@@ -231,5 +342,5 @@ fn ba_with_pose_errors_matches_the_reference_on_panda() {
 #[test]
 #[ignore = "armcal skips 9 UR5e captures (corner order not resolved); see the comment"]
 fn ba_matches_the_reference_on_ur5e() {
-    compare_with_reference("ur5e_seed2", Objective::Ba);
+    compare_with_reference("ur5e_seed2", Objective::Ba, false);
 }

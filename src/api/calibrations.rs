@@ -1,7 +1,9 @@
 //! `/api/v1/calibrations`: stored calibrations.
 //!
-//! - `GET /calibrations` (viewer): summaries. `GET /calibrations/{id}` (viewer): one
-//!   with its parameter table and the whole `calibration.json`.
+//! - `GET /calibrations` (viewer): summaries, each with the model check's `verdict`
+//!   and the solve's `noise` levels (null for calibrations stored before them), so a
+//!   client can filter without reading the whole file. `GET /calibrations/{id}`
+//!   (viewer): one with its parameter table and the whole `calibration.json`.
 //! - `POST /calibrations/{id}/activate` (operator): make it the robot's active one.
 //! - `GET /calibrations/{id}/export?format=json|ros|opencv|urdf|ur[&width=&height=]`
 //!   (viewer): the file as an attachment. The camera formats need the image size the

@@ -27,8 +27,10 @@ use nalgebra::{DMatrix, DVector, Matrix6, Vector6};
 use serde::{Deserialize, Serialize};
 
 /// Overall reading of the model check.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+// Named `ModelVerdict` in the API's document: `Verdict` there is a scheduled run's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
+#[schema(as = ModelVerdict)]
 pub enum Verdict {
     /// The data agree with the model and its noise levels.
     Good,

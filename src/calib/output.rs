@@ -32,7 +32,7 @@ pub struct ResidualSummary {
 }
 
 /// What the data were off by beyond what the calibrated model explains.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct NoiseReport {
     /// Corner noise, px (per image axis).
     pub pixel_px: f64,

@@ -101,6 +101,7 @@ pub use thumbnails::{DEFAULT_THUMBNAIL_WIDTH, Png, THUMBNAIL_WIDTHS, render_thum
 pub use tokens::{MAX_TOKEN_NAME, NewToken, TokenRequest};
 pub use validations::ValidationRequest;
 
+use crate::calib::{NoiseReport, Verdict};
 use crate::hardware::sim::SimCell;
 use crate::hardware::{CameraInfo, RobotStatus};
 use crate::store::{
@@ -183,6 +184,17 @@ pub struct CalibrationSummary {
     pub created_at_ms: i64,
     /// Last activated.
     pub activated_at_ms: Option<i64>,
+    /// The model check's verdict (`good`, `check`, `poor`: do the held-out captures
+    /// and the robot poses agree with the model and its noise levels?); its reasons are
+    /// in the calibration's `model_check`. Null for calibrations stored before the
+    /// check existed and for methods without it.
+    pub verdict: Option<Verdict>,
+    /// The noise levels of the solve: corner noise (px, from the residuals) and the
+    /// arm's pose error per capture beyond its kinematic model (mm and degrees, null
+    /// when the poses were taken as exact; `estimated` says whether from the data or as
+    /// configured). Null for calibrations stored before they were reported and for
+    /// methods that do not model them.
+    pub noise: Option<NoiseReport>,
 }
 
 impl From<&CalibrationRecord> for CalibrationSummary {
@@ -198,6 +210,8 @@ impl From<&CalibrationRecord> for CalibrationSummary {
             solve: c.solve,
             created_at_ms: c.created_at_ms,
             activated_at_ms: c.activated_at_ms,
+            verdict: c.calibration.model_check.as_ref().map(|m| m.verdict),
+            noise: c.calibration.noise,
         }
     }
 }

@@ -1,10 +1,13 @@
-//! Calibration exports, diff and rollback over real HTTP on a random port, on the
-//! simulated cell (robot `panda`, camera 800x450) with calibrations inserted through
-//! the store. Every export is read back with armcal's readers and checked against
-//! armcal's own FK and projection.
+//! Calibration exports, diff, rollback and the summaries' verdict and noise levels over
+//! real HTTP on a random port, on the simulated cell (robot `panda`, camera 800x450)
+//! with calibrations inserted through the store. Every export is read back with
+//! armcal's readers and checked against armcal's own FK and projection.
 
 use crate::common::{IMAGE, Server, options};
-use armcal::calib::{CALIBRATION_FORMAT, Calibration, ResidualSummary};
+use armcal::calib::{
+    CALIBRATION_FORMAT, Calibration, HeldOutFit, ModelCheck, NoiseReport, PoseOutlier,
+    ResidualSummary, Verdict,
+};
 use armcal::camera_model::Intrinsics;
 use armcal::export::{camera, parse_json, ur, urdf};
 use armcal::geometry::{Pose, pose_from_rows, pose_to_rows, rot_zyx};
@@ -486,6 +489,127 @@ async fn export_content_types_are_the_documented_ones() {
     srv.stop().await;
 }
 
+/// The summary (list, detail, activation, the cell's active calibration) carries the
+/// model check's verdict and the noise levels as fields of its own, equal to those of
+/// the stored `calibration.json`, and null for a calibration stored before them (its
+/// JSON has neither key) which still lists, shows and activates. The document types
+/// both fields.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn summaries_carry_the_verdict_and_noise_levels() {
+    let dir = tempfile::tempdir().unwrap();
+    let srv = Server::start(&dir.path().join("data"), false).await;
+    let (_, old) = calibration("panda", 5, 1e-3);
+    let old_id = insert(&srv, &old).await;
+    let (_, mut checked) = calibration("panda", 6, 1e-3);
+    let noise = NoiseReport {
+        pixel_px: 0.21,
+        robot_mm: Some(0.34),
+        robot_deg: Some(0.031),
+        estimated: true,
+    };
+    checked.noise = Some(noise);
+    checked.model_check = Some(ModelCheck {
+        verdict: Verdict::Check,
+        reasons: vec!["robot pose of 1 capture(s) stands out: p1-3 (2.10 mm, 0.150°)".into()],
+        held_out: Some(HeldOutFit {
+            captures: 4,
+            dof: 432,
+            ratio: 1.1,
+            p_value: 0.2,
+        }),
+        pose_outliers: vec![PoseOutlier {
+            capture: "p1-3".into(),
+            mm: 2.1,
+            deg: 0.15,
+            statistic: 40.0,
+            p_value: 3e-3,
+            left_out: false,
+        }],
+    });
+    let id = insert(&srv, &checked).await;
+    let want_noise =
+        json!({"pixel_px": 0.21, "robot_mm": 0.34, "robot_deg": 0.031, "estimated": true});
+
+    let (s, list) = srv.get("/calibrations").await;
+    assert_eq!(s, 200, "{list}");
+    let by_id = |id: CalibrationId| {
+        list.as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["id"] == id.0)
+            .unwrap_or_else(|| panic!("{id:?} is not listed: {list}"))
+            .clone()
+    };
+    let (o, c) = (by_id(old_id), by_id(id));
+    assert_eq!(c["verdict"], "check", "{c}");
+    assert_eq!(c["noise"], want_noise, "{c}");
+    // Null, not absent: a client tells "no check" from a missing field.
+    assert!(o["verdict"].is_null() && o.get("verdict").is_some(), "{o}");
+    assert!(o["noise"].is_null() && o.get("noise").is_some(), "{o}");
+    assert_eq!(o["rms_px"], 0.2, "the old one keeps its other fields: {o}");
+
+    let (s, d) = srv.get(&format!("/calibrations/{id}")).await;
+    assert_eq!(s, 200, "{d}");
+    assert_eq!(
+        d["verdict"], d["calibration"]["model_check"]["verdict"],
+        "{d}"
+    );
+    assert_eq!(d["noise"], d["calibration"]["noise"], "{d}");
+    assert_eq!(d["noise"], want_noise, "{d}");
+    let (s, d) = srv.get(&format!("/calibrations/{old_id}")).await;
+    assert_eq!(s, 200, "{d}");
+    assert!(d["verdict"].is_null() && d["noise"].is_null(), "{d}");
+    assert!(d["calibration"].get("model_check").is_none(), "{d}");
+
+    let (s, a) = srv
+        .post(&format!("/calibrations/{old_id}/activate"), json!({}))
+        .await;
+    assert_eq!(s, 200, "{a}");
+    assert!(a["verdict"].is_null(), "{a}");
+    let (s, a) = srv
+        .post(&format!("/calibrations/{id}/activate"), json!({}))
+        .await;
+    assert_eq!(s, 200, "{a}");
+    assert_eq!(a["verdict"], "check", "{a}");
+    let (_, cell) = srv.get("/cell").await;
+    assert_eq!(cell["active_calibration"]["verdict"], "check", "{cell}");
+    assert_eq!(cell["active_calibration"]["noise"], want_noise, "{cell}");
+
+    let (_, doc) = srv.get("/openapi.json").await;
+    let schemas = &doc["components"]["schemas"];
+    assert_eq!(
+        schemas["ModelVerdict"]["enum"],
+        json!(["good", "check", "poor"]),
+        "{}",
+        schemas["ModelVerdict"]
+    );
+    // The schedules' `Verdict` stays theirs.
+    assert_eq!(
+        schemas["Verdict"]["enum"],
+        json!(["ok", "drift", "failed", "skipped"])
+    );
+    let summary = &schemas["CalibrationSummary"]["properties"];
+    for (field, target) in [("verdict", "ModelVerdict"), ("noise", "NoiseReport")] {
+        let text = summary[field].to_string();
+        assert!(
+            text.contains(&format!("#/components/schemas/{target}")) && text.contains("null"),
+            "{field} is a nullable {target}: {text}"
+        );
+        assert!(
+            text.contains("stored before"),
+            "{field} is documented, with what null means: {text}"
+        );
+    }
+    let noise_schema = &schemas["NoiseReport"]["properties"];
+    for field in ["pixel_px", "robot_mm", "robot_deg", "estimated"] {
+        assert!(
+            noise_schema[field]["description"].is_string(),
+            "NoiseReport.{field}: {noise_schema}"
+        );
+    }
+    srv.stop().await;
+}
+
 /// `[calibration] robot_sigma` reaches the daemon's solves: with fixed pose-error
 /// levels the calibration records them (and a pose error per capture), and the solve's
 /// log says how the poses were treated; the default treats them as exact.
@@ -509,6 +633,11 @@ async fn the_configured_robot_sigma_reaches_every_solve() {
         "{noise}"
     );
     assert_eq!(noise["estimated"], false, "{noise}");
+    // The summary's copies are the document's.
+    assert_eq!(&rec["noise"], noise, "{rec}");
+    let verdict = &rec["calibration"]["model_check"]["verdict"];
+    assert!(verdict.is_string(), "{rec}");
+    assert_eq!(&rec["verdict"], verdict, "{rec}");
     let (_, solve) = srv.get("/solves/1").await;
     assert!(
         solve["log"]

@@ -3,7 +3,8 @@
 //!
 //! - `api`: a whole session → solve → activate flow, error shapes, the auth matrix,
 //!   abort, resuming after a crash, placements, and the OpenAPI document;
-//! - `calibrations`: exports read back, diff and rollback;
+//! - `calibrations`: exports read back, diff and rollback, the summaries' verdict and
+//!   noise levels;
 //! - `nominal`: the nominal kinematics a config selects, through sessions and solves;
 //! - `properties`: generated request bodies never get a 5xx;
 //! - `schedules`: scheduled re-calibration and its webhook;

@@ -2,8 +2,11 @@
 //! `armcal serve` on the simulated cell (auth on, a temp data directory, a port the OS
 //! picks), then runs `tests/dashboard/flow.mjs` (Playwright, `playwright-core` driving
 //! Debian's Chromium), which signs in as a viewer and as an admin, runs a small session,
-//! solves, checks the charts and the 3D view drew pixels, activates, and visits the
-//! validation and schedules pages; all along it checks the security headers, that the
+//! solves (the cell estimates the arm's pose error: `robot_sigma = "estimate"`), checks
+//! the charts and the 3D view drew pixels and the model check's verdict and noise
+//! levels in words, reads the same section for two calibrations stored beforehand (one
+//! solved with exact poses, one without the model check, as stored before it existed),
+//! activates, and visits the validation and schedules pages; all along it checks the security headers, that the
 //! Content-Security-Policy is enforced and never violated, and that no request answers
 //! 404. Screenshots: `target/dashboard-artifacts/`. A second test type-checks the
 //! dashboard's modules (`// @ts-check` and JSDoc types) with TypeScript
@@ -14,7 +17,9 @@
 //! `npm ci --prefix tests/dashboard`).
 
 use crate::common::cli::Daemon;
-use armcal::store::{Role, Store};
+use armcal::calib::{Calibration, Method, Problem, SolveOptions, solve};
+use armcal::dataset::Dataset;
+use armcal::store::{CalibrationId, NewCalibration, Role, Store};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -76,8 +81,48 @@ fn dashboard_modules_type_check() {
     );
 }
 
-/// Admin and viewer tokens, created in the store before the server opens it.
-fn create_tokens(data: &Path) -> (String, String) {
+/// What the store holds before the server opens it.
+struct Prepared {
+    admin: String,
+    viewer: String,
+    /// A `ba` calibration solved with exact robot poses.
+    exact: CalibrationId,
+    /// The same without noise levels and model check, as stored before they existed.
+    old: CalibrationId,
+}
+
+/// `ba` with exact robot poses (the default options) on the stored simulated Panda
+/// session of `tests/data/reference/panda_seed1` (corners given, so no images needed).
+fn exact_pose_calibration(root: &Path) -> Calibration {
+    let (ds, _) =
+        Dataset::load(&root.join("tests/data/reference/panda_seed1")).expect("reference dataset");
+    let model = ds.model().expect("robot model");
+    let corners = ds.captures.iter().map(|c| c.corners.clone()).collect();
+    let (problem, _) = Problem::from_dataset(&ds, model, corners);
+    let sol = solve(
+        problem,
+        Method::Ba,
+        &SolveOptions::default(),
+        &mut |_, _| {},
+    )
+    .expect("ba");
+    Calibration::from_solution(&sol)
+}
+
+/// Admin and viewer tokens and the two calibrations of [`Prepared`], in the store
+/// before the server opens it.
+fn prepare_store(root: &Path, data: &Path) -> Prepared {
+    let exact = exact_pose_calibration(root);
+    assert!(
+        exact.model_check.is_some() && exact.noise.is_some_and(|n| n.robot_mm.is_none()),
+        "an exact-pose ba solve has a model check and no robot noise: {:?}",
+        exact.noise
+    );
+    let old = Calibration {
+        noise: None,
+        model_check: None,
+        ..exact.clone()
+    };
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
@@ -92,16 +137,39 @@ fn create_tokens(data: &Path) -> (String, String) {
             .add_token("visitor", Role::Viewer)
             .await
             .expect("viewer token");
+        let mut ids = Vec::new();
+        for calibration in [exact, old] {
+            let id = store
+                .add_calibration(NewCalibration {
+                    robot: calibration.robot.clone(),
+                    session: None,
+                    solve: None,
+                    calibration,
+                })
+                .await
+                .expect("store a calibration");
+            ids.push(id);
+        }
         store.close().await;
-        (admin, viewer)
+        Prepared {
+            admin,
+            viewer,
+            exact: ids[0],
+            old: ids[1],
+        }
     })
 }
 
 /// Starts `armcal serve` on `127.0.0.1:0` (killed when the test ends, passing or not).
 fn start_server(dir: &Path, data: &Path) -> Daemon {
     let config = dir.join("armcal.toml");
-    // Instant moves and three fixed board positions keep a session to seconds.
-    std::fs::write(&config, "[sim]\ntime_scale = 0.0\nplacements = 3\n").expect("config");
+    // Instant moves and three fixed board positions keep a session to seconds; the
+    // solves estimate the arm's pose error, so the model check has noise levels to show.
+    std::fs::write(
+        &config,
+        "[sim]\ntime_scale = 0.0\nplacements = 3\n\n[calibration]\nrobot_sigma = \"estimate\"\n",
+    )
+    .expect("config");
     Daemon::start(&[
         "--config".as_ref(),
         config.as_os_str(),
@@ -119,7 +187,7 @@ fn dashboard_flow_in_headless_chromium() {
     let started = Instant::now();
     let dir = tempfile::tempdir().expect("temp dir");
     let data = dir.path().join("data");
-    let (admin, viewer) = create_tokens(&data);
+    let prepared = prepare_store(root, &data);
     let server = start_server(dir.path(), &data);
     let base = server.url.clone();
     // target/<profile>/armcal -> target/dashboard-artifacts
@@ -135,8 +203,10 @@ fn dashboard_flow_in_headless_chromium() {
         .env("BASE_URL", &base)
         .env("ARTIFACTS", &artifacts)
         .env("CHROMIUM", chromium())
-        .env("ARMCAL_ADMIN_TOKEN", &admin)
-        .env("ARMCAL_VIEWER_TOKEN", &viewer)
+        .env("ARMCAL_ADMIN_TOKEN", &prepared.admin)
+        .env("ARMCAL_VIEWER_TOKEN", &prepared.viewer)
+        .env("ARMCAL_EXACT_CALIBRATION", prepared.exact.0.to_string())
+        .env("ARMCAL_OLD_CALIBRATION", prepared.old.0.to_string())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()

@@ -1,8 +1,11 @@
 // Drives the armcal dashboard in headless Chromium (run by tests/daemon/dashboard.rs):
 // sign in (a viewer first: controls disabled; then an admin), run a small capture
 // session with pause and resume, compute the calibration, check that the charts, the
-// 3D view and the corner overlay really drew pixels, activate it, then validation and
-// schedules when the server has those routes. Throughout: the security headers are on
+// 3D view and the corner overlay really drew pixels and that the model check shows the
+// verdict and the noise levels in words (for this solve, whose arm pose error the cell
+// estimates, and for the calibrations stored beforehand: one with exact poses, one
+// from before the check), activate it, then validation and schedules when the server
+// has those routes. Throughout: the security headers are on
 // the page and the API's answers, the Content-Security-Policy is enforced and nothing
 // of the dashboard or the API docs violates it, no request answers 404 (no broken
 // picture before the first capture), and the solve is followed by events, not polled.
@@ -10,7 +13,9 @@
 //
 // Environment: BASE_URL (http://127.0.0.1:PORT), ARTIFACTS (directory), CHROMIUM
 // (default /usr/bin/chromium), ARMCAL_ADMIN_TOKEN and ARMCAL_VIEWER_TOKEN (unset: the
-// server runs with --no-auth). Exit code 0 = every step passed.
+// server runs with --no-auth), ARMCAL_EXACT_CALIBRATION and ARMCAL_OLD_CALIBRATION (ids
+// of the stored calibrations solved with exact poses and without a model check; unset:
+// those checks are skipped). Exit code 0 = every step passed.
 import { chromium } from "playwright-core";
 import fs from "node:fs";
 import os from "node:os";
@@ -21,6 +26,8 @@ const ARTIFACTS = process.env.ARTIFACTS || "dashboard-artifacts";
 const CHROMIUM = process.env.CHROMIUM || "/usr/bin/chromium";
 const ADMIN = process.env.ARMCAL_ADMIN_TOKEN || "";
 const VIEWER = process.env.ARMCAL_VIEWER_TOKEN || "";
+const EXACT_CALIBRATION = process.env.ARMCAL_EXACT_CALIBRATION || "";
+const OLD_CALIBRATION = process.env.ARMCAL_OLD_CALIBRATION || "";
 if (!BASE) { console.error("BASE_URL is not set"); process.exit(2); }
 fs.mkdirSync(ARTIFACTS, { recursive: true });
 
@@ -130,6 +137,58 @@ async function checkNoCapturePlaceholder(what) {
   });
   check(p.placeholder && /No capture yet/.test(p.placeholder), `${what}: the picture box says no capture yet (${JSON.stringify(p)})`);
   check(!p.picture && !p.src && p.broken === 0, `${what}: no picture element is shown or loading (${JSON.stringify(p)})`);
+}
+
+async function apiJson(p) {
+  return page.evaluate(async ({ p, token }) => {
+    const r = await fetch("/api/v1" + p, { headers: token ? { Authorization: "Bearer " + token } : {} });
+    return r.json();
+  }, { p, token: ADMIN });
+}
+
+/** What the results page's model check section shows. */
+async function modelCheckShown() {
+  return page.evaluate(() => {
+    const items = (id) => [...document.querySelectorAll("#" + id + " li")].map((li) => li.textContent);
+    const badge = document.getElementById("model-check-verdict");
+    return {
+      badge: badge.textContent,
+      kind: badge.dataset.kind,
+      verdict: badge.dataset.verdict || null,
+      meaning: document.getElementById("model-check-meaning").textContent,
+      noise: items("model-check-noise"),
+      reasons: items("model-check-reasons"),
+      outliersMessage: document.getElementById("pose-outliers-message").textContent,
+      outliers: [...document.querySelectorAll("#pose-outliers tbody tr")].map((r) => [...r.cells].map((c) => c.textContent)),
+      outliersShown: !document.getElementById("pose-outliers-box").hidden,
+    };
+  });
+}
+
+const BADGES = { good: ["Good", "ok"], check: ["Check", "warn"], poor: ["Poor", "bad"] };
+
+/** The section shows calibration `id`'s verdict as its badge, its reasons and pose outliers. */
+async function checkModelCheck(id, what) {
+  const d = await apiJson("/calibrations/" + id);
+  const mc = d.calibration.model_check;
+  const shown = await modelCheckShown();
+  const json = JSON.stringify(shown);
+  check(BADGES[d.verdict], `${what}: the API gives a verdict (${d.verdict})`);
+  check(shown.verdict === d.verdict && shown.badge === BADGES[d.verdict][0] && shown.kind === BADGES[d.verdict][1],
+    `${what}: the badge shows the verdict ${d.verdict} (${json})`);
+  check(shown.reasons.length === mc.reasons.length && shown.reasons.every((r, i) => r === mc.reasons[i]), `${what}: the reasons are listed (${json})`);
+  check(shown.outliers.length === mc.pose_outliers.length && shown.outliersShown === (mc.pose_outliers.length > 0),
+    `${what}: one row per pose outlier (${json})`);
+  mc.pose_outliers.forEach((p, i) => check(shown.outliers[i][0] === p.capture && shown.outliers[i][2] === (p.left_out ? "left out" : "kept"),
+    `${what}: outlier ${p.capture} is named with whether it was left out (${json})`));
+  check(shown.noise.some((t) => /^Corner noise about \d+(\.\d+)? px/.test(t)), `${what}: the corner noise in words (${json})`);
+  return shown;
+}
+
+/** Shows calibration `id` on the results page, through the chooser. */
+async function showCalibration(id) {
+  await page.locator("#calibration-select").selectOption(String(id));
+  await page.waitForFunction((id) => new RegExp("^Calibration #" + id + " ").test(document.getElementById("solve-state").textContent), String(id));
 }
 
 async function signIn(token, role) {
@@ -298,6 +357,30 @@ async function main() {
   const after = await page.$eval("#view3d canvas", (c) => c.toDataURL());
   check(before !== after, "dragging turns the 3D view");
   log("3D view turns by dragging");
+
+  // --- the model check: this solve estimated the arm's pose error (robot_sigma = "estimate")
+  const liveId = (await page.textContent("#solve-state")).match(/^Calibration #(\d+)/)[1];
+  const live = await checkModelCheck(liveId, "the estimated-noise solve");
+  check(live.noise.some((t) => /^The arm's poses are off by about \d+(\.\d+)? mm and \d+(\.\d+)?° beyond what its kinematic model explains \(estimated from the data\)/.test(t)),
+    "the estimated robot pose error in words: " + JSON.stringify(live.noise));
+  log("model check:", live.badge, "|", live.noise.join(" "), "|", live.reasons.length, "reasons,", live.outliers.length, "pose outliers");
+  await page.locator("#model-check").scrollIntoViewIfNeeded();
+  await screenshot("model-check-estimated");
+  if (EXACT_CALIBRATION && OLD_CALIBRATION) {
+    await showCalibration(EXACT_CALIBRATION);
+    const exact = await checkModelCheck(EXACT_CALIBRATION, "the exact-pose calibration");
+    check(exact.noise.some((t) => /^Robot poses were taken as exact/.test(t)), "exact poses are said to be taken as exact: " + JSON.stringify(exact.noise));
+    check(!exact.noise.some((t) => /poses are off by/.test(t)), "no robot pose error is claimed for exact poses");
+    log("exact-pose calibration #" + EXACT_CALIBRATION + ":", exact.badge, "|", exact.noise.join(" "));
+    await page.locator("#model-check").scrollIntoViewIfNeeded();
+    await screenshot("model-check-exact");
+    await showCalibration(OLD_CALIBRATION);
+    const old = await modelCheckShown();
+    check(old.verdict === null && old.badge === "Not checked" && /predates the model check/.test(old.meaning), "a calibration from before the check says so: " + JSON.stringify(old));
+    check(old.noise.length === 0 && old.reasons.length === 0 && !old.outliersShown, "and shows no noise, reasons or outliers: " + JSON.stringify(old));
+    log("calibration #" + OLD_CALIBRATION + " from before the check:", old.badge, "|", old.meaning);
+    await showCalibration(liveId);
+  } else log("SKIPPED the stored calibrations' model check: ARMCAL_EXACT_CALIBRATION / ARMCAL_OLD_CALIBRATION not set");
 
   // --- activate
   await page.getByRole("button", { name: "Use this calibration" }).click();

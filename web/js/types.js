@@ -13,6 +13,7 @@
 /** @typedef {"ok" | "drift" | "failed" | "skipped"} Verdict */
 /** @typedef {"none" | "pending" | "delivered" | "failed"} WebhookStatus */
 /** @typedef {"train" | "test"} Split */
+/** A calibration's model check (`ModelVerdict` in the document). @typedef {"good" | "check" | "poor"} ModelVerdict */
 
 /** Row-major 4x4 transform, metres. @typedef {number[][]} Matrix4 */
 
@@ -42,6 +43,15 @@
  */
 
 /**
+ * Noise levels of a solve (`NoiseReport`).
+ * @typedef {object} NoiseReport
+ * @property {number} pixel_px Corner noise, px per image axis.
+ * @property {number | null} [robot_mm] The arm's pose error per capture, mm per axis; null: poses taken as exact.
+ * @property {number | null} [robot_deg] Its rotation part, degrees per axis.
+ * @property {boolean} estimated Whether the robot's levels were estimated from the data (else configured).
+ */
+
+/**
  * @typedef {object} CalibrationSummary
  * @property {number} id
  * @property {string} robot
@@ -53,6 +63,8 @@
  * @property {number | null} [solve]
  * @property {number} created_at_ms
  * @property {number | null} [activated_at_ms]
+ * @property {ModelVerdict | null} [verdict] Null: stored before the model check, or a method without it.
+ * @property {NoiseReport | null} [noise] Null: stored before noise levels were reported, or a method without them.
  */
 
 /**
@@ -177,6 +189,26 @@
  */
 
 /**
+ * A training capture whose robot pose stands out.
+ * @typedef {object} PoseOutlier
+ * @property {string} capture Capture id (`p{placement}-{index}`).
+ * @property {number} mm Size of its estimated pose error, mm.
+ * @property {number} deg Rotation part, degrees.
+ * @property {number} statistic
+ * @property {number} p_value Family-wise.
+ * @property {boolean} left_out Whether the solve left it out.
+ */
+
+/**
+ * The model check of a solve (`calibration.json`'s `model_check`).
+ * @typedef {object} ModelCheck
+ * @property {ModelVerdict} verdict
+ * @property {string[]} reasons In words for the technician.
+ * @property {{captures: number, dof: number, ratio: number, p_value: number} | null} [held_out]
+ * @property {PoseOutlier[]} pose_outliers
+ */
+
+/**
  * `calibration.json` (the parts the dashboard shows).
  * @typedef {object} Calibration
  * @property {string} robot
@@ -188,6 +220,8 @@
  * @property {Record<string, number>} std Per free parameter (m, rad, px).
  * @property {{rms_px: number, outliers: number}} residuals
  * @property {{per_image?: PerImage[], predicted_point_in_camera_rms_mm?: number | null}} [report]
+ * @property {NoiseReport} [noise] Absent in files written before it.
+ * @property {ModelCheck} [model_check] Absent in files written before it.
  */
 
 /** `GET /calibrations/{id}`. @typedef {CalibrationSummary & {parameters: ParameterRow[], calibration: Calibration}} CalibrationDetail */

@@ -1,15 +1,19 @@
 // @ts-check
 // The calibration shown on the results page, as a list of sections, each a renderer of
-// one part of the page: the summary, the two charts, the 3D view and the parameter
-// table. A new part of the results (say, estimated noise levels and a model check) is
-// one more entry in SECTIONS with its markup in index.html.
+// one part of the page: the summary, the model check (verdict, noise levels in words,
+// reasons, robot poses that stand out), the two charts, the 3D view and the parameter
+// table. A new part of the results is one more entry in SECTIONS with its markup in
+// index.html.
 
 import { store } from "../state.js";
 import { renderCharts } from "../charts.js";
 import { render3d } from "../view3d.js";
-import { byId, el, fillDl, num, when } from "../view.js";
+import { byId, el, fillDl, num, pill, when } from "../view.js";
 
 /** @typedef {import("../types.js").CalibrationDetail} CalibrationDetail */
+/** @typedef {import("../types.js").ModelVerdict} ModelVerdict */
+/** @typedef {import("../types.js").NoiseReport} NoiseReport */
+/** @typedef {import("../view.js").Kind} Kind */
 /** @typedef {import("../types.js").BoardSpec} BoardSpec */
 
 /**
@@ -44,6 +48,72 @@ const summary = {
       ["Computed", when(c.created_at_ms)],
       ["In use since", c.active ? when(c.activated_at_ms) : "not in use"],
     ]);
+  },
+};
+
+/** Each verdict's badge, colour and meaning. @type {Record<ModelVerdict, [string, Kind, string]>} */
+const VERDICTS = {
+  good: ["Good", "ok", "The pictures and the robot poses agree with the calibrated model and its noise levels."],
+  check: ["Check", "warn", "Something deserves a look before this calibration is used (see why below)."],
+  poor: ["Poor", "bad", "Do not use this calibration: the data do not agree with the model (see why below)."],
+};
+
+/** An estimated level to two significant digits ("0.34", "0.031"). @param {number | null | undefined} v */
+const about = (v) => (v == null || !Number.isFinite(v) ? "–" : String(Number(v.toPrecision(2))));
+
+/**
+ * A solve's noise levels in a technician's words, one sentence each.
+ * @param {NoiseReport} n
+ * @returns {string[]}
+ */
+export function noiseWords(n) {
+  const robot = n.robot_mm == null
+    ? "Robot poses were taken as exact (only the corners in the pictures were assumed to carry noise)."
+    : n.estimated
+      ? "The arm's poses are off by about " + about(n.robot_mm) + " mm and " + about(n.robot_deg) + "° beyond what its kinematic model explains (estimated from the data)."
+      : "The arm's poses were taken to be off by " + about(n.robot_mm) + " mm and " + about(n.robot_deg) + "° beyond what its kinematic model explains (as configured, not estimated).";
+  return [robot, "Corner noise about " + about(n.pixel_px) + " px (how far the detected corners sit from where the model puts them)."];
+}
+
+/** @type {Section} */
+const modelCheck = {
+  name: "model check",
+  onScreen: false,
+  render(c) {
+    const mc = c.calibration.model_check;
+    const verdict = c.verdict ?? (mc ? mc.verdict : null);
+    const noise = c.noise ?? c.calibration.noise ?? null;
+    const badge = byId("model-check-verdict");
+    let meaning;
+    if (verdict) {
+      const [text, kind, words] = VERDICTS[verdict];
+      pill(badge, text, kind);
+      badge.dataset.verdict = verdict;
+      meaning = words;
+    } else {
+      pill(badge, "Not checked", "idle");
+      delete badge.dataset.verdict;
+      meaning = noise
+        ? "This calibration has no model check (its method has none)."
+        : "This calibration predates the model check (or its method has none): no verdict or noise levels were stored with it. Compute it again from its session to get them.";
+    }
+    byId("model-check-meaning").textContent = meaning;
+    byId("model-check-noise").replaceChildren(...(noise ? noiseWords(noise) : []).map((t) => el("li", { text: t })));
+    const reasons = mc ? mc.reasons : [];
+    byId("model-check-reasons-h").hidden = reasons.length === 0;
+    byId("model-check-reasons").replaceChildren(...reasons.map((t) => el("li", { text: t })));
+    const outliers = mc ? mc.pose_outliers : [];
+    const message = byId("pose-outliers-message");
+    if (!mc) message.textContent = "";
+    else if (outliers.length) message.textContent = "Pictures whose robot pose stands out from the others:";
+    else if (noise && noise.robot_mm != null) message.textContent = "No picture's robot pose stands out from the others.";
+    else message.textContent = "The robot poses were not checked one by one (they were taken as exact).";
+    byId("pose-outliers-box").hidden = outliers.length === 0;
+    byId("pose-outliers", HTMLTableElement).tBodies[0].replaceChildren(...outliers.map((p) =>
+      el("tr", { "data-capture": p.capture, "data-kind": p.left_out ? "bad" : "warn" },
+        el("th", { scope: "row", text: p.capture }),
+        el("td", { text: num(p.mm, 2) + " mm, " + num(p.deg, 3) + "°" }),
+        el("td", { text: p.left_out ? "left out" : "kept" }))));
   },
 };
 
@@ -144,7 +214,7 @@ const parameters = {
 };
 
 /** The results page, top to bottom. */
-const SECTIONS = [summary, charts, view3d, parameters];
+const SECTIONS = [summary, modelCheck, charts, view3d, parameters];
 
 /**
  * Draws the shown calibration when it changes or the page is shown; the layout-sized

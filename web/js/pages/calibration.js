@@ -66,7 +66,7 @@ const about = (v) => (v == null || !Number.isFinite(v) ? "–" : String(Number(v
  * @param {NoiseReport} n
  * @returns {string[]}
  */
-export function noiseWords(n) {
+function noiseWords(n) {
   const robot = n.robot_mm == null
     ? "Robot poses were taken as exact (only the corners in the pictures were assumed to carry noise)."
     : n.estimated

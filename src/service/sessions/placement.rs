@@ -32,7 +32,7 @@ async fn estimate(sessions: &Sessions, model: &RobotModel, width: u32) -> Estima
         .store
         .active_calibration(sessions.cell.robot_name())
         .await
-        && let Ok(cal) = rec.calibration.camera_arm(&model)
+        && let Ok(cal) = rec.calibration.camera_arm(model)
     {
         let CameraArm {
             mdh,

@@ -357,7 +357,14 @@ pub fn solve(
         // of a rigid joint) costs accuracy on a stiff arm for nothing: fixed rigid, and
         // the rest solved again.
         if let Some(cov) = &covariance {
-            let weak = insignificant_compliances(&layout, &state, cov);
+            let mut weak = insignificant_compliances(&layout, &state, cov);
+            // As with identifiability, a parameter the user frees stays free.
+            weak.retain(|(idx, _, _)| {
+                !opts
+                    .free
+                    .iter()
+                    .any(|f| matches_name(f, &layout.params[*idx].name))
+            });
             if !weak.is_empty() {
                 for (idx, j, reason) in weak {
                     if let Some(c) = state.compliance.get_mut(j) {

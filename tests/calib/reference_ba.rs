@@ -112,11 +112,21 @@ fn compare_with_reference(case: &str, objective: Objective, compliance: bool) {
     } else {
         format!("{method}.json")
     };
+    // The reference keeps every identifiable compliance free; armcal holds one the data
+    // do not show rigid unless freed by name, as here, for the same objective.
+    let free = if compliance {
+        (2..=model.nominal.joints())
+            .map(|j| format!("joint{j}.compliance"))
+            .collect()
+    } else {
+        Vec::new()
+    };
     let options = SolveOptions {
         loss: Loss::None,
         robot_noise,
         pixel_sigma_px: 0.2,
         compliance,
+        free,
         ..SolveOptions::default()
     };
     let sol = solve(problem, Method::Ba, &options, &mut |_, _| {}).expect("ba");

@@ -1,6 +1,8 @@
 //! The solve pipeline shared by all methods: initialise, lay out parameters, fix
 //! what the data cannot identify, optimise with a robust loss, reject outliers,
 //! re-check identifiability at the solution, and compute the covariance.
+//!
+//! About 620 lines of code; the rest of the file is its unit tests.
 
 use super::covariance::Covariance;
 use super::identify::{Unidentifiable, find_unidentifiable};

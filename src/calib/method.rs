@@ -116,6 +116,11 @@ pub struct SolveOptions {
     /// ([`crate::camera_model::INTRINSIC_NAMES`] order; px, then unitless), for known
     /// intrinsics that may still move a little (`ba`, `hand-eye`); `None`: no prior.
     pub intrinsics_prior: Option<[f64; 9]>,
+    /// Whether `ba` estimates each joint's compliance under gravity (rad/Nm; see
+    /// [`super::State::compliance`]), where the robot model has link inertials and the
+    /// captures have joints. Off by default, like `robot_noise`, until it is shown to
+    /// cost nothing on a rigid arm.
+    pub compliance: bool,
 }
 
 impl Default for SolveOptions {
@@ -134,6 +139,7 @@ impl Default for SolveOptions {
             robot_noise: RobotNoise::Exact,
             pixel_sigma_px: 0.3,
             intrinsics_prior: None,
+            compliance: false,
         }
     }
 }
@@ -213,4 +219,22 @@ pub struct Solution {
     pub noise_estimated: bool,
     /// Whether the data agree with the model (methods that have one).
     pub model_check: Option<super::model_check::ModelCheck>,
+}
+
+impl Solution {
+    /// The solved joint deflection under gravity, where the solve estimated a
+    /// compliance that is not zero everywhere (`None`: a rigid arm).
+    pub fn sag(&self) -> Option<crate::kinematics::gravity::Sag> {
+        let inertials = self.problem.model.inertials.clone()?;
+        self.state
+            .compliance
+            .iter()
+            .any(|c| *c != 0.0)
+            .then(|| crate::kinematics::gravity::Sag {
+                compliance: self.state.compliance.clone(),
+                nominal: self.problem.model.nominal.clone(),
+                inertials,
+                payload: self.problem.payload,
+            })
+    }
 }

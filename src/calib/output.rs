@@ -6,7 +6,8 @@ use super::method::Solution;
 use super::state::ParamId;
 use crate::camera_model::Intrinsics;
 use crate::geometry::{pose_from_rows, pose_to_rows};
-use crate::kinematics::{Mdh, MdhRow, NominalTable};
+use crate::kinematics::gravity::Sag;
+use crate::kinematics::{Mdh, MdhRow, NominalTable, RobotModel};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -32,7 +33,7 @@ pub struct ResidualSummary {
 }
 
 /// What the data were off by beyond what the calibrated model explains.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct NoiseReport {
     /// Corner noise, px (per image axis).
     pub pixel_px: f64,
@@ -79,6 +80,15 @@ pub struct Calibration {
     /// captures whose robot pose stood out (older files have none).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub model_check: Option<super::model_check::ModelCheck>,
+    /// Joint compliance under gravity, rad/Nm, one per joint, where the solve estimated
+    /// it: the arm stands at `q + c ⊙ τ(q)` where its encoders read `q`, with `τ` the
+    /// joints' static gravity torques from the robot model's link masses and `payload`
+    /// (absent: a rigid arm).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub compliance: Vec<f64>,
+    /// The payload the gravity torques were computed with (with `compliance` only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub payload: Option<crate::kinematics::gravity::Payload>,
     /// armcal version that wrote it.
     #[serde(default)]
     pub armcal_version: String,
@@ -256,19 +266,49 @@ impl Calibration {
                 estimated: sol.noise_estimated,
             }),
             model_check: sol.model_check.clone(),
+            compliance: sol.state.compliance.clone(),
+            payload: (!sol.state.compliance.is_empty()).then_some(sol.problem.payload),
             armcal_version: env!("CARGO_PKG_VERSION").into(),
             report,
         }
     }
 
-    /// The parts that predict observations (kinematics, hand-eye, intrinsics), checked
-    /// against a model's MDH table as [`Calibration::mdh_for`] does.
-    pub fn camera_arm(&self, nominal: &Mdh) -> Result<super::CameraArm, CalibrationError> {
+    /// The parts that predict observations (kinematics, hand-eye, intrinsics, the sag
+    /// under gravity where compliance was estimated), checked against a model's MDH
+    /// table as [`Calibration::mdh_for`] does.
+    pub fn camera_arm(&self, model: &RobotModel) -> Result<super::CameraArm, CalibrationError> {
+        let mdh = self.mdh_for(&model.nominal)?;
+        let sag = if self.compliance.is_empty() {
+            None
+        } else {
+            let Some(inertials) = model.inertials.clone() else {
+                return Err(CalibrationError::Invalid(format!(
+                    "the calibration has joint compliance, but robot model '{}' has no link masses to compute gravity torques with: add mass and com to its rows",
+                    model.name
+                )));
+            };
+            if self.compliance.len() != mdh.joints()
+                || !self.compliance.iter().all(|c| c.is_finite())
+            {
+                return Err(CalibrationError::Invalid(format!(
+                    "compliance has {} values, the robot has {} joints (all finite, rad/Nm)",
+                    self.compliance.len(),
+                    mdh.joints()
+                )));
+            }
+            Some(Sag {
+                compliance: self.compliance.clone(),
+                nominal: model.nominal.clone(),
+                inertials,
+                payload: self.payload.unwrap_or_default(),
+            })
+        };
         Ok(super::CameraArm {
-            mdh: self.mdh_for(nominal)?,
+            mdh,
             t_ee_cam: pose_from_rows(&self.hand_eye)
                 .map_err(|e| CalibrationError::Invalid(format!("hand_eye: {e}")))?,
             intrinsics: self.intrinsics,
+            sag,
         })
     }
 

@@ -1,6 +1,8 @@
 //! The solve pipeline shared by all methods: initialise, lay out parameters, fix
 //! what the data cannot identify, optimise with a robust loss, reject outliers,
 //! re-check identifiability at the solution, and compute the covariance.
+//!
+//! About 620 lines of code; the rest of the file is its unit tests.
 
 use super::covariance::Covariance;
 use super::identify::{Unidentifiable, find_unidentifiable};
@@ -94,9 +96,11 @@ pub fn solve(
         opts.kinematics.as_ref(),
     )?;
     // With pose errors modelled, the starting intrinsics come from the images alone, so
-    // that the robot's pose errors do not pull them before those errors are estimated.
-    // (Exact-pose solves keep their start, and with it the golden optimum.)
-    if opts.robot_noise.models_pose_error()
+    // that the robot's pose errors do not pull them before those errors are estimated;
+    // the closed-form hand-eye never refines them, so it gets them too (making it the
+    // two-step method: camera calibration from the images, then AX = XB). (Exact-pose
+    // solves keep their start, and with it the golden optimum.)
+    if (opts.robot_noise.models_pose_error() || matches!(method, Method::HandEyeClosedForm(_)))
         && opts.nominal_intrinsics.is_none()
         && !problem.train().is_empty()
     {
@@ -142,9 +146,16 @@ pub fn solve(
     }
     let blocks = Blocks {
         kinematics: method == Method::Ba,
+        compliance: opts.compliance
+            && method == Method::Ba
+            && problem.model.inertials.is_some()
+            && problem.has_joints(),
         ..Blocks::BA
     };
     let mut layout = Layout::new(&state.mdh, problem.placements, 0, blocks, &|_| None);
+    if blocks.compliance {
+        state.compliance = vec![0.0; state.mdh.joints()];
+    }
     for pat in opts.fix.iter().chain(&opts.free) {
         if !layout.params.iter().any(|p| matches_name(pat, &p.name)) {
             return Err(SolveError::UnknownParameter(pat.clone()));
@@ -344,6 +355,29 @@ pub fn solve(
             .sum::<f64>()
             + 2.0 * eval_s.prior_cost;
         let covariance = Covariance::new(&lin.jtj, sq, m);
+        // A compliance the data do not show (within COMPLIANCE_MIN_T standard deviations
+        // of a rigid joint) costs accuracy on a stiff arm for nothing: fixed rigid, and
+        // the rest solved again.
+        if let Some(cov) = &covariance {
+            let mut weak = insignificant_compliances(&layout, &state, cov);
+            // As with identifiability, a parameter the user frees stays free.
+            weak.retain(|(idx, _, _)| {
+                !opts
+                    .free
+                    .iter()
+                    .any(|f| matches_name(f, &layout.params[*idx].name))
+            });
+            if !weak.is_empty() {
+                for (idx, j, reason) in weak {
+                    if let Some(c) = state.compliance.get_mut(j) {
+                        *c = 0.0;
+                    }
+                    layout.fix(idx, reason);
+                }
+                layout.reindex();
+                continue 'solve;
+            }
+        }
         if let (true, Some(cov), Some(r)) = (pose_errors, &covariance, noise.robot)
             && pose_outliers.len() < MAX_POSE_DROPS
         {
@@ -452,6 +486,43 @@ pub fn solve(
     });
     sol.timings.solve_ms = t1.elapsed().as_secs_f64() * 1e3;
     Ok(sol)
+}
+
+/// A free joint compliance whose estimate lies within this many standard deviations of
+/// zero is not significant (a Wald test at about the 0.3 % level per joint).
+pub const COMPLIANCE_MIN_T: f64 = 3.0;
+
+/// Free compliance parameters that are not significant at the solution: `(layout
+/// index, joint, reason)`.
+fn insignificant_compliances(
+    layout: &Layout,
+    state: &State,
+    cov: &Covariance,
+) -> Vec<(usize, usize, String)> {
+    layout
+        .params
+        .iter()
+        .enumerate()
+        .filter_map(|(idx, p)| {
+            let (super::state::ParamId::Compliance(j), Some(c)) = (p.id, p.column) else {
+                return None;
+            };
+            let value = state.compliance.get(j).copied().unwrap_or(0.0);
+            let std = cov.std(c);
+            let t = value.abs() / std.max(1e-300);
+            (t < COMPLIANCE_MIN_T).then(|| {
+                (
+                    idx,
+                    j,
+                    format!(
+                        "held rigid: the data show no significant compliance ({:.1} ± {:.1} µrad/Nm, under {COMPLIANCE_MIN_T} standard deviations from 0)",
+                        value * 1e6,
+                        std * 1e6
+                    ),
+                )
+            })
+        })
+        .collect()
 }
 
 /// A Gaussian prior on the intrinsics (known intrinsics that may still move), as
@@ -700,6 +771,87 @@ mod tests {
         let he = (a.state.t_ee_cam.translation.vector - b.state.t_ee_cam.translation.vector).norm()
             * 1e3;
         (intr, he)
+    }
+
+    #[test]
+    fn ba_recovers_a_known_joint_compliance() {
+        // The cell's corners projected from an arm whose joints sag by exactly the
+        // model's c ⊙ τ(q): with --compliance, ba finds c on every joint gravity loads
+        // and fits the corners to their noise; rigid, it cannot.
+        let (world, mut p) =
+            corner_problem(&WorldOptions::default(), 1, 7, 0, 0.0).expect("simulate");
+        p.payload = crate::kinematics::gravity::Payload {
+            mass_kg: 1.2,
+            com_m: [0.03, -0.01, 0.07],
+        };
+        // About 2e4 Nm/rad on the big joints, 5e3 on the wrist.
+        let truth = [0.0, 5e-5, 6e-5, 5e-5, 2e-4, 2e-4, 2e-4];
+        for o in 0..p.observations.len() {
+            let q = p.observations[o].joints.clone().expect("joints");
+            let t = crate::kinematics::fk(&world.true_mdh, &p.deflected_joints(&q, &truth))
+                .expect("fk");
+            p.observations[o].corners = world
+                .project_corners_at(&t, p.observations[o].placement)
+                .expect("in view");
+        }
+        let rigid = ba(p.clone(), &SolveOptions::default()).expect("rigid ba");
+        let opts = SolveOptions {
+            compliance: true,
+            ..SolveOptions::default()
+        };
+        let sol = ba(p, &opts).expect("ba with compliance");
+        assert_eq!(sol.state.compliance.len(), 7);
+        // Joint 1 turns about the vertical: gravity never loads it.
+        let j1 = param(&sol, "joint1.compliance");
+        assert!(j1.column.is_none(), "joint 1: {:?}", j1.fixed_reason);
+        for (j, want) in truth.iter().enumerate().skip(1) {
+            let got = sol.state.compliance[j];
+            assert!(
+                (got - want).abs() < 0.02 * want,
+                "joint {}: {got:e} rad/Nm, truth {want:e}",
+                j + 1
+            );
+        }
+        assert!(sol.rms_px.1 < 1e-3, "with compliance {} px", sol.rms_px.1);
+        assert!(
+            rigid.rms_px.1 > 20.0 * sol.rms_px.1.max(1e-4),
+            "rigid {} px",
+            rigid.rms_px.1
+        );
+        // calibration.json carries it, and the payload it was computed with.
+        let cal = super::super::Calibration::from_solution(&sol);
+        assert_eq!(cal.compliance, sol.state.compliance);
+        assert_eq!(cal.payload.map(|p| p.mass_kg), Some(1.2));
+    }
+
+    #[test]
+    fn a_rigid_arm_keeps_its_rigid_optimum_with_compliance_on() {
+        // On the exact arm no compliance is significant: every joint is held rigid with
+        // the reason, and the solve lands where the rigid solve does.
+        let p = problem();
+        let rigid = ba(p.clone(), &SolveOptions::default()).expect("rigid ba");
+        let opts = SolveOptions {
+            compliance: true,
+            ..SolveOptions::default()
+        };
+        let sol = ba(p, &opts).expect("ba with compliance");
+        for j in 2..=7 {
+            let info = param(&sol, &format!("joint{j}.compliance"));
+            assert!(
+                info.fixed_reason
+                    .as_deref()
+                    .is_some_and(|r| r.starts_with("held rigid")),
+                "joint {j}: {:?}",
+                info.fixed_reason
+            );
+        }
+        assert!(sol.state.compliance.iter().all(|c| *c == 0.0));
+        let (intr, he) = difference(&sol, &rigid);
+        // Different paths to the same optimum: equal to the optimiser's tolerance.
+        assert!(
+            intr < 1e-3 && he < 1e-3,
+            "intrinsics {intr}, hand-eye {he} mm"
+        );
     }
 
     #[test]

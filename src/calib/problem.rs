@@ -177,7 +177,21 @@ impl Problem {
         q: &[f64],
         jacobian: bool,
     ) -> Option<FlangeAndTwists> {
-        let q_arm = self.deflected_joints(q, &state.compliance);
+        // The torques once: for the deflection and for the compliance columns.
+        let columns_wanted = jacobian && layout.compliance_cols.iter().any(Option::is_some);
+        let tau = if columns_wanted || state.compliance.iter().any(|c| *c != 0.0) {
+            self.gravity_torques_at(q)
+        } else {
+            None
+        };
+        let q_arm: Vec<f64> = match &tau {
+            Some(t) => q
+                .iter()
+                .zip(deflection(&state.compliance, t))
+                .map(|(q, d)| q + d)
+                .collect(),
+            None => q.to_vec(),
+        };
         if !jacobian {
             return Some((fk(&state.mdh, &q_arm).ok()?, Vec::new()));
         }
@@ -188,9 +202,7 @@ impl Problem {
             .zip(&chain.params)
             .filter_map(|(c, t)| Some(((*c)?, *t)))
             .collect();
-        if layout.compliance_cols.iter().any(Option::is_some)
-            && let Some(tau) = self.gravity_torques_at(q)
-        {
+        if columns_wanted && let Some(tau) = &tau {
             for (j, c) in layout.compliance_cols.iter().enumerate() {
                 let theta = layout
                     .kin_params

@@ -740,12 +740,7 @@ async fn request_bodies_must_be_json_objects() {
 async fn auth_failures_are_rate_limited_and_paths_do_not_traverse() {
     let dir = tempfile::tempdir().unwrap();
     let mut srv = Server::start(&dir.path().join("data"), true).await;
-    let (_, viewer) = srv
-        .service
-        .store()
-        .add_token("viewer", Role::Viewer)
-        .await
-        .unwrap();
+    let viewer = srv.add_token("viewer", Role::Viewer).await;
     srv.token = Some(viewer.clone());
     for path in [
         "/captures/..%2F..%2Fdata.sqlite/image",
@@ -782,12 +777,7 @@ async fn auth_failure_limit_is_configurable() {
     let mut opts = options(&dir.path().join("data"));
     opts.config.server.auth_failure_limit = 25;
     let mut srv = Server::start_with(opts, true).await;
-    let (_, viewer) = srv
-        .service
-        .store()
-        .add_token("viewer", Role::Viewer)
-        .await
-        .unwrap();
+    let viewer = srv.add_token("viewer", Role::Viewer).await;
     srv.token = Some("armcal_wrong".into());
     for i in 0..25 {
         let (s, v) = srv.get("/cell").await;

@@ -33,14 +33,8 @@ async fn schedules_crud_validation_and_roles() {
     let dir = tempfile::tempdir().unwrap();
     let mut srv = Server::start(&dir.path().join("data"), true).await;
     let store = srv.service.store().clone();
-    let (_, admin) = store
-        .add_token("admin", armcal::store::Role::Admin)
-        .await
-        .unwrap();
-    let (_, viewer) = store
-        .add_token("viewer", armcal::store::Role::Viewer)
-        .await
-        .unwrap();
+    let admin = srv.add_token("admin", armcal::store::Role::Admin).await;
+    let viewer = srv.add_token("viewer", armcal::store::Role::Viewer).await;
     let nightly = json!({"name": "nightly", "cron": "0 2 * * *"});
 
     let (s, v) = srv.post("/schedules", nightly.clone()).await;

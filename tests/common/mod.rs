@@ -332,6 +332,16 @@ pub async fn read_until(s: &mut tokio::net::TcpStream, needle: &str) -> String {
 }
 
 impl Server {
+    /// Adds an API token with `role` straight to the store; returns its secret.
+    pub async fn add_token(&self, name: &str, role: armcal::store::Role) -> String {
+        self.service
+            .store()
+            .add_token(name, role)
+            .await
+            .expect("add a token")
+            .1
+    }
+
     /// Creates a session from `body` and starts it; returns its id.
     pub async fn start_session(&self, body: Value) -> i64 {
         let (s, created) = self.post("/sessions", body).await;
